@@ -1,0 +1,19 @@
+"""Shared pytest setup.
+
+* JAX's persistent compilation cache (outside the repo) makes repeated CI runs on the same machine
+  skip most XLA compiles; a cold cache only costs time, never correctness.
+* Compiled functions are shared across test modules through session-scoped fixtures defined in
+  the test modules themselves (or here when several modules need them).
+"""
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+
+_CACHE = os.environ.get(
+    "MCARL_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax")
+)
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
