@@ -9,10 +9,25 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+import hashlib  # noqa: E402
+import platform  # noqa: E402
+
 import jax  # noqa: E402
 
+
+def _machine_key() -> str:
+    """Cache entries compiled for another CPU can SIGILL: key the cache by CPU + jax version."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = "".join(sorted({l for l in f if l.startswith(("model name", "flags"))}))
+    except OSError:
+        cpu = platform.processor()
+    return hashlib.sha1(f"{platform.machine()}|{cpu}|{jax.__version__}".encode()).hexdigest()[:12]
+
+
 _CACHE = os.environ.get(
-    "MCARL_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax")
+    "MCARL_JAX_CACHE",
+    os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax-" + _machine_key()),
 )
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
