@@ -1,0 +1,17 @@
+"""Robots as data -> MJCF -> MjModel -> brax System; morphology/control vectors; the pure edit.
+
+Public API (see docs/systems.md):
+  ROBOTS, get_spec, RobotSpec, LEGS, JOINTS
+  to_mjcf, load_mj_model, load_system, SimOptions
+  morphology: MORPH_FIELDS, CTRL_FIELDS, Ranges, make_ranges, ranges, robot_vectors, sample,
+              normalise, outside_preset
+  edit: apply, make_editor, home_qpos
+"""
+from mcarl.systems import edit, morphology, rules, specs  # noqa: F401
+from mcarl.systems.edit import apply, home_qpos, make_editor  # noqa: F401
+from mcarl.systems.mjcf import SimOptions, load_mj_model, load_system, to_mjcf  # noqa: F401
+from mcarl.systems.morphology import (  # noqa: F401
+    CTRL_FIELDS, MORPH_FIELDS, PRESETS, Ranges, make_ranges, normalise, outside_preset, ranges,
+    robot_vectors, sample,
+)
+from mcarl.systems.specs import JOINTS, LEGS, ROBOTS, RobotSpec, get_spec  # noqa: F401
