@@ -1,0 +1,102 @@
+"""PPO configuration: static structure (``PPOConfig``) and traced float hyperparameters
+(``HParams``, a pytree, so seeds and sweeps vmap over ``train(rng, hparams)``).
+
+Defaults are the paper's Table (a) (value coef 1.0, clipped value loss, clip 0.2, entropy 0.01,
+lr 1e-3 adaptive with desired KL 0.01, adaptation lr 1e-3, 5 epochs, 4 minibatches, gamma 0.99,
+lambda 0.95, max grad norm 1.0, Adam). Not in the paper, taken from rsl_rl / legged_gym
+(``LeggedRobotCfgPPO``): rollout length 24 (``num_steps_per_env``), the adaptive schedule's
+factor 1.5 and bounds [1e-5, 1e-2], advantage normalisation over the whole batch.
+"""
+import dataclasses
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from mcarl.networks import NetworkConfig
+
+LR_SCHEDULES = ("adaptive", "fixed")
+
+
+@flax.struct.dataclass
+class HParams:
+    """Float hyperparameters carried (traced) in the TrainState."""
+
+    learning_rate: jax.Array = 1e-3  # initial lr of the adaptive schedule
+    adapt_learning_rate: jax.Array = 1e-3
+    entropy_coef: jax.Array = 0.01
+    value_coef: jax.Array = 1.0
+    clip_eps: jax.Array = 0.2
+    value_clip_eps: jax.Array = 0.2
+    desired_kl: jax.Array = 0.01
+    gamma: jax.Array = 0.99
+    gae_lambda: jax.Array = 0.95
+
+    def as_arrays(self) -> "HParams":
+        """float32 arrays (never weak-typed python floats: those would recompile)."""
+        return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), self)
+
+    def broadcast(self, n: int) -> "HParams":
+        """Every field as a [n] float32 array (scalars repeated): the batch for
+        ``jax.vmap(trainer.train)(keys, hparams)``; e.g.
+        ``HParams(learning_rate=jnp.array([1e-3, 3e-4])).broadcast(2)``."""
+        def one(x):
+            x = jnp.asarray(x, jnp.float32)
+            if x.ndim == 0:
+                return jnp.full((n,), x)
+            if x.shape != (n,):
+                raise ValueError(f"HParams.broadcast({n}): a field has shape {x.shape}, "
+                                 f"allowed: () or ({n},)")
+            return x
+        return jax.tree.map(one, self)
+
+
+def _pos_int(name, v):
+    if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+        raise ValueError(f"PPOConfig.{name}={v!r}: must be an int >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    num_envs: int = 4096  # paper: 4000; a power of two shards evenly over devices
+    rollout_length: int = 24  # T, rsl_rl num_steps_per_env
+    num_epochs: int = 5
+    num_minibatches: int = 4
+    num_iterations: int = 1  # iterations scanned by ``train``
+    max_grad_norm: float = 1.0
+    lr_schedule: str = "adaptive"
+    lr_factor: float = 1.5
+    lr_min: float = 1e-5
+    lr_max: float = 1e-2
+    normalize_obs: bool = True
+    normalize_advantages: bool = True
+    norm_std_min: float = 1e-2
+    norm_clip: float = 10.0
+    num_devices: int = 1  # data parallel over the env batch axis (jax.sharding.Mesh)
+    donate: bool = False  # donate the TrainState buffers to train_iteration (saves memory)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+
+    def validate(self) -> "PPOConfig":
+        for name in ("num_envs", "rollout_length", "num_epochs", "num_minibatches",
+                     "num_iterations", "num_devices"):
+            _pos_int(name, getattr(self, name))
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"PPOConfig.lr_schedule={self.lr_schedule!r}: allowed values are {LR_SCHEDULES}")
+        if self.rollout_length % self.num_minibatches:
+            raise ValueError(
+                f"PPOConfig.rollout_length={self.rollout_length} must be divisible by "
+                f"PPOConfig.num_minibatches={self.num_minibatches} (each minibatch takes "
+                f"rollout_length / num_minibatches random steps of every env)")
+        if self.num_envs % self.num_devices:
+            raise ValueError(
+                f"PPOConfig.num_envs={self.num_envs} must be divisible by "
+                f"PPOConfig.num_devices={self.num_devices}")
+        if self.num_devices > jax.device_count():
+            raise ValueError(
+                f"PPOConfig.num_devices={self.num_devices}: only {jax.device_count()} devices "
+                f"available ({jax.devices()})")
+        if not self.max_grad_norm > 0:
+            raise ValueError(f"PPOConfig.max_grad_norm={self.max_grad_norm!r}: must be > 0")
+        self.network.validate()
+        return self

@@ -1,0 +1,64 @@
+"""Data parallel PPO: 2 (forced host) CPU devices give the same result as 1 device.
+
+Runs in a subprocess because the device count is fixed when JAX initialises
+(XLA_FLAGS=--xla_force_host_platform_device_count=2).
+"""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent("""
+    import json, os
+    import jax, jax.numpy as jnp, numpy as np
+    cache = os.environ.get("MCARL_JAX_CACHE",
+                           os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    from mcarl.envs.toy import ToyJoystickEnv, UniformCurriculum
+    from mcarl.networks import NetworkConfig
+    from mcarl.ppo import PPOConfig, make_train
+    assert jax.device_count() == 2, jax.devices()
+    net = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), morph_layers=(16, 8),
+                        env_encoder_hidden=(16,), adapt_hidden=(16,))
+    env = ToyJoystickEnv(history_len=4)
+    cur = UniformCurriculum()
+    out = {}
+    runs = {}
+    for d in (1, 2):
+        cfg = PPOConfig(num_envs=16, rollout_length=8, num_epochs=2, num_minibatches=2,
+                        num_devices=d, network=net)
+        tr = make_train(cfg, env, cur)
+        ts = tr.init(jax.random.PRNGKey(0))
+        for _ in range(3):
+            ts, m = tr.train_iteration(ts)
+        x = ts.env_state.obs["state"]
+        out[f"devices_{d}"] = len(x.sharding.device_set)
+        out[f"shard_rows_{d}"] = sorted({s.data.shape[0] for s in x.addressable_shards})
+        runs[d] = (jax.device_get(ts.params), jax.device_get(m), jax.device_get(x))
+    (p1, m1, x1), (p2, m2, x2) = runs[1], runs[2]
+    diffs = jax.tree.leaves(jax.tree.map(lambda a, b: float(np.max(np.abs(a - b))), p1, p2))
+    out["max_param_diff"] = max(diffs)
+    out["max_param_abs"] = max(jax.tree.leaves(jax.tree.map(lambda a: float(np.max(np.abs(a))), p1)))
+    out["obs_diff"] = float(np.max(np.abs(x1 - x2)))
+    out["reward"] = [float(m1["reward_per_step"]), float(m2["reward_per_step"])]
+    out["lr"] = [float(m1["learning_rate"]), float(m2["learning_rate"])]
+    print("RESULT " + json.dumps(out))
+""")
+
+
+def test_two_devices_match_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True,
+                          timeout=600, cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
+    res = json.loads(line[len("RESULT "):])
+    assert res["devices_1"] == 1 and res["devices_2"] == 2
+    assert res["shard_rows_1"] == [16] and res["shard_rows_2"] == [8]  # env axis split 8 + 8
+    assert res["max_param_diff"] < 1e-4 * max(1.0, res["max_param_abs"]), res
+    assert res["obs_diff"] < 1e-4, res
+    assert abs(res["reward"][0] - res["reward"][1]) < 1e-4, res
+    assert abs(res["lr"][0] - res["lr"][1]) < 1e-9, res

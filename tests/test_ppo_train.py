@@ -1,0 +1,159 @@
+"""make_train on the toy env: a real learning run (with the curriculum hook), no recompilation,
+vmapped seeds / hyperparameter sweep equal to single runs, input validation, deployment."""
+import logging
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mcarl.envs.toy import ToyJoystickEnv, UniformCurriculum
+from mcarl.networks import NetworkConfig
+from mcarl.ppo import HParams, PPOConfig, make_train
+
+SMALL_NET = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), morph_layers=(32, 16),
+                          env_encoder_hidden=(32,), adapt_hidden=(64,))
+LEARN_ITERS = 80  # 80 x 128 envs x 24 steps = 245,760 env steps
+# Forward-only commands: the env's own sampler draws vx in [-1, 1], so vx >= 0 everywhere
+# proves every episode start went through the curriculum hook.
+CURRICULUM = UniformCurriculum(low=(0.0, -1.0, -1.0), high=(1.0, 1.0, 1.0))
+
+
+class CompileCounter(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.messages = []
+
+    def emit(self, record):
+        msg = record.getMessage()
+        if "Compiling" in msg:
+            self.messages.append(msg)
+
+
+@pytest.fixture(scope="session")
+def env():
+    return ToyJoystickEnv(history_len=10)
+
+
+@pytest.fixture(scope="session")
+def trainer(env):
+    cfg = PPOConfig(num_envs=128, rollout_length=24, num_iterations=LEARN_ITERS, network=SMALL_NET)
+    return make_train(cfg, env, CURRICULUM)
+
+
+@pytest.fixture(scope="session")
+def learning_run(trainer):
+    """Run the jitted iteration LEARN_ITERS times, counting XLA compiles after the first call."""
+    ts = trainer.init(jax.random.PRNGKey(0))
+    ts, m0 = trainer.train_iteration(ts)
+    history = [jax.device_get(m0)]
+    counter = CompileCounter()
+    logger = logging.getLogger("jax")
+    logger.addHandler(counter)
+    try:
+        with jax.log_compiles(True):
+            for _ in range(LEARN_ITERS - 1):
+                ts, m = trainer.train_iteration(ts)
+                history.append(jax.device_get(m))
+    finally:
+        logger.removeHandler(counter)
+    return ts, history, counter.messages
+
+
+def test_learning_run_clears_threshold(learning_run):
+    """Random policy (iteration 0: zero-mean, std-1 Gaussian) ~0.3 reward/step; tracking the
+    command gives > 0.8 within 80 iterations (245,760 env steps)."""
+    _, hist, _ = learning_run
+    r = np.array([h["reward_per_step"] for h in hist])
+    baseline = r[0]
+    final = r[-5:].mean()
+    print(f"\nreward/step: random {baseline:.3f} -> final {final:.3f}; every 10 it: "
+          f"{np.round(r[::10], 3).tolist()}")
+    ad = np.array([h["adaptation_loss"] for h in hist])
+    var = np.array([h["teacher_latent_var"] for h in hist])
+    print(f"adaptation MSE every 10 it: {np.round(ad[::10], 3).tolist()}; teacher-latent var: "
+          f"{np.round(var[::10], 3).tolist()}")
+    assert baseline < 0.4
+    assert final > 0.8
+    assert np.all(np.isfinite(r))
+
+
+def test_no_recompilation_between_iterations(trainer, learning_run):
+    _, _, compiles = learning_run
+    iteration_compiles = [m for m in compiles if "iteration" in m]
+    assert iteration_compiles == [], iteration_compiles
+    assert trainer.train_iteration._cache_size() == 1
+
+
+def test_curriculum_hook_is_exercised(learning_run):
+    ts, hist, _ = learning_run
+    cs = ts.curriculum_state
+    assert int(cs.updates) == LEARN_ITERS
+    n_events = sum(float(h["episodes"]) for h in hist)
+    assert n_events > 0
+    np.testing.assert_allclose(float(cs.counts.sum()), n_events)
+    np.testing.assert_allclose(float(cs.sum_lin.sum()),
+                               sum(float(h["r_lin"] * h["episodes"]) for h in hist), rtol=1e-4)
+    assert 0.0 <= float(cs.sum_ang.sum()) <= n_events
+    cmd = np.asarray(ts.env_state.info["command"])
+    assert cmd[:, 0].min() >= 0.0  # every episode start drew from the curriculum
+    np.testing.assert_array_equal(np.asarray(ts.env_state.obs["state"][:, 3:6]), cmd)
+
+
+def test_without_curriculum_env_sampler_is_used(env):
+    cfg = PPOConfig(num_envs=128, network=SMALL_NET)
+    ts = make_train(cfg, env, None).init(jax.random.PRNGKey(0))
+    assert float(ts.env_state.info["command"][:, 0].min()) < 0.0
+    assert ts.curriculum_state == ()
+
+
+def test_student_deploy_policy_without_privileged(trainer, learning_run, env):
+    ts, _, _ = learning_run
+    policy = jax.jit(trainer.deploy_policy(ts))
+    obs = {k: v for k, v in ts.env_state.obs.items() if k != "privileged"}
+    a = policy(obs)
+    assert a.shape == (128, 12) and bool(jnp.all(jnp.isfinite(a)))
+
+
+def test_vmapped_seeds_and_lr_sweep_equal_single_runs(env, trainer, learning_run):
+    """jax.vmap(train) over 3 (key, hparams) pairs == single runs of init + 2 jitted iterations.
+
+    The config equals the learning run's except num_iterations, so the single runs reuse its
+    compiled init / iteration programs (same HLO -> compile-cache hits); only the vmapped
+    program is new."""
+    cfg = PPOConfig(num_envs=128, rollout_length=24, num_iterations=2, network=SMALL_NET)
+    tr = make_train(cfg, env, CURRICULUM)
+    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1), jax.random.PRNGKey(0)])
+    hps = HParams(learning_rate=jnp.array([1e-3, 1e-3, 3e-4]),
+                  entropy_coef=jnp.array([0.01, 0.01, 0.0])).broadcast(3)
+    vts, vm = jax.jit(jax.vmap(tr.train))(keys, hps)
+    for i, hp in [(1, HParams()), (2, HParams(learning_rate=3e-4, entropy_coef=0.0))]:
+        sts = tr.init(keys[i], hp)
+        sm = []
+        for _ in range(2):
+            sts, m = tr.train_iteration(sts)
+            sm.append(m)
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=2e-4, atol=2e-5),
+                     vts.params, sts.params)
+        np.testing.assert_allclose(vm["learning_rate"][i], [m["learning_rate"] for m in sm],
+                                   rtol=1e-5)
+        np.testing.assert_allclose(vm["reward_per_step"][i], [m["reward_per_step"] for m in sm],
+                                   rtol=1e-4)
+    # The sweep really changed something: seed 0 with two learning rates differs.
+    d = jax.tree.map(lambda x: float(jnp.max(jnp.abs(x[0] - x[2]))), vts.params["policy"])
+    assert max(jax.tree.leaves(d)) > 1e-4
+
+
+def test_bad_config_raises_before_compile(env):
+    with pytest.raises(ValueError, match="broadcast"):
+        HParams(learning_rate=jnp.ones(2)).broadcast(3)
+    with pytest.raises(ValueError, match="num_devices"):
+        make_train(PPOConfig(num_envs=7, num_devices=2), env)
+    with pytest.raises(ValueError, match="rollout_length"):
+        make_train(PPOConfig(num_envs=8, rollout_length=10, num_minibatches=4), env)
+    with pytest.raises(ValueError, match="lr_schedule"):
+        make_train(PPOConfig(lr_schedule="linear"), env)
+    with pytest.raises(ValueError, match="num_envs"):
+        make_train(PPOConfig(num_envs=0), env)
+    with pytest.raises(ValueError, match="input_set"):
+        make_train(PPOConfig(network=NetworkConfig(input_set="morph")), env)
