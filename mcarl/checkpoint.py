@@ -263,7 +263,8 @@ def save(
     started = manager.save(
         step,
         args=ocp.args.Composite(
-            **{STATE: ocp.args.StandardSave(state), METADATA: ocp.args.JsonSave(meta)}
+            **{STATE: ocp.args.StandardSave(_strip_empty(state)),
+               METADATA: ocp.args.JsonSave(meta)}
         ),
         force=force,
     )
@@ -374,6 +375,27 @@ def _check_template(stored_tree: Any, like: Any) -> None:
             )
 
 
+def _is_empty(x: Any) -> bool:
+    """A zero-size array leaf (e.g. mjx Data.act of a model without actuator state).
+
+    orbax refuses to save zero-size arrays; they carry no information, so they are left out of
+    the checkpoint and re-created (zeros of the template's shape and dtype) on restore.
+    """
+    return isinstance(x, (jax.Array, np.ndarray, jax.ShapeDtypeStruct)) and int(
+        np.prod(np.shape(x))) == 0 and not _is_key(x)
+
+
+def _strip_empty(tree: Any) -> Any:
+    return jax.tree.map(lambda x: None if _is_empty(x) else x, tree)
+
+
+def _refill_empty(restored: Any, like: Any) -> Any:
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    it = iter(jax.tree_util.tree_leaves(restored))
+    out = [jax.numpy.zeros(np.shape(x), x.dtype) if _is_empty(x) else next(it) for x in leaves]
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
 def _is_key(x: Any) -> bool:
     dtype = getattr(x, "dtype", None)
     return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
@@ -420,16 +442,20 @@ def restore(
       ValueError: ``step`` has no checkpoint, or ``like`` does not match the stored tree.
     """
     step = _resolve_step(manager, step)
+    full_like = like
     if like is None:
         state_args = ocp.args.StandardRestore()
     else:
+        like = _strip_empty(like)
         _check_template(manager.item_metadata(step)[STATE].tree, like)
         state_args = ocp.args.StandardRestore(like)
     out = manager.restore(
         step,
         args=ocp.args.Composite(**{STATE: state_args, METADATA: ocp.args.JsonRestore()}),
     )
-    state = out[STATE] if like is None else _conform(out[STATE], like)
+    if like is None:
+        return out[STATE], dict(out[METADATA])
+    state = _refill_empty(_conform(out[STATE], like), full_like)
     return state, dict(out[METADATA])
 
 

@@ -326,3 +326,19 @@ def test_resume_is_bit_identical(tmp_path):
     assert float(jnp.mean(jnp.abs(ref.params["w"] - TARGET))) < float(
         jnp.mean(jnp.abs(template.params["w"] - TARGET))
     )
+
+
+def test_zero_size_leaves_round_trip(tmp_path):
+    """orbax cannot store zero-size arrays (mjx Data.act of a model without actuator state):
+    they are left out and re-created from the template on restore."""
+    state = {"act": jnp.zeros((4, 0), jnp.float32), "qpos": jnp.arange(6.0).reshape(2, 3),
+             "nested": {"empty_int": jnp.zeros((0,), jnp.int32), "k": jax.random.PRNGKey(3)}}
+    mgr = checkpoint.make_manager(tmp_path / "ck", keep=2, async_save=False)
+    assert checkpoint.save(mgr, 1, state)
+    checkpoint.wait(mgr)
+    got, _ = checkpoint.restore(mgr, like=state)
+    assert got["act"].shape == (4, 0) and got["act"].dtype == jnp.float32
+    assert got["nested"]["empty_int"].shape == (0,) and got["nested"]["empty_int"].dtype == jnp.int32
+    np.testing.assert_array_equal(np.asarray(got["qpos"]), np.asarray(state["qpos"]))
+    np.testing.assert_array_equal(np.asarray(got["nested"]["k"]), np.asarray(state["nested"]["k"]))
+    checkpoint.close(mgr)

@@ -1,0 +1,39 @@
+"""Train a McARL policy.
+
+    python launch/train.py --config=configs/quickstart.py
+    python launch/train.py --config=configs/p3.py:long --config.env.robot=go2 \
+        --config.ppo.num_envs=512 --workdir=runs/p3_go2
+    python launch/train.py --config=configs/p3.py --workdir=runs/p3 --resume   # continue a run
+
+Writes ``<workdir>/config.json``, ``metrics.csv``, TensorBoard events under ``tb/`` and orbax
+checkpoints of the whole train state under ``checkpoints/``. Invalid configs fail before any
+compile with a message naming the field. See mcarl/run.py.
+"""
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import app, flags  # noqa: E402
+from ml_collections import config_flags  # noqa: E402
+
+_CONFIG = config_flags.DEFINE_config_file("config", "configs/quickstart.py", "experiment config")
+_WORKDIR = flags.DEFINE_string("workdir", None, "run directory (default: config.run.workdir)")
+_RESUME = flags.DEFINE_bool("resume", False, "continue from the newest checkpoint in workdir")
+_MAX_IT = flags.DEFINE_integer("max_iterations", None, "stop after this many iterations")
+
+
+def main(argv):
+    del argv
+    from absl import logging
+
+    logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint step at INFO
+    from mcarl import run
+
+    out = run.train(_CONFIG.value, _WORKDIR.value, resume=_RESUME.value,
+                    max_iterations=_MAX_IT.value)
+    print(f"trained {out['iterations']} iterations in {out['wall_s']:.0f} s -> {out['workdir']}")
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,215 @@
+"""The top-level experiment config: one ml_collections ConfigDict for env, networks, PPO,
+curriculum and the run, built from a paper *variant* (P0-P5) and a *scale*.
+
+    from mcarl import config as mc
+    cfg = mc.make("p3", "quickstart")     # what configs/p3.py:quickstart returns
+    mc.validate(cfg)                      # ValueError naming the field, before any compile
+    env, curriculum, ppo_config, hparams = mc.build(cfg)
+
+Variants (the paper's Table 3, "PPO Variants"):
+
+======  =====================  =============================================================
+name    inputs                 curriculum
+======  =====================  =============================================================
+p0      state                  HACL
+p1      state + robot ID       "Non-History": the fixed-rule grid curriculum (walk-these-ways)
+p2      state + morph          "Non-History": the fixed-rule grid curriculum
+p3      state + morph          HACL                      (the paper's headline McARL)
+p4      state + morph + ctrl   HACL
+p5      state + ctrl           HACL
+======  =====================  =============================================================
+
+The paper does not say which non-history curriculum P1/P2 used; it names both the fixed-rule
+(walk-these-ways) and the game-inspired (legged_gym) curricula as the ones HACL extends. We take
+the fixed-rule grid, which shares HACL's bins; ``--config.curriculum.kind`` is not a safe override
+(the kind's own section would be missing): pick the variant, or build with ``make(..., curriculum=)``.
+
+Scales:
+
+* ``quickstart``: CPU (2 cores), about 30 minutes end to end (train -> evaluate -> plot).
+* ``long``: CPU, a few hours in the background.
+* ``paper``: the paper's 4000 envs (4096 here: a power of two shards evenly) and 400M steps.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional, Tuple
+
+import ml_collections
+
+VARIANTS = {
+    "p0": ("state", "hacl"),
+    "p1": ("state+id", "grid"),
+    "p2": ("state+morph", "grid"),
+    "p3": ("state+morph", "hacl"),
+    "p4": ("state+morph+ctrl", "hacl"),
+    "p5": ("state+ctrl", "hacl"),
+}
+SCALES = ("quickstart", "long", "paper", "test")
+
+
+def _ppo_section():
+    from mcarl.ppo.config import HParams, PPOConfig
+
+    c = ml_collections.ConfigDict()
+    for f in dataclasses.fields(PPOConfig):
+        if f.name != "network":
+            c[f.name] = f.default
+    c.hparams = ml_collections.ConfigDict(
+        {f.name: float(f.default) for f in dataclasses.fields(HParams)})
+    return c
+
+
+def _network_section():
+    from mcarl.networks import NetworkConfig
+
+    return ml_collections.ConfigDict(
+        {f.name: f.default for f in dataclasses.fields(NetworkConfig)})
+
+
+def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
+    if scale == "paper":
+        c.ppo.num_envs = 4096
+        c.total_env_steps = 400_000_000
+        c.run.checkpoint_every = 100
+        c.run.log_every = 10
+    elif scale == "long":
+        c.ppo.num_envs = 512
+        c.total_env_steps = 40_000_000
+        c.run.checkpoint_every = 50
+        c.run.log_every = 5
+    elif scale == "quickstart":
+        c.ppo.num_envs = 256
+        c.total_env_steps = 3_000_000
+        c.run.checkpoint_every = 25
+        c.run.log_every = 2
+    elif scale == "test":  # tiny: for the test suite only
+        c.ppo.num_envs = 8
+        c.ppo.rollout_length = 8
+        c.ppo.num_epochs = 1
+        c.ppo.num_minibatches = 2
+        c.total_env_steps = 8 * 8 * 3
+        c.run.checkpoint_every = 1
+        c.run.log_every = 1
+        c.env.history_len = 4
+        c.network.actor_hidden = (32, 32)
+        c.network.critic_hidden = (32, 32)
+        c.network.morph_layers = (16, 8)
+        c.network.env_encoder_hidden = (16,)
+        c.network.adapt_hidden = (16,)
+        c.curriculum.n_bins = (6, 2, 6)
+
+
+def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional[str] = None,
+         robot: str = "go1") -> ml_collections.ConfigDict:
+    """The full config for a paper variant at a scale (see the module docstring)."""
+    from mcarl.curriculum import default_config as curriculum_default
+    from mcarl.envs.config import default_config as env_default
+
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: {variant!r}; allowed {tuple(VARIANTS)}")
+    if scale not in SCALES:
+        raise ValueError(f"scale: {scale!r}; allowed {SCALES}")
+    input_set, kind = VARIANTS[variant]
+    c = ml_collections.ConfigDict()
+    c.variant = variant
+    c.scale = scale
+    c.seed = 0
+    c.num_seeds = 1                      # >1: seeds vmapped in one compiled program
+    c.total_env_steps = 0                # set by the scale
+    c.env = env_default()
+    c.env.robot = robot
+    c.network = _network_section()
+    c.network.input_set = input_set
+    c.ppo = _ppo_section()
+    c.curriculum = curriculum_default(curriculum or kind)
+    c.run = ml_collections.ConfigDict(dict(
+        workdir="runs/default",          # checkpoints, metrics.csv, TensorBoard events
+        checkpoint_every=25,             # iterations between checkpoints
+        keep_checkpoints=3,
+        log_every=2,                     # iterations between log lines / CSV rows
+        iterations_per_call=1,           # iterations scanned inside one jitted call
+    ))
+    c.eval = ml_collections.ConfigDict(dict(
+        robots=("go1", "go2", "mini_cheetah", "a1"),
+        speeds=(0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0),  # forward speed sweep (m/s), up to max
+        num_envs=16,                     # envs per (robot, speed)
+        seconds=10.0,
+        settle_seconds=2.0,              # ignored at the start of the speed average
+    ))
+    _apply_scale(c, scale)
+    return c
+
+
+def _require(cond: bool, field: str, msg: str) -> None:
+    if not cond:
+        raise ValueError(f"{field}: {msg}")
+
+
+def validate(c: ml_collections.ConfigDict) -> None:
+    """Check every section (delegating to each package's own validation) before any compile."""
+    from mcarl.curriculum import make_curriculum
+    from mcarl.envs.config import validate as env_validate
+
+    _require(c.variant in VARIANTS, "variant", f"{c.variant!r}; allowed {tuple(VARIANTS)}")
+    _require(isinstance(c.num_seeds, int) and c.num_seeds >= 1, "num_seeds",
+             f"must be an int >= 1, got {c.num_seeds!r}")
+    _require(isinstance(c.total_env_steps, int) and c.total_env_steps > 0, "total_env_steps",
+             f"must be a positive int, got {c.total_env_steps!r}")
+    for name in ("checkpoint_every", "keep_checkpoints", "log_every", "iterations_per_call"):
+        v = c.run[name]
+        _require(isinstance(v, int) and v >= 1, f"run.{name}", f"must be an int >= 1, got {v!r}")
+    env_validate(c.env)
+    make_curriculum(c.curriculum)  # resolves + checks the grid; builds no XLA program
+    ppo_config(c)  # PPOConfig.validate / NetworkConfig.validate name their fields
+    hparams(c)
+    for r in c.eval.robots:
+        from mcarl.envs.config import ROBOTS
+        _require(r in ROBOTS, "eval.robots", f"unknown robot {r!r}; allowed {ROBOTS}")
+
+
+def ppo_config(c: ml_collections.ConfigDict):
+    """The static PPOConfig (with its NetworkConfig) of the config; validated."""
+    from mcarl.networks import NetworkConfig
+    from mcarl.ppo.config import PPOConfig
+
+    net = {k: (tuple(v) if isinstance(v, (list, tuple)) else v)
+           for k, v in c.network.to_dict().items()}
+    known = {f.name for f in dataclasses.fields(NetworkConfig)}
+    extra = set(net) - known
+    _require(not extra, "network", f"unknown fields {sorted(extra)}; allowed {sorted(known)}")
+    ppo = {k: v for k, v in c.ppo.to_dict().items() if k != "hparams"}
+    known = {f.name for f in dataclasses.fields(PPOConfig)} - {"network"}
+    extra = set(ppo) - known
+    _require(not extra, "ppo", f"unknown fields {sorted(extra)}; allowed {sorted(known)}")
+    per_iter = ppo["num_envs"] * ppo["rollout_length"]
+    cfg = PPOConfig(network=NetworkConfig(**net), **ppo)
+    cfg = dataclasses.replace(
+        cfg, num_iterations=max(1, math.ceil(c.total_env_steps / per_iter)))
+    return cfg.validate()
+
+
+def hparams(c: ml_collections.ConfigDict):
+    from mcarl.ppo.config import HParams
+
+    hp = c.ppo.hparams.to_dict()
+    for k, v in hp.items():
+        _require(isinstance(v, (int, float)) and math.isfinite(v), f"ppo.hparams.{k}",
+                 f"must be a finite number, got {v!r}")
+    return HParams(**hp).as_arrays()
+
+
+def num_iterations(c: ml_collections.ConfigDict) -> int:
+    return ppo_config(c).num_iterations
+
+
+def build(c: ml_collections.ConfigDict) -> Tuple[Any, Any, Any, Any]:
+    """(env, curriculum, PPOConfig, HParams) for a validated config."""
+    from mcarl.curriculum import make_curriculum
+    from mcarl.envs import JoystickEnv
+
+    validate(c)
+    env = JoystickEnv(c.env)
+    curriculum = make_curriculum(c.curriculum)
+    return env, curriculum, ppo_config(c), hparams(c)

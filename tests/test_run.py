@@ -1,0 +1,76 @@
+"""The training run (mcarl/run.py): logging, checkpoints of the whole TrainState, resume.
+
+A run interrupted after 2 iterations and resumed from its checkpoint must produce exactly the
+parameters (and env/curriculum state) of an uninterrupted 3-iteration run. Two seeds are vmapped
+in one program, so the seed axis goes through checkpoint and resume too.
+"""
+import csv
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from mcarl import config as mcfg
+from mcarl import run
+
+
+def _config():
+    c = mcfg.make("p3", "test")
+    c.num_seeds = 2
+    c.run.checkpoint_every = 1
+    return c
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    wd = str(tmp_path_factory.mktemp("full"))
+    return run.train(_config(), wd, progress=False)
+
+
+def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
+    wd = str(tmp_path)
+    part = run.train(_config(), wd, max_iterations=2, progress=False)
+    assert part["iterations"] == 2
+    resumed = run.train(_config(), wd, resume=True, progress=False)
+    assert resumed["iterations"] == 3 == uninterrupted["iterations"]
+    a, b = uninterrupted["state"], resumed["state"]
+    leaves_a, leaves_b = jax.tree.leaves(a.params), jax.tree.leaves(b.params)
+    assert len(leaves_a) == len(leaves_b) > 0
+    for x, y in zip(leaves_a, leaves_b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    qa = np.asarray(a.env_state.pipeline_state.qpos)
+    qb = np.asarray(b.env_state.pipeline_state.qpos)
+    np.testing.assert_array_equal(qa, qb)
+    wa = np.asarray(a.curriculum_state.weights)
+    np.testing.assert_array_equal(wa, np.asarray(b.curriculum_state.weights))
+    # the interrupted + resumed CSV has one row per seed and iteration, continuing the first
+    with open(os.path.join(wd, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [(int(r["iteration"]), int(r["seed"])) for r in rows] == [
+        (i, s) for i in (1, 2, 3) for s in (0, 1)]
+
+
+def test_seeds_differ_and_metrics_logged(uninterrupted):
+    st = uninterrupted["state"]
+    p = jax.tree.leaves(st.params)[0]
+    assert p.shape[0] == 2 and not np.allclose(np.asarray(p[0]), np.asarray(p[1]))
+    h = uninterrupted["history"]
+    assert [r["iteration"] for r in h] == [1, 2, 3]
+    assert np.all(np.isfinite(h[-1]["loss"])) and h[-1]["loss"].shape == (2,)
+    assert os.path.isdir(os.path.join(uninterrupted["workdir"], "tb", "seed1"))
+
+
+def test_invalid_config_fails_before_compile():
+    c = _config()
+    c.env.robot = "spot"
+    with pytest.raises(ValueError, match="robot"):
+        run.train(c, "/tmp/never_used_mcarl", progress=False)
+    c = _config()
+    c.ppo.rollout_length = 7  # not divisible by num_minibatches = 2
+    with pytest.raises(ValueError, match="rollout_length"):
+        mcfg.validate(c)
+    c = _config()
+    c.num_seeds = 0
+    with pytest.raises(ValueError, match="num_seeds"):
+        mcfg.validate(c)
