@@ -1,0 +1,133 @@
+"""Env steps per second of the joystick env against bare MJX and MuJoCo C (not a test).
+
+For each batch size N (default 64, 256, 1024), side by side, on the same robot MJCF (systems'
+generated Go1, feet-only collisions) and the same 4 substeps of 0.005 s per env step:
+
+* ``env``      : ``JoystickEnv.batch_step`` (random morphology per episode, env factors,
+                 auto-reset, observations, history, all reward terms), T steps in a lax.scan;
+* ``env/vmap`` : ``jax.vmap(JoystickEnv.step)`` (reset branch evaluated for every env), optional;
+* ``mjx``      : a bare ``jax.vmap(mjx.step)`` loop (lax.scan over T x fori_loop(4)) on the
+                 base System with the same PD-target sequence, nothing else;
+* ``C``        : ``mujoco.rollout`` on the MjModel of the same MJCF, same controls, over
+                 ``--threads`` threads (one MjData per thread).
+
+Actions are N(0, ``--action-std``) per step (PD target = default + 0.25 a, hip x 0.5 for the
+bare loops, as the env does for Go1's true control vector), so the solver does comparable work
+in all loops (MJX's Newton solver stops early when the robot is at rest). Repeats are
+interleaved and the median is reported (the machine is shared). Overhead = env time / mjx
+time - 1 (everything above physics, including the per-env Systems).
+
+    python bench/env_throughput.py [--envs 64 256 1024] [--steps 20] [--repeats 5] [--vmap]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx, rollout
+
+from mcarl import systems
+from mcarl.envs import JoystickEnv, default_config
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--envs", type=int, nargs="+", default=[64, 256, 1024])
+    ap.add_argument("--steps", type=int, default=20, help="env steps per timed call")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2, help="MuJoCo C rollout threads")
+    ap.add_argument("--action-std", type=float, default=0.5)
+    ap.add_argument("--morph-mode", default="random", choices=("random", "fixed"))
+    ap.add_argument("--vmap", action="store_true", help="also time jax.vmap(env.step)")
+    args = ap.parse_args()
+
+    cfg = default_config()
+    cfg.morph_mode = args.morph_mode
+    env = JoystickEnv(cfg)
+    base = env.base_sys
+    mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions)
+    q_default = np.asarray(mj.key_qpos[0, 7:19])
+    scale = 0.25 * np.array([0.5, 1.0, 1.0] * 4)
+    T, rows = args.steps, []
+    print(f"device: {jax.devices()[0].platform}, jax {jax.__version__}, mujoco "
+          f"{mujoco.__version__}, robot {cfg.robot}, morph {args.morph_mode}, T {T}")
+
+    for n in args.envs:
+        keys = jax.random.split(jax.random.PRNGKey(0), T)
+        acts = args.action_std * jax.random.normal(jax.random.PRNGKey(1), (T, n, 12))
+        targets = jnp.asarray(q_default, jnp.float32) + jnp.asarray(scale, jnp.float32) * acts
+        s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), n))
+
+        @jax.jit
+        def env_roll(s):
+            return jax.lax.scan(lambda s, a: (env.batch_step(s, a), None), s, acts)[0]
+
+        @jax.jit
+        def vmap_roll(s):
+            return jax.lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), s, acts)[0]
+
+        @jax.jit
+        def bare_roll(d):
+            def one(d, tgt):
+                d = d.replace(ctrl=tgt)
+                return jax.lax.fori_loop(0, env.cfg.decimation, lambda _, x: mjx.step(base, x), d)
+            return jax.lax.scan(lambda d, tgt: (jax.vmap(one)(d, tgt), None), d, targets)[0]
+
+        # MuJoCo C: same initial states and control sequence (each target held 4 substeps)
+        d0 = mujoco.MjData(mj)
+        nstate = mujoco.mj_stateSize(mj, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        init = np.zeros((n, nstate))
+        for i in range(n):
+            d0.qpos[:] = np.asarray(s0.pipeline_state.qpos[i])
+            d0.qvel[:] = 0.0
+            mujoco.mj_getState(mj, d0, init[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        ctrl = np.repeat(np.asarray(targets, np.float64).transpose(1, 0, 2), env.cfg.decimation,
+                         axis=1)
+        datas = [mujoco.MjData(mj) for _ in range(args.threads)]
+
+        def c_roll():
+            rollout.rollout(mj, datas, init, ctrl)
+
+        fns = {"env": (env_roll, s0), "mjx": (bare_roll, s0.pipeline_state)}
+        if args.vmap:
+            fns["env/vmap"] = (vmap_roll, s0)
+        compile_s = {}
+        for k, (f, x) in fns.items():
+            t = time.time()
+            jax.block_until_ready(f(x))
+            compile_s[k] = time.time() - t
+        c_roll()
+        times = {k: [] for k in list(fns) + ["C"]}
+        for _ in range(args.repeats):
+            for k, (f, x) in fns.items():
+                t = time.time()
+                jax.block_until_ready(f(x))
+                times[k].append(time.time() - t)
+            t = time.time()
+            c_roll()
+            times["C"].append(time.time() - t)
+        med = {k: float(np.median(v)) for k, v in times.items()}
+        sps = {k: n * T / v for k, v in med.items()}
+        rows.append((n, sps, compile_s))
+        print(f"N={n}: " + ", ".join(f"{k} {v:,.0f}/s" for k, v in sps.items())
+              + " | compile " + ", ".join(f"{k} {v:.0f}s" for k, v in compile_s.items()),
+              flush=True)
+
+    print("\n| envs | env steps/s | bare MJX | overhead vs MJX | MuJoCo C "
+          f"({args.threads} thr) | env / C |" + (" vmap(step) |" if args.vmap else ""))
+    print("|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
+    for n, sps, _ in rows:
+        line = (f"| {n} | {sps['env']:,.0f} | {sps['mjx']:,.0f} | "
+                f"{sps['mjx'] / sps['env'] - 1:+.1%} | {sps['C']:,.0f} | "
+                f"{sps['env'] / sps['C']:.2f} |")
+        if args.vmap:
+            line += f" {sps['env/vmap']:,.0f} |"
+        print(line)
+
+
+if __name__ == "__main__":
+    main()

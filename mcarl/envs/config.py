@@ -1,0 +1,194 @@
+"""Configuration of the joystick env (an ml_collections ConfigDict) and its validation.
+
+Every figure is the paper's where it gives one (mcarl_paper.tex "Episode Design", reward table,
+Table 1 via the systems' range presets) and otherwise cited to walk-these-ways (WTW,
+Improbable-AI/walk-these-ways go1_gym/envs/go1/go1_config.py and go1_gym/envs/base/
+legged_robot_config.py) or legged_gym (LG, leggedrobotics/legged_gym legged_gym/envs/base/
+legged_robot_config.py). ``validate`` raises a ValueError naming the field before anything is
+compiled.
+"""
+from __future__ import annotations
+
+import math
+
+import ml_collections
+
+from mcarl.envs import rewards as rw
+
+ROBOTS = ("go1", "go2", "a1", "mini_cheetah")
+MORPH_MODES = ("random", "fixed")
+PRESETS = ("paper", "span")
+COLLISIONS = ("feet",)
+
+# Reward scales (per second; the env multiplies by the policy dt = 0.02 s, as LG does).
+REWARD_SCALES = {
+    "tracking_lin_vel": 3.0,       # paper (the "3 *" of the formula is this weight, not extra)
+    "tracking_ang_vel": 3.0,       # paper
+    "feet_air_time": 1.0,          # WTW legged_robot_config reward_scales (= LG)
+    "energy": 0.0,                 # WTW legged_robot_config reward_scales
+    "energy_efficiency": -1e-7,    # paper (weight 1e-7; the formula's minus sign is here)
+    "lin_vel_z": -2.0,             # WTW legged_robot_config (= LG)
+    "ang_vel_xy": -0.05,           # WTW legged_robot_config (= LG)
+    "orientation": -5.0,           # WTW go1_config
+    "base_height": -30.0,          # WTW go1_config
+    "torques": -1e-4,              # WTW go1_config
+    "dof_vel": 0.0,                # WTW legged_robot_config (= LG)
+    "dof_acc": -2.5e-7,            # WTW legged_robot_config (= LG)
+    "action_rate": -0.2,           # paper (weight 0.2; a penalty)
+    "collision": -1.0,             # WTW legged_robot_config (= LG)
+    "termination": 0.0,            # WTW legged_robot_config (= LG)
+    "survival": 0.0,               # WTW legged_robot_config
+    "dof_pos_limits": -10.0,       # WTW go1_config
+    "dof_vel_limits": 0.0,         # not in WTW/LG scale lists (function exists): off
+    "torque_limits": 0.0,          # not in WTW/LG scale lists (function exists): off
+    "stand_still": 0.0,            # WTW legged_robot_config (= LG)
+    "stumble": 0.0,                # WTW legged_robot_config feet_stumble (= LG)
+    "feet_contact_forces": 0.0,    # WTW legged_robot_config
+}
+assert set(REWARD_SCALES) == set(rw.TERMS)
+
+
+def default_config() -> ml_collections.ConfigDict:
+    """The env config with the paper's / cited defaults."""
+    c = ml_collections.ConfigDict()
+    # Robot and morphology.
+    c.robot = "go1"                  # base robot (random mode) or the robot simulated (fixed mode)
+    c.morph_mode = "random"          # "random": new morph+ctrl vector per env per episode
+    c.morph_preset = "paper"         # systems range preset for sampling and normalisation
+    c.collisions = "feet"            # only feet collide (MJX-friendly; playground feetonly)
+    # Timing (paper "Episode Design": 20 s, dt 0.005; WTW go1_config decimation 4 -> 50 Hz).
+    c.sim_dt = 0.005
+    c.decimation = 4
+    c.episode_length_s = 20.0
+    # Observation.
+    c.history_len = 30
+    c.obs = ml_collections.ConfigDict()
+    c.obs.ang_vel_scale = 0.25       # LG/WTW obs_scales.ang_vel
+    c.obs.dof_pos_scale = 1.0        # LG/WTW obs_scales.dof_pos
+    c.obs.dof_vel_scale = 0.05       # LG/WTW obs_scales.dof_vel
+    c.obs.command_scale = (2.0, 2.0, 0.25)  # LG commands_scale = (lin_vel, lin_vel, ang_vel)
+    c.obs.add_noise = True           # LG noise.add_noise
+    c.obs.noise_level = 1.0          # LG noise.noise_level
+    c.obs.noise_ang_vel = 0.2        # LG noise_scales (uniform +-, times the obs scale)
+    c.obs.noise_gravity = 0.05
+    c.obs.noise_dof_pos = 0.01
+    c.obs.noise_dof_vel = 1.5
+    c.obs.clip = 100.0               # LG normalization.clip_observations
+    # Actions.
+    c.clip_actions = 100.0           # LG normalization.clip_actions
+    # Commands (vx, vy, wz) of the shipped uniform sampler; LG commands.ranges.
+    c.command = ml_collections.ConfigDict()
+    c.command.low = (-1.0, -1.0, -1.0)
+    c.command.high = (1.0, 1.0, 1.0)
+    c.command.bins = (1, 1, 1)       # uniform sampler's bin grid (bin_id = ravelled cell index)
+    c.command.resample_s = 0.0       # mid-episode resampling period; 0 = off (paper: per episode)
+    # Env factors (privileged, 18-D), WTW go1_config domain_rand ranges.
+    c.factors = ml_collections.ConfigDict()
+    c.factors.randomize = True       # False: nominal factors (friction 1, e 0, 0 kg, 0 m, 1)
+    c.factors.friction = (0.05, 4.5)
+    c.factors.restitution = (0.0, 0.5)      # WTW [0, 1]; narrowed for MuJoCo (factors.py)
+    c.factors.payload = (-1.0, 3.0)          # kg added to the trunk
+    c.factors.com_displacement = (-0.1, 0.1)  # m, trunk COM shift per axis
+    c.factors.motor_strength = (0.9, 1.1)    # per-joint factor on the actuator gains
+    # Initial state.
+    c.init = ml_collections.ConfigDict()
+    c.init.joint_noise = 0.05        # rad, uniform +- around the default pose
+    c.init.base_vel_noise = 0.0      # m/s and rad/s, uniform +- on the base velocities
+    # Termination (our choices; LG terminates on base contact only).
+    c.termination = ml_collections.ConfigDict()
+    c.termination.contact_bodies = ("trunk", "thigh")   # lowest geom point below the floor
+    c.termination.max_tilt = 1.0     # rad between the base z axis and the world z axis
+    c.termination.min_base_height = 0.12  # m
+    # Rewards.
+    c.rewards = ml_collections.ConfigDict()
+    c.rewards.scales = ml_collections.ConfigDict(dict(REWARD_SCALES))
+    c.rewards.tracking_sigma = 0.25          # LG/WTW rewards.tracking_sigma
+    c.rewards.only_positive = True           # LG/WTW rewards.only_positive_rewards
+    c.rewards.soft_dof_pos_limit = 0.9       # WTW go1_config
+    c.rewards.soft_dof_vel_limit = 1.0       # LG/WTW
+    c.rewards.soft_torque_limit = 1.0        # LG/WTW
+    c.rewards.dof_vel_max = (30.1, 30.1, 20.06)  # rad/s hip/thigh/calf, Go1 URDF (robots.md)
+    c.rewards.base_height_target = -1.0      # m; < 0: the standing height of each morphology
+    c.rewards.max_contact_force = 100.0      # LG/WTW rewards.max_contact_force (N)
+    c.rewards.feet_air_time_target = 0.5     # LG _reward_feet_air_time (s)
+    c.rewards.min_command = 0.1              # LG command gate (m/s) for air time / stand still
+    c.rewards.energy_eps = 1e-3              # m; paper gives no value
+    c.rewards.contact_force_threshold = 1.0  # N, LG foot contact test (F_z > 1)
+    c.rewards.collision_bodies = ("thigh", "calf")  # WTW go1_config penalize_contacts_on
+    return c
+
+
+def _range(c, name):
+    lo, hi = c
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(f"{name}: bounds must be finite, got {c!r}")
+    if lo > hi:
+        raise ValueError(f"{name}: min {lo} > max {hi}")
+
+
+def validate(c: ml_collections.ConfigDict) -> None:
+    """Raise ValueError naming the offending field; called by the env before any compile."""
+    if c.robot not in ROBOTS:
+        raise ValueError(f"robot: unknown robot {c.robot!r}; allowed {ROBOTS}")
+    if c.morph_mode not in MORPH_MODES:
+        raise ValueError(f"morph_mode: {c.morph_mode!r}; allowed {MORPH_MODES}")
+    if c.morph_preset not in PRESETS:
+        raise ValueError(f"morph_preset: {c.morph_preset!r}; allowed {PRESETS}")
+    if c.collisions not in COLLISIONS:
+        raise ValueError(f"collisions: {c.collisions!r}; allowed {COLLISIONS}")
+    if not c.sim_dt > 0:
+        raise ValueError(f"sim_dt: must be > 0, got {c.sim_dt}")
+    if int(c.decimation) != c.decimation or c.decimation < 1:
+        raise ValueError(f"decimation: must be an integer >= 1, got {c.decimation}")
+    if not c.episode_length_s > 0:
+        raise ValueError(f"episode_length_s: must be > 0, got {c.episode_length_s}")
+    if int(c.history_len) != c.history_len or c.history_len < 1:
+        raise ValueError(f"history_len: must be an integer >= 1, got {c.history_len}")
+    if len(c.obs.command_scale) != 3:
+        raise ValueError(f"obs.command_scale: need 3 values, got {c.obs.command_scale!r}")
+    if c.obs.noise_level < 0:
+        raise ValueError(f"obs.noise_level: must be >= 0, got {c.obs.noise_level}")
+    if not c.clip_actions > 0:
+        raise ValueError(f"clip_actions: must be > 0, got {c.clip_actions}")
+    for f in ("low", "high", "bins"):
+        if len(c.command[f]) != 3:
+            raise ValueError(f"command.{f}: need 3 values (vx, vy, wz), got {c.command[f]!r}")
+    for i, ax in enumerate(("vx", "vy", "wz")):
+        _range((c.command.low[i], c.command.high[i]), f"command.low/high[{ax}]")
+        if int(c.command.bins[i]) != c.command.bins[i] or c.command.bins[i] < 1:
+            raise ValueError(f"command.bins[{ax}]: must be an integer >= 1")
+    if c.command.resample_s < 0:
+        raise ValueError(f"command.resample_s: must be >= 0 (0 = off), got {c.command.resample_s}")
+    for f in ("friction", "restitution", "payload", "com_displacement", "motor_strength"):
+        _range(c.factors[f], f"factors.{f}")
+    if c.factors.friction[0] <= 0:
+        raise ValueError(f"factors.friction: must be > 0, got {c.factors.friction!r}")
+    if c.factors.restitution[0] < 0 or c.factors.restitution[1] > 1:
+        raise ValueError(f"factors.restitution: must lie in [0, 1], got {c.factors.restitution!r}")
+    if c.factors.motor_strength[0] <= 0:
+        raise ValueError(f"factors.motor_strength: must be > 0, got {c.factors.motor_strength!r}")
+    if c.init.joint_noise < 0 or c.init.base_vel_noise < 0:
+        raise ValueError("init.joint_noise / init.base_vel_noise: must be >= 0")
+    allowed_bodies = ("trunk", "hip", "thigh", "calf")
+    for f, bodies in (("termination.contact_bodies", c.termination.contact_bodies),
+                      ("rewards.collision_bodies", c.rewards.collision_bodies)):
+        for b in bodies:
+            if b not in allowed_bodies:
+                raise ValueError(f"{f}: unknown body {b!r}; allowed {allowed_bodies}")
+    if not 0 < c.termination.max_tilt <= math.pi:
+        raise ValueError(f"termination.max_tilt: must be in (0, pi], got {c.termination.max_tilt}")
+    unknown = set(c.rewards.scales.keys()) - set(rw.TERMS)
+    if unknown:
+        raise ValueError(f"rewards.scales: unknown terms {sorted(unknown)}; allowed {rw.TERMS}")
+    missing = set(rw.TERMS) - set(c.rewards.scales.keys())
+    if missing:
+        raise ValueError(f"rewards.scales: missing terms {sorted(missing)}")
+    if not c.rewards.tracking_sigma > 0:
+        raise ValueError(f"rewards.tracking_sigma: must be > 0, got {c.rewards.tracking_sigma}")
+    for f in ("soft_dof_pos_limit", "soft_dof_vel_limit", "soft_torque_limit"):
+        if not 0 < c.rewards[f] <= 1:
+            raise ValueError(f"rewards.{f}: must be in (0, 1], got {c.rewards[f]}")
+    if len(c.rewards.dof_vel_max) != 3:
+        raise ValueError("rewards.dof_vel_max: need 3 values (hip, thigh, calf)")
+    if not c.rewards.energy_eps > 0:
+        raise ValueError(f"rewards.energy_eps: must be > 0, got {c.rewards.energy_eps}")

@@ -1,0 +1,101 @@
+"""Cheap contact reads from MJX data: foot contact forces and geometric "contacts" of bodies.
+
+Foot forces. With feet-only collisions the MJX contact list holds exactly the foot-floor pairs,
+at fixed (static) positions, and each contact's constraint rows sit at a static ``efc_address``.
+The 3-D contact force of a pyramidal-cone contact of dimension ``dim`` is decoded from its
+``2 (dim - 1)`` pyramid rows as MuJoCo's ``mju_decodePyramid`` does (normal = sum of the rows,
+tangent_i = (f_{2i} - f_{2i+1}) mu_i); for an elliptic cone the rows are the force itself. The
+force (normal, tangent1, tangent2) is turned into the world frame with the contact frame. This is
+a handful of static slices: no search over contacts, no gathers over the efc arrays.
+(mujoco_playground's Go1 joystick reads foot contact from the contact distance of the same
+fixed foot-floor pairs; the force gives legged_gym's ``F_z > 1 N`` test and the force terms.)
+
+Body "contacts". Trunk, thigh and calf geoms do not collide by default, so a touch of the floor
+is detected geometrically: the lowest point of the geom (sphere, capsule, cylinder, box,
+ellipsoid, from its world pose and size) is below the floor plane z = 0.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+_SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
+_CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+_ELLIPSOID = int(mujoco.mjtGeom.mjGEOM_ELLIPSOID)
+_CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
+_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
+SUPPORTED_GEOMS = (_SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX)
+
+
+def foot_contact_layout(data, floor_geom: int, foot_geoms: Sequence[int]):
+    """Static (contact index, efc address, dim) of each foot-floor contact, from a concrete Data.
+
+    Raises ValueError if a foot has no contact slot with the floor (e.g. it does not collide).
+    """
+    geom = np.asarray(data._impl.contact.geom)
+    adr = np.asarray(data._impl.contact.efc_address)
+    dim = np.asarray(data._impl.contact.dim)
+    out = []
+    for g in foot_geoms:
+        hit = np.flatnonzero(((geom[:, 0] == floor_geom) & (geom[:, 1] == g))
+                             | ((geom[:, 0] == g) & (geom[:, 1] == floor_geom)))
+        if hit.size != 1:
+            raise ValueError(f"foot geom {g}: expected one contact slot with the floor, found "
+                             f"{hit.size}")
+        c = int(hit[0])
+        out.append((c, int(adr[c]), int(dim[c])))
+    return tuple(out)
+
+
+def foot_forces(data, layout, pyramidal: bool):
+    """World-frame contact force on each foot (n_feet, 3) from the constraint forces."""
+    efc_force = data._impl.efc_force
+    con = data._impl.contact
+    forces = []
+    for c, adr, dim in layout:
+        if adr < 0:
+            forces.append(jnp.zeros(3, efc_force.dtype))
+            continue
+        if dim == 1:
+            local = jnp.stack([efc_force[adr], 0.0 * efc_force[adr], 0.0 * efc_force[adr]])
+        elif pyramidal:
+            rows = efc_force[adr:adr + 2 * (dim - 1)]
+            fn = jnp.sum(rows)
+            mu = con.friction[c]
+            t1 = (rows[0] - rows[1]) * mu[0]
+            t2 = (rows[2] - rows[3]) * mu[1]
+            local = jnp.stack([fn, t1, t2])
+        else:
+            local = efc_force[adr:adr + 3]
+        forces.append(local @ con.frame[c])
+    return jnp.stack(forces)
+
+
+def lowest_point_z(geom_xpos, geom_xmat, geom_size, geom_type: int):
+    """z of the lowest point of one geom given its world position (3,), rotation (3, 3), size."""
+    zrow = geom_xmat[2]  # world-z components of the geom's local axes
+    z = geom_xpos[2]
+    if geom_type == _SPHERE:
+        return z - geom_size[0]
+    if geom_type == _CAPSULE:
+        return z - jnp.abs(zrow[2]) * geom_size[1] - geom_size[0]
+    if geom_type == _CYLINDER:
+        return (z - jnp.abs(zrow[2]) * geom_size[1]
+                - geom_size[0] * jnp.sqrt(jnp.maximum(1.0 - zrow[2] ** 2, 0.0)))
+    if geom_type == _BOX:
+        return z - jnp.sum(jnp.abs(zrow) * geom_size)
+    if geom_type == _ELLIPSOID:
+        return z - jnp.sqrt(jnp.sum((zrow * geom_size) ** 2))
+    raise ValueError(f"lowest_point_z: unsupported geom type {geom_type}")
+
+
+def geoms_below_floor(data, geom_size, geoms: Sequence[int], geom_types: Sequence[int]):
+    """Bool (len(geoms),): lowest point of each geom below z = 0."""
+    if len(geoms) == 0:
+        return jnp.zeros((0,), bool)
+    zs = [lowest_point_z(data.geom_xpos[g], data.geom_xmat[g], geom_size[g], t)
+          for g, t in zip(geoms, geom_types)]
+    return jnp.stack(zs) < 0.0

@@ -1,0 +1,458 @@
+"""The morphology-conditioned joystick env (brax ``Env`` API) on MJX.
+
+One env = one quadruped on a flat floor tracking a velocity command (vx, vy, wz).
+
+Episode (paper "Episode Design"): 20 s of 50 Hz policy steps (sim dt 0.005 s x decimation 4 =
+1000 steps). At every episode start each env draws a NEW morphology + control vector (random
+mode: uniform in the configured preset, systems.morphology.sample; fixed mode: the named robot's
+true vector, and the System never changes), new env factors (factors.py) and a new command
+(the command sampler passed in), and its System is rebuilt with systems' pure edit.
+
+Step: PD target = default pose + action_scale * hip_scale(hip joints) * clip(action) (both
+scales from the env's control vector); the MJCF's PD actuators (Kp, Kd x motor strength, from
+the control vector and the per-joint strength factor) produce the torques, clipped by the
+actuator forcerange (the control vector's torque limits). ``decimation`` mjx.step calls per
+policy step. Then: observations (observations.py), reward terms (rewards.py, scaled by
+``config.rewards.scales`` x dt), termination, and the auto-reset.
+
+Done and reset. ``done`` = terminated | time-out | physics blow-up:
+* terminated: trunk/thigh (``termination.contact_bodies``) geom lowest point below the floor,
+  tilt above ``termination.max_tilt`` or base height below ``termination.min_base_height``;
+* time-out: ``info['truncation'] = 1`` (separate from terminations, for bootstrapping);
+* blow-up: NaN/inf in qpos/qvel; that step's reward and terms are 0, ``metrics['nan_resets']``
+  is 1, the env is reset cleanly (nothing of the broken state survives).
+On done the returned state already belongs to the new episode (obs, info), with
+``info['first'] = 1``; reward/done/metrics describe the finished step. At an episode end,
+``metrics['r_lin'] / ['r_ang']`` are the episode means of the tracking terms exp(-err/sigma)
+(in [0, 1], for the curriculum) and ``info['episode_bin_id']`` the bin of that episode's
+command; ``metrics['ep_<term>']`` are the episode sums of each scaled term (0 elsewhere).
+
+State layout (``State.info``, all per env): sys (the per-env System leaves, sysbatch.py), morph
+(14), ctrl (8), factors (dict), command (3), bin_id, episode_bin_id, step, first, truncation,
+last_action (12), last_qvel (12), feet_air_time (4), last_contact (4), height_target,
+ep_sums (dict per term + tracking sums), rng. ``State.pipeline_state`` is the mjx.Data; at a
+reset only qpos/qvel/ctrl/act/qacc_warmstart/time are set (all derived fields are recomputed
+from them by the next mjx.step, so nothing stale can be read through the physics).
+"""
+from __future__ import annotations
+
+import copy
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from mcarl import systems
+from mcarl.envs import commands as cmdlib
+from mcarl.envs import config as cfglib
+from mcarl.envs import contacts, factors as faclib, observations as obslib, rewards as rw
+from mcarl.envs import sysbatch
+from mcarl.systems import morphology
+
+ACTION_SIZE = 12
+HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
+
+
+def _quat_to_mat(q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _where(c, a, b):
+    """Per-env select over two pytrees of the same structure (c a scalar bool)."""
+    return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
+
+
+class JoystickEnv(Env):
+    """McARL joystick env. ``reset(rng) -> State``, ``step(State, action) -> State`` (one env;
+    vmap for batches), ``set_commands`` for curricula. See the module docstring."""
+
+    def __init__(self, config: Optional[ml_collections.ConfigDict] = None,
+                 command_sampler: Optional[cmdlib.CommandSampler] = None):
+        cfg = cfglib.default_config() if config is None else copy.deepcopy(config)
+        cfglib.validate(cfg)
+        self.cfg = cfg
+        self.dt = float(cfg.sim_dt * cfg.decimation)
+        self.episode_steps = int(round(cfg.episode_length_s / self.dt))
+        self.resample_steps = int(round(cfg.command.resample_s / self.dt))
+        self.random_morph = cfg.morph_mode == "random"
+        self.robot_index = cfglib.ROBOTS.index(cfg.robot)
+        self.command_sampler = command_sampler or cmdlib.make_uniform_sampler(
+            cfg.command.low, cfg.command.high, cfg.command.bins)
+
+        # --- models
+        mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions)
+        base = systems.load_system(cfg.robot, collisions=cfg.collisions)
+        base = base.replace(opt=base.opt.replace(timestep=cfg.sim_dt))
+        self.mj_model = mj
+        self.base_sys = base
+        self.pyramidal = int(mj.opt.cone) == int(mujoco.mjtCone.mjCONE_PYRAMIDAL)
+
+        def gid(name):
+            i = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, name)
+            if i < 0:
+                raise ValueError(f"model has no geom {name!r}")
+            return i
+
+        def bid(name):
+            i = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, name)
+            if i < 0:
+                raise ValueError(f"model has no body {name!r}")
+            return i
+
+        legs = systems.LEGS
+        self.floor_geom = gid("floor")
+        self.foot_geoms = tuple(gid(f"{leg}_foot") for leg in legs)
+        self.trunk_body = bid("trunk")
+        self.actuators = tuple(
+            mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{leg}_{j}")
+            for leg in legs for j in systems.JOINTS)
+        if min(self.actuators) < 0:
+            raise ValueError("model lacks the 12 {LEG}_{joint} actuators")
+        self.joint_ids = tuple(
+            mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, f"{leg}_{j}_joint")
+            for leg in legs for j in systems.JOINTS)
+        if tuple(mj.jnt_qposadr[list(self.joint_ids)]) != tuple(range(7, 19)):
+            raise ValueError("leg joints must occupy qpos[7:19] in FR, FL, RR, RL order")
+
+        def body_geoms(kinds):
+            gs = []
+            for kind in kinds:
+                names = ["trunk"] if kind == "trunk" else [f"{leg}_{kind}" for leg in legs]
+                for n in names:
+                    g = gid(n)
+                    if int(mj.geom_type[g]) not in contacts.SUPPORTED_GEOMS:
+                        raise ValueError(f"geom {n!r}: unsupported type {mj.geom_type[g]}")
+                    gs.append(g)
+            return tuple(gs), tuple(int(mj.geom_type[g]) for g in gs)
+
+        self.term_geoms, self.term_types = body_geoms(cfg.termination.contact_bodies)
+        self.coll_geoms, self.coll_types = body_geoms(cfg.rewards.collision_bodies)
+        self.contact_param_geoms = (self.floor_geom,) + self.foot_geoms
+
+        # --- vectors, ranges, defaults
+        self.ranges = morphology.ranges(cfg.morph_preset)
+        m0, c0 = morphology.robot_vectors(cfg.robot)
+        self.true_morph = jnp.asarray(m0, jnp.float32)
+        self.true_ctrl = jnp.asarray(c0, jnp.float32)
+        self.q_default = jnp.asarray(np.asarray(mj.key_qpos[0, 7:19]), jnp.float32)
+        self.factor_ranges = faclib.ranges_from_config(cfg.factors)
+        self.noise_amp = obslib.noise_amplitudes(cfg.obs)
+        dvm = np.asarray(cfg.rewards.dof_vel_max, np.float32)
+        self.qdot_max = jnp.asarray(np.tile(dvm, 4) * cfg.rewards.soft_dof_vel_limit)
+        self.reward_scales = {k: float(cfg.rewards.scales[k]) for k in rw.TERMS}
+        self.reward_params = dict(
+            tracking_sigma=float(cfg.rewards.tracking_sigma), dt=self.dt,
+            energy_eps=float(cfg.rewards.energy_eps),
+            feet_air_time_target=float(cfg.rewards.feet_air_time_target),
+            min_command=float(cfg.rewards.min_command),
+            max_contact_force=float(cfg.rewards.max_contact_force))
+
+        # --- which System leaves are stored per env (exact, from jaxprs; sysbatch.py)
+        data0 = mjx.make_data(base)
+        step_reads = sysbatch.input_dependence(lambda s, d: mjx.step(s, d), (base, data0), 0)
+        names = sysbatch.leaf_names(base)
+        per_env = set(faclib.FIELDS)
+        if self.random_morph:
+            edited = sysbatch.output_dependence(
+                lambda m, c: systems.edit.apply(base, m, c), self.true_morph, self.true_ctrl)
+            env_reads = {"jnt_range", "actuator_forcerange", "geom_size"}
+            per_env |= {n for n, e, r in zip(names, edited, step_reads)
+                        if e and (r or n in env_reads)}
+        self.sysb = sysbatch.SysBatch(base, sorted(per_env))
+        # contact geom ids are filled in by the collision pass (static per model)
+        self.foot_layout = contacts.foot_contact_layout(
+            jax.jit(mjx.collision)(base, data0), self.floor_geom, self.foot_geoms)
+        self._data0 = data0
+
+    # ------------------------------------------------------------------ brax Env properties
+    @property
+    def observation_size(self):
+        return {"state": (obslib.STATE_SIZE,),
+                "history": (int(self.cfg.history_len), obslib.STATE_SIZE),
+                "privileged": (obslib.PRIVILEGED_SIZE,),
+                "morph": (morphology.N_MORPH,), "ctrl": (morphology.N_CTRL,),
+                "robot_id": (len(cfglib.ROBOTS),)}
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    # ------------------------------------------------------------------ helpers
+    def system(self, state: State):
+        """The full System of one env's state (its stored leaves on the shared base)."""
+        return self.sysb.build(state.info["sys"])
+
+    def _episode_params(self, key):
+        """Vectors, per-env System leaves, factors, initial qpos/qvel of a new episode."""
+        k_vec, k_fac, k_q, k_v = jax.random.split(key, 4)
+        if self.random_morph:
+            morph, ctrl = morphology.sample(k_vec, self.ranges)
+            fields = self.sysb.fields(systems.edit.apply(self.base_sys, morph, ctrl))
+        else:
+            morph, ctrl = self.true_morph, self.true_ctrl
+            fields = self.sysb.base_fields()
+        fac = (faclib.sample(k_fac, self.factor_ranges) if self.cfg.factors.randomize
+               else faclib.nominal(self.factor_ranges))
+        fields = faclib.apply(fields, fac, trunk=self.trunk_body,
+                              contact_geoms=self.contact_param_geoms, actuators=self.actuators)
+        qpos = systems.edit.home_qpos(self.base_sys, morph).astype(jnp.float32)
+        height = qpos[2]
+        jn = self.cfg.init.joint_noise
+        if jn > 0:
+            qpos = qpos.at[7:].add(jax.random.uniform(k_q, (12,), minval=-jn, maxval=jn))
+        qvel = jnp.zeros(self.mj_model.nv, jnp.float32)
+        vn = self.cfg.init.base_vel_noise
+        if vn > 0:
+            qvel = qvel.at[:6].set(jax.random.uniform(k_v, (6,), minval=-vn, maxval=vn))
+        return morph, ctrl, fields, fac, qpos, qvel, height
+
+    def _base_state(self, qpos, qvel):
+        R = _quat_to_mat(qpos[3:7])
+        v_base = R.T @ qvel[0:3]
+        w_base = qvel[3:6]
+        gravity = -R[2, :]  # R^T (0, 0, -1)
+        return v_base, w_base, gravity
+
+    def _state_obs(self, qpos, qvel, command, last_action, key):
+        _, w_base, gravity = self._base_state(qpos, qvel)
+        return obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.q_default,
+                                qvel[6:18], last_action, self.cfg.obs, self.noise_amp, key)
+
+    def _new_episode(self, key):
+        """(data fields, obs, info) of a fresh episode drawn from ``key``.
+
+        ``data fields`` are the mjx.Data leaves a reset sets (qpos, qvel, ctrl, act,
+        qacc_warmstart, time); every other Data leaf is derived and recomputed by mjx.step.
+        """
+        k_ep, k_cmd, k_obs, k_rng = jax.random.split(key, 4)
+        morph, ctrl, fields, fac, qpos, qvel, height = self._episode_params(k_ep)
+        command, bin_id = self.command_sampler(k_cmd)
+        command = jnp.asarray(command, jnp.float32)
+        bin_id = jnp.asarray(bin_id, jnp.int32)
+        d0 = self._data0
+        dfields = dict(qpos=qpos, qvel=qvel, ctrl=qpos[7:19],
+                       act=jnp.zeros(d0.act.shape, d0.act.dtype),
+                       qacc_warmstart=jnp.zeros(d0.qacc_warmstart.shape, d0.qacc_warmstart.dtype),
+                       time=jnp.zeros(d0.time.shape, d0.time.dtype))
+        zeros12 = jnp.zeros(12, jnp.float32)
+        s = self._state_obs(qpos, qvel, command, zeros12, k_obs)
+        obs = {
+            "state": s,
+            "history": obslib.history_init(s, int(self.cfg.history_len)),
+            "privileged": obslib.privileged_obs(fac, self.factor_ranges),
+            "morph": morphology.normalise(morph, self.ranges.morph_low, self.ranges.morph_high),
+            "ctrl": morphology.normalise(ctrl, self.ranges.ctrl_low, self.ranges.ctrl_high),
+            "robot_id": jax.nn.one_hot(self.robot_index, len(cfglib.ROBOTS), dtype=jnp.float32),
+        }
+        info = {
+            "sys": fields, "morph": morph, "ctrl": ctrl, "factors": fac,
+            "command": command, "bin_id": bin_id, "episode_bin_id": bin_id,
+            "step": jnp.int32(0), "first": jnp.float32(1.0), "truncation": jnp.float32(0.0),
+            "last_action": zeros12, "last_qvel": zeros12,
+            "feet_air_time": jnp.zeros(4, jnp.float32), "last_contact": jnp.zeros(4, bool),
+            "height_target": (height if self.cfg.rewards.base_height_target < 0
+                              else jnp.float32(self.cfg.rewards.base_height_target)),
+            "ep_sums": {k: jnp.float32(0.0) for k in rw.TERMS + ("raw_lin", "raw_ang")},
+            "rng": k_rng,
+        }
+        return dfields, obs, info
+
+    def _reset_parts(self, key, rng, prev_bin, timeout):
+        """What an auto-reset writes into an env: (data fields, obs, info) of a new episode,
+        with the env's next rng, the finished episode's bin and the time-out flag."""
+        dfields, obs, info = self._new_episode(key)
+        info["rng"] = rng
+        info["episode_bin_id"] = prev_bin
+        info["truncation"] = timeout.astype(jnp.float32)
+        return dfields, obs, info
+
+    def _zero_metrics(self):
+        m = {k: jnp.float32(0.0) for k in rw.TERMS}
+        m.update({f"ep_{k}": jnp.float32(0.0) for k in rw.TERMS})
+        m.update(r_lin=jnp.float32(0.0), r_ang=jnp.float32(0.0), nan_resets=jnp.float32(0.0),
+                 terminated=jnp.float32(0.0), episode_length=jnp.float32(0.0))
+        return m
+
+    # ------------------------------------------------------------------ API
+    def reset(self, rng: jax.Array) -> State:
+        dfields, obs, info = self._new_episode(rng)
+        data = jax.tree.map(jnp.asarray, self._data0).replace(**dfields)
+        return State(pipeline_state=data, obs=obs, reward=jnp.float32(0.0),
+                     done=jnp.float32(0.0), metrics=self._zero_metrics(), info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One policy step of one env with the auto-reset (vmap for batches; ``batch_step``
+        does the same for a batch, faster)."""
+        nxt, reset_in = self._advance(state, action)
+        r_data, r_obs, r_info = self._reset_parts(*reset_in)
+        done = nxt.done > 0
+        data = nxt.pipeline_state
+        data = data.replace(**_where(done, r_data, {k: getattr(data, k) for k in r_data}))
+        return nxt.replace(pipeline_state=data, obs=_where(done, r_obs, nxt.obs),
+                           info=_where(done, r_info, nxt.info))
+
+    def batch_step(self, states: State, actions: jax.Array,
+                   reset_slots: Optional[int] = None) -> State:
+        """``jax.vmap(step)`` for a batch [N], with the resets computed only where needed.
+
+        Under vmap, ``step`` draws a new episode (vectors, the morphology edit with its derived
+        constants, factors, command, obs) for EVERY env on every step and keeps it where done.
+        Here new episodes are drawn in a ``lax.while_loop`` over the pending done envs, K =
+        ``reset_slots`` (default max(1, N // 8)) at a time: each pass gathers up to K done envs
+        (``jnp.nonzero(pending, size=K)``), draws their episodes and scatters them into the
+        carried batch (in place). No env done -> no pass; the loop body is compiled once. Each
+        env's new episode comes from its own key, so the result equals ``jax.vmap(step)``.
+        """
+        n = actions.shape[0]
+        k = max(1, n // 8) if reset_slots is None else max(1, min(int(reset_slots), n))
+        nxt, (keys, rngs, prev_bins, timeouts) = jax.vmap(self._advance)(states, actions)
+        data = nxt.pipeline_state
+        names = ("qpos", "qvel", "ctrl", "act", "qacc_warmstart", "time")
+
+        def body(c):
+            pending, dfields, obs, info = c
+            idx = jnp.nonzero(pending, size=k, fill_value=n)[0]
+            g = jnp.minimum(idx, n - 1)
+            r_data, r_obs, r_info = jax.vmap(self._reset_parts)(
+                keys[g], rngs[g], prev_bins[g], timeouts[g])
+            put = lambda a, b: jax.tree.map(  # noqa: E731
+                lambda x, y: x.at[idx].set(y, mode="drop"), a, b)
+            return (pending.at[idx].set(False, mode="drop"), put(dfields, r_data),
+                    put(obs, r_obs), put(info, r_info))
+
+        carry = (nxt.done > 0, {k_: getattr(data, k_) for k_ in names}, nxt.obs, nxt.info)
+        _, dfields, obs, info = jax.lax.while_loop(lambda c: jnp.any(c[0]), body, carry)
+        return nxt.replace(pipeline_state=data.replace(**dfields), obs=obs, info=info)
+
+    def _advance(self, state: State, action: jax.Array):
+        """Physics, observations, rewards and termination of one env's step, WITHOUT the reset:
+        (the continuing State with reward/done/metrics, the inputs of ``_reset_parts``)."""
+        cfg = self.cfg
+        info = state.info
+        rng, k_reset, k_obs, k_cmd = jax.random.split(info["rng"], 4)
+        sys = self.sysb.build(info["sys"])
+        ctrl_vec = info["ctrl"]
+        a = jnp.clip(action.astype(jnp.float32), -cfg.clip_actions, cfg.clip_actions)
+        scale = ctrl_vec[2] * (1.0 + HIP_MASK * (ctrl_vec[3] - 1.0))
+        target = self.q_default + scale * a
+        data = state.pipeline_state.replace(ctrl=target)
+        data = jax.lax.fori_loop(0, cfg.decimation, lambda _, d: mjx.step(sys, d), data)
+
+        qpos, qvel = data.qpos, data.qvel
+        bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
+        # sanitised physics quantities (the broken env is reset below; nothing leaks)
+        qpos_s = jnp.where(bad, state.pipeline_state.qpos, qpos)
+        qvel_s = jnp.where(bad, 0.0, qvel)
+        tau = jnp.where(bad, 0.0, data.actuator_force)
+        f_feet = jnp.where(bad, 0.0, contacts.foot_forces(data, self.foot_layout, self.pyramidal))
+        f_feet = jnp.nan_to_num(f_feet)
+        v_base, w_base, gravity = self._base_state(qpos_s, qvel_s)
+        q, qd = qpos_s[7:19], qvel_s[6:18]
+        height = qpos_s[2]
+
+        # feet contact / air time (legged_gym _reward_feet_air_time)
+        contact = f_feet[:, 2] > cfg.rewards.contact_force_threshold
+        contact_filt = contact | info["last_contact"]
+        first_contact = (info["feet_air_time"] > 0.0) & contact_filt
+        air_time = info["feet_air_time"] + self.dt
+
+        # termination
+        geom_size = sys.geom_size
+        body_touch = contacts.geoms_below_floor(data, geom_size, self.term_geoms, self.term_types)
+        tilt_bad = gravity[2] > -np.cos(cfg.termination.max_tilt)
+        low = height < cfg.termination.min_base_height
+        terminated = (jnp.any(body_touch) | tilt_bad | low) & ~bad
+        step_i = info["step"] + 1
+        timeout = (step_i >= self.episode_steps) & ~terminated & ~bad
+        done = terminated | timeout | bad
+
+        # rewards
+        lo, hi = rw.soft_limits(sys.jnt_range[np.asarray(self.joint_ids), 0],
+                                sys.jnt_range[np.asarray(self.joint_ids), 1],
+                                cfg.rewards.soft_dof_pos_limit)
+        tau_max = sys.actuator_forcerange[np.asarray(self.actuators), 1] * \
+            cfg.rewards.soft_torque_limit
+        coll = contacts.geoms_below_floor(data, geom_size, self.coll_geoms, self.coll_types)
+        quant = dict(
+            v_base=v_base, w_base=w_base, gravity=gravity, cmd=info["command"], height=height,
+            height_target=info["height_target"], tau=tau, qdot=qd, last_qdot=info["last_qvel"],
+            q=q, q_default=self.q_default, q_low=lo, q_high=hi, qdot_max=self.qdot_max,
+            tau_max=tau_max, action=a, last_action=info["last_action"], air_time=air_time,
+            first_contact=first_contact.astype(jnp.float32), foot_forces=f_feet,
+            collision_contact=coll & ~bad, reset=terminated | timeout, timeout=timeout)
+        terms = rw.all_terms(quant, self.reward_params)
+        reward, scaled = rw.combine(terms, self.reward_scales, self.dt, cfg.rewards.only_positive)
+        reward = jnp.where(bad, 0.0, reward)
+        scaled = {k: jnp.where(bad, 0.0, v) for k, v in scaled.items()}
+        ep_sums = {k: info["ep_sums"][k] + scaled[k] for k in rw.TERMS}
+        ep_sums["raw_lin"] = info["ep_sums"]["raw_lin"] + jnp.where(
+            bad, 0.0, terms["tracking_lin_vel"])
+        ep_sums["raw_ang"] = info["ep_sums"]["raw_ang"] + jnp.where(
+            bad, 0.0, terms["tracking_ang_vel"])
+
+        # continuing branch: command resampling, obs, carries
+        command, bin_id = info["command"], info["bin_id"]
+        if self.resample_steps > 0:
+            new_cmd, new_bin = self.command_sampler(k_cmd)
+            do = (step_i % self.resample_steps) == 0
+            command = jnp.where(do, jnp.asarray(new_cmd, jnp.float32), command)
+            bin_id = jnp.where(do, jnp.asarray(new_bin, jnp.int32), bin_id)
+        s = self._state_obs(qpos_s, qvel_s, command, a, k_obs)
+        obs = dict(state.obs)
+        obs["state"] = s
+        obs["history"] = obslib.history_push(state.obs["history"], s)
+        cont_info = dict(info)
+        cont_info.update(
+            command=command, bin_id=bin_id, step=step_i, first=jnp.float32(0.0),
+            truncation=jnp.float32(0.0), last_action=a, last_qvel=qd,
+            feet_air_time=air_time * ~contact_filt, last_contact=contact, ep_sums=ep_sums,
+            rng=rng)
+
+        n = step_i.astype(jnp.float32)
+        dn = done.astype(jnp.float32)
+        metrics = {k: v for k, v in scaled.items()}
+        metrics.update({f"ep_{k}": dn * ep_sums[k] for k in rw.TERMS})
+        metrics.update(
+            r_lin=dn * ep_sums["raw_lin"] / n, r_ang=dn * ep_sums["raw_ang"] / n,
+            nan_resets=bad.astype(jnp.float32), terminated=terminated.astype(jnp.float32),
+            episode_length=dn * n)
+        nxt = State(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32), done=dn,
+                    metrics=metrics, info=cont_info)
+        return nxt, (k_reset, rng, info["bin_id"], timeout)
+
+    def set_commands(self, state: State, commands, bin_ids, mask) -> State:
+        """Replace the command (and bin id) of this env where ``mask``; per env (vmap it).
+
+        Updates the command slot of ``obs['state']`` and of the history: every history entry
+        if the env just started an episode (``info['first']``; the history is then copies of
+        the first observation), else only the newest one.
+        """
+        mask = jnp.asarray(mask, bool)
+        commands = jnp.asarray(commands, jnp.float32)
+        info = dict(state.info)
+        info["command"] = jnp.where(mask, commands, info["command"])
+        info["bin_id"] = jnp.where(mask, jnp.asarray(bin_ids, jnp.int32), info["bin_id"])
+        sl = obslib.STATE_LAYOUT["command"]
+        scaled = commands * jnp.asarray(self.cfg.obs.command_scale, jnp.float32)
+        obs = dict(state.obs)
+        s = obs["state"]
+        obs["state"] = jnp.where(mask, s.at[sl].set(scaled), s)
+        hist = obs["history"]
+        all_rows = hist.at[:, sl].set(scaled)
+        last_row = hist.at[-1, sl].set(scaled)
+        obs["history"] = jnp.where(mask, jnp.where(info["first"] > 0, all_rows, last_row), hist)
+        return state.replace(obs=obs, info=info)

@@ -1,0 +1,233 @@
+"""Reward terms of the McARL joystick task, one small pure function each.
+
+Every function maps the quantities of ONE env (no batch axis; vmap for batches) to a scalar. Each
+returns the *raw* term, without its scale; scales (and signs) live in the config
+(``config.rewards.scales``), and the env multiplies every scaled term by the policy step
+``dt = sim_dt * decimation = 0.02 s`` as legged_gym / walk-these-ways do in
+``_prepare_reward_function`` (``reward_scales[key] *= self.dt``), so a scale means "per second".
+
+Reading of the paper's reward table (mcarl_paper.tex, Table "Reward structure"):
+
+* ``r_lin = 3 * exp(-||v_xy - v_xy^cmd||^2 / sigma)`` with weight 3.0. The "3" in the formula and
+  the weight 3.0 are read as the SAME factor written twice: the function returns
+  ``exp(-err / sigma)`` in [0, 1] and the scale is 3.0 (so the total is 3 exp(.), not 9 exp(.)).
+  Same for ``r_ang`` (printed with the linear formula; read as ``exp(-(w_z - w_z^cmd)^2/sigma)``,
+  see NOTES.md) and ``r_action_rate`` ("0.2 * ||a_t - a_{t-1}||^2" with weight 0.2 -> raw
+  ``||a_t - a_{t-1}||^2``, scale -0.2).
+* ``r_energy_efficiency = -| sum tau qdot / (||v_xy|| dt + eps) |`` with weight 1e-7: the function
+  returns the magnitude (>= 0) and the scale carries the sign (-1e-7).
+* ``r_base_height = 2 (h - h_target)^2`` has no weight in the paper; the scale is taken from
+  walk-these-ways go1_config (-30), so the function returns ``(h - h_target)^2`` as legged_gym
+  does and the paper's factor 2 is NOT applied (it would double count with a sourced scale).
+* All other formulas are the legged_gym / walk-these-ways ones (legged_gym
+  envs/base/legged_robot.py ``_reward_*``, walk-these-ways go1_gym/envs/rewards/corl_rewards.py),
+  which the paper's table transcribes.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+# ----------------------------------------------------------------------------- task rewards
+
+
+def tracking_lin_vel(v_xy, cmd_xy, sigma):
+    """exp(-||v_xy - cmd_xy||^2 / sigma); v_xy is the base linear velocity in the base frame."""
+    err = jnp.sum(jnp.square(v_xy - cmd_xy))
+    return jnp.exp(-err / sigma)
+
+
+def tracking_ang_vel(w_z, cmd_wz, sigma):
+    """exp(-(w_z - cmd_wz)^2 / sigma); w_z is the base yaw rate in the base frame."""
+    return jnp.exp(-jnp.square(w_z - cmd_wz) / sigma)
+
+
+# ----------------------------------------------------------------- augmented auxiliary rewards
+
+
+def feet_air_time(air_time, first_contact, cmd_xy, target=0.5, min_command=0.1):
+    """sum_feet (air_time - target) * first_contact, only while ||cmd_xy|| > min_command.
+
+    ``air_time`` is each foot's time since it left the ground, read at the step where it lands
+    (``first_contact``), as in legged_gym ``_reward_feet_air_time`` (target 0.5 s, command gate 0.1
+    m/s). The paper's table writes the indicator as I_contact; legged_gym's first-contact form is
+    used because a plain contact indicator would pay (air_time - 0.5) on every stance step.
+    """
+    rew = jnp.sum((air_time - target) * first_contact)
+    return rew * (jnp.linalg.norm(cmd_xy) > min_command)
+
+
+def energy(tau, qdot):
+    """sum_i tau_i qdot_i (mechanical joint power, W; signed, as in the paper's table)."""
+    return jnp.sum(tau * qdot)
+
+
+def energy_efficiency(tau, qdot, v_xy, dt, eps):
+    """|sum_i tau_i qdot_i / (||v_xy|| dt + eps)|: power per distance covered in one policy step.
+
+    The paper's term is the negative of this (weight 1e-7): the scale carries the sign.
+    ``eps`` (m) keeps it finite at standstill; the paper gives no value (config).
+    """
+    return jnp.abs(jnp.sum(tau * qdot) / (jnp.linalg.norm(v_xy) * dt + eps))
+
+
+# --------------------------------------------------------------------- fixed auxiliary rewards
+
+
+def lin_vel_z(v_z):
+    """v_z^2 (base vertical velocity, base frame)."""
+    return jnp.square(v_z)
+
+
+def ang_vel_xy(w_xy):
+    """||w_xy||^2 (base roll and pitch rates, base frame)."""
+    return jnp.sum(jnp.square(w_xy))
+
+
+def orientation(gravity_xy):
+    """||g_xy||^2 of the unit gravity vector projected into the base frame (0 when level)."""
+    return jnp.sum(jnp.square(gravity_xy))
+
+
+def base_height(h, target):
+    """(h - target)^2 with h the base height above the flat floor (see module doc on the 2)."""
+    return jnp.square(h - target)
+
+
+def torques(tau):
+    """||tau||^2 over the 12 joint torques (N m)."""
+    return jnp.sum(jnp.square(tau))
+
+
+def dof_vel(qdot):
+    """||qdot||^2 over the 12 joint velocities."""
+    return jnp.sum(jnp.square(qdot))
+
+
+def dof_acc(qdot, last_qdot, dt):
+    """||(qdot_t - qdot_{t-1}) / dt||^2, dt the policy step (legged_gym uses self.dt)."""
+    return jnp.sum(jnp.square((qdot - last_qdot) / dt))
+
+
+def action_rate(action, last_action):
+    """||a_t - a_{t-1}||^2."""
+    return jnp.sum(jnp.square(action - last_action))
+
+
+def collision(in_contact):
+    """Number of penalised bodies in contact: sum I(||F|| > 0.1).
+
+    The env passes a contact indicator per penalised body (thigh, calf). With feet-only collisions
+    those bodies have no contact force, so the env derives the indicator geometrically (lowest
+    point of the body's collision geom below the floor); see joystick.py.
+    """
+    return jnp.sum(in_contact.astype(jnp.float32))
+
+
+def termination(reset, timeout):
+    """I(reset) * not I(timeout): 1 on a real failure, 0 on a time-out or while running."""
+    return (reset & ~timeout).astype(jnp.float32)
+
+
+def survival(reset, timeout):
+    """not (I(reset) * not I(timeout)): 1 on every step that does not end in failure."""
+    return 1.0 - termination(reset, timeout)
+
+
+def dof_pos_limits(q, low, high):
+    """sum_i max(0, low_i - q_i, q_i - high_i) (the soft limits are passed in as low/high)."""
+    return jnp.sum(jnp.maximum(low - q, 0.0) + jnp.maximum(q - high, 0.0))
+
+
+def soft_limits(low, high, soft):
+    """legged_gym's soft position limits: the range shrunk about its middle by ``soft``."""
+    mid, half = 0.5 * (low + high), 0.5 * (high - low) * soft
+    return mid - half, mid + half
+
+
+def dof_vel_limits(qdot, qdot_max):
+    """sum_i clip(|qdot_i| - qdot_max_i, 0, 1)."""
+    return jnp.sum(jnp.clip(jnp.abs(qdot) - qdot_max, 0.0, 1.0))
+
+
+def torque_limits(tau, tau_max):
+    """sum_i max(0, |tau_i| - tau_max_i)."""
+    return jnp.sum(jnp.maximum(jnp.abs(tau) - tau_max, 0.0))
+
+
+def stand_still(q, q_default, cmd_xy, min_command=0.1):
+    """sum_i |q_i - q_default_i| while ||cmd_xy|| < min_command (legged_gym threshold 0.1)."""
+    return jnp.sum(jnp.abs(q - q_default)) * (jnp.linalg.norm(cmd_xy) < min_command)
+
+
+def stumble(foot_forces):
+    """I(any foot has ||F_xy|| > 5 |F_z|); foot_forces (4, 3) in the world frame (flat floor)."""
+    f_xy = jnp.linalg.norm(foot_forces[:, :2], axis=-1)
+    return jnp.any(f_xy > 5.0 * jnp.abs(foot_forces[:, 2])).astype(jnp.float32)
+
+
+def feet_contact_forces(foot_forces, max_force):
+    """sum_feet max(0, ||F|| - max_force); legged_gym max_contact_force = 100 N."""
+    return jnp.sum(jnp.maximum(jnp.linalg.norm(foot_forces, axis=-1) - max_force, 0.0))
+
+
+# The order in which the env evaluates and reports the terms (metrics keys).
+TERMS = (
+    "tracking_lin_vel", "tracking_ang_vel", "feet_air_time", "energy", "energy_efficiency",
+    "lin_vel_z", "ang_vel_xy", "orientation", "base_height", "torques", "dof_vel", "dof_acc",
+    "action_rate", "collision", "termination", "survival", "dof_pos_limits", "dof_vel_limits",
+    "torque_limits", "stand_still", "stumble", "feet_contact_forces",
+)
+
+
+def all_terms(q: dict, params: dict) -> dict:
+    """Every raw term from a dict of per-env quantities ``q`` and reward parameters ``params``.
+
+    ``q`` keys: v_base (3), w_base (3), gravity (3), cmd (3), height, height_target, tau (12),
+    qdot (12), last_qdot (12), q (12), q_default (12), q_low/q_high (12, soft limits), qdot_max
+    (12), tau_max (12), action (12), last_action (12), air_time (4), first_contact (4),
+    foot_forces (4, 3), collision_contact (k,) bool, reset, timeout (bool).
+    ``params`` keys: tracking_sigma, dt, energy_eps, feet_air_time_target, min_command,
+    max_contact_force.
+    """
+    cmd_xy = q["cmd"][:2]
+    return {
+        "tracking_lin_vel": tracking_lin_vel(q["v_base"][:2], cmd_xy, params["tracking_sigma"]),
+        "tracking_ang_vel": tracking_ang_vel(q["w_base"][2], q["cmd"][2],
+                                             params["tracking_sigma"]),
+        "feet_air_time": feet_air_time(q["air_time"], q["first_contact"], cmd_xy,
+                                       params["feet_air_time_target"], params["min_command"]),
+        "energy": energy(q["tau"], q["qdot"]),
+        "energy_efficiency": energy_efficiency(q["tau"], q["qdot"], q["v_base"][:2],
+                                               params["dt"], params["energy_eps"]),
+        "lin_vel_z": lin_vel_z(q["v_base"][2]),
+        "ang_vel_xy": ang_vel_xy(q["w_base"][:2]),
+        "orientation": orientation(q["gravity"][:2]),
+        "base_height": base_height(q["height"], q["height_target"]),
+        "torques": torques(q["tau"]),
+        "dof_vel": dof_vel(q["qdot"]),
+        "dof_acc": dof_acc(q["qdot"], q["last_qdot"], params["dt"]),
+        "action_rate": action_rate(q["action"], q["last_action"]),
+        "collision": collision(q["collision_contact"]),
+        "termination": termination(q["reset"], q["timeout"]),
+        "survival": survival(q["reset"], q["timeout"]),
+        "dof_pos_limits": dof_pos_limits(q["q"], q["q_low"], q["q_high"]),
+        "dof_vel_limits": dof_vel_limits(q["qdot"], q["qdot_max"]),
+        "torque_limits": torque_limits(q["tau"], q["tau_max"]),
+        "stand_still": stand_still(q["q"], q["q_default"], cmd_xy, params["min_command"]),
+        "stumble": stumble(q["foot_forces"]),
+        "feet_contact_forces": feet_contact_forces(q["foot_forces"], params["max_contact_force"]),
+    }
+
+
+def combine(terms: dict, scales: dict, dt, only_positive: bool):
+    """Total reward and the scaled per-term rewards.
+
+    ``reward_k = scale_k * dt * term_k``; the total is the sum over all terms except termination,
+    clipped at 0 when ``only_positive`` (legged_gym/walk-these-ways ``only_positive_rewards``),
+    and then the termination term is added after the clip, as legged_gym ``compute_reward`` does.
+    """
+    scaled = {k: scales[k] * dt * terms[k] for k in TERMS}
+    total = sum(v for k, v in scaled.items() if k != "termination")
+    if only_positive:
+        total = jnp.maximum(total, 0.0)
+    return total + scaled["termination"], scaled

@@ -1,0 +1,111 @@
+"""Config validation, command sampler and pure observation helpers (no env compile)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mcarl.envs import commands, default_config, observations as obs, validate
+from mcarl.envs import factors
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda c: setattr(c, "robot", "spot"), "robot"),
+    (lambda c: setattr(c, "morph_mode", "sometimes"), "morph_mode"),
+    (lambda c: setattr(c, "morph_preset", "wide"), "morph_preset"),
+    (lambda c: setattr(c, "decimation", 0), "decimation"),
+    (lambda c: setattr(c, "history_len", 0), "history_len"),
+    (lambda c: setattr(c.command, "low", (2.0, -1.0, -1.0)), "command.low/high[vx]"),
+    (lambda c: setattr(c.factors, "payload", (3.0, -1.0)), "factors.payload"),
+    (lambda c: setattr(c.factors, "restitution", (0.0, 1.5)), "factors.restitution"),
+    (lambda c: setattr(c.termination, "contact_bodies", ("tail",)),
+     "termination.contact_bodies"),
+    (lambda c: c.rewards.scales.update({"moonwalk": 1.0}), "rewards.scales"),
+    (lambda c: setattr(c.rewards, "tracking_sigma", 0.0), "rewards.tracking_sigma"),
+])
+def test_validate_names_field(edit, field):
+    c = default_config()
+    validate(c)
+    edit(c)
+    with pytest.raises(ValueError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        validate(c)
+
+
+def test_env_rejects_bad_config_before_compile():
+    from mcarl.envs import JoystickEnv
+    c = default_config()
+    c.robot = "spot"
+    with pytest.raises(ValueError, match="robot"):
+        JoystickEnv(c)
+
+
+def test_uniform_sampler_range_and_bins():
+    lo, hi = (-1.0, -0.5, -2.0), (3.0, 0.5, 2.0)
+    s = commands.make_uniform_sampler(lo, hi, bins=(4, 2, 2))
+    cmd, b = jax.vmap(s)(jax.random.split(jax.random.PRNGKey(0), 4096))
+    cmd, b = np.asarray(cmd), np.asarray(b)
+    assert cmd.shape == (4096, 3) and b.dtype == np.int32
+    assert np.all(cmd >= np.array(lo)) and np.all(cmd <= np.array(hi))
+    # bins by hand: vx cell width 1.0, vy 0.5, wz 2.0
+    cx = np.clip(np.floor(cmd[:, 0] + 1.0), 0, 3)
+    cy = np.clip(np.floor((cmd[:, 1] + 0.5) / 0.5), 0, 1)
+    cz = np.clip(np.floor((cmd[:, 2] + 2.0) / 2.0), 0, 1)
+    np.testing.assert_array_equal(b, (cx * 4 + cy * 2 + cz).astype(np.int32))
+    assert set(np.unique(b)) == set(range(16))
+    with pytest.raises(ValueError, match="min > max"):
+        commands.make_uniform_sampler((1.0, 0.0, 0.0), (0.0, 1.0, 1.0))
+
+
+def test_history_helpers():
+    o = jnp.arange(45.0)
+    h = obs.history_init(o, 3)
+    assert h.shape == (3, 45) and np.all(np.asarray(h) == np.asarray(o))
+    h2 = obs.history_push(h, o + 100)
+    np.testing.assert_array_equal(h2[:2], h[1:])
+    np.testing.assert_array_equal(h2[-1], o + 100)
+
+
+def test_state_obs_layout_and_noise_bounds():
+    c = default_config().obs
+    w, g, cmd = jnp.array([1.0, 2.0, 3.0]), jnp.array([0.0, 0.0, -1.0]), jnp.array([1.0, 0.5, 2.0])
+    qr, qd, la = jnp.full(12, 0.1), jnp.full(12, 10.0), jnp.full(12, -0.3)
+    key = jax.random.PRNGKey(1)
+    c.add_noise = False
+    s = obs.state_obs(w, g, cmd, qr, qd, la, c, obs.noise_amplitudes(c), key)
+    L = obs.STATE_LAYOUT
+    np.testing.assert_allclose(s[L["ang_vel"]], [0.25, 0.5, 0.75])
+    np.testing.assert_allclose(s[L["gravity"]], [0, 0, -1])
+    np.testing.assert_allclose(s[L["command"]], [2.0, 1.0, 0.5])
+    np.testing.assert_allclose(s[L["dof_pos"]], 0.1, rtol=1e-6)
+    np.testing.assert_allclose(s[L["dof_vel"]], 0.5, rtol=1e-6)
+    np.testing.assert_allclose(s[L["last_action"]], -0.3, rtol=1e-6)
+    c.add_noise = True
+    amp = obs.noise_amplitudes(c)
+    # legged_gym: noise = noise_scale * noise_level * obs_scale
+    np.testing.assert_allclose(amp[L["ang_vel"]], 0.2 * 0.25)
+    np.testing.assert_allclose(amp[L["dof_vel"]], 1.5 * 0.05)
+    assert np.all(amp[L["command"]] == 0) and np.all(amp[L["last_action"]] == 0)
+    noisy = jax.vmap(lambda k: obs.state_obs(w, g, cmd, qr, qd, la, c, amp, k))(
+        jax.random.split(key, 2000))
+    dev = np.abs(np.asarray(noisy) - np.asarray(s))
+    assert np.all(dev <= amp + 1e-6)
+    assert np.all(dev.max(0)[amp > 0] > 0.9 * amp[amp > 0])
+
+
+def test_privileged_normalisation():
+    r = factors.ranges_from_config(default_config().factors)
+    f = {"friction": jnp.float32(r["friction"][1]), "restitution": jnp.float32(r["restitution"][0]),
+         "payload": jnp.float32(1.0), "com_displacement": jnp.array([0.0, 0.1, -0.1]),
+         "motor_strength": jnp.full(12, 1.0)}
+    p = np.asarray(obs.privileged_obs(f, r))
+    assert p.shape == (18,)
+    np.testing.assert_allclose(p[:3], [1.0, -1.0, 0.0], atol=1e-6)  # payload 1 in [-1, 3] -> 0
+    np.testing.assert_allclose(p[3:6], [0.0, 1.0, -1.0], atol=1e-6)
+    np.testing.assert_allclose(p[6:], 0.0, atol=1e-6)
+
+
+def test_restitution_mapping():
+    # e = exp(-zeta pi / sqrt(1 - zeta^2)) inverts the mapping
+    for e in (0.05, 0.3, 0.5, 0.9):
+        z = float(factors.restitution_to_dampratio(e))
+        np.testing.assert_allclose(np.exp(-z * np.pi / np.sqrt(1 - z * z)), e, rtol=1e-4)
+    assert float(factors.restitution_to_dampratio(0.0)) == 1.0

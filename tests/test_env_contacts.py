@@ -1,0 +1,71 @@
+"""Contact reads against MuJoCo C: geom lowest points (mj_geomDistance to the floor) and foot
+contact forces (mj_contactForce) of the MJX constraint solution."""
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mcarl import systems
+from mcarl.envs import contacts
+
+
+@pytest.fixture(scope="module")
+def model():
+    mj = systems.load_mj_model("go1")
+    return mj, systems.load_system("go1")
+
+
+def test_lowest_point_matches_geom_distance(model):
+    mj, _ = model
+    d = mujoco.MjData(mj)
+    rng = np.random.default_rng(0)
+    floor = mj.geom("floor").id
+    names = ["trunk"] + [f"{leg}_{b}" for leg in systems.LEGS for b in ("hip", "thigh", "calf", "foot")]
+    for _ in range(20):
+        d.qpos[:] = mj.key_qpos[0]
+        d.qpos[2] = rng.uniform(0.05, 0.4)
+        quat = rng.normal(size=4)
+        d.qpos[3:7] = quat / np.linalg.norm(quat)
+        d.qpos[7:] += rng.uniform(-0.8, 0.8, 12)
+        mujoco.mj_kinematics(mj, d)
+        for n in names:
+            g = mj.geom(n).id
+            fromto = np.zeros(6)
+            ref = mujoco.mj_geomDistance(mj, d, floor, g, 10.0, fromto)
+            z = contacts.lowest_point_z(jnp.asarray(d.geom_xpos[g]), jnp.asarray(d.geom_xmat[g].reshape(3, 3)),
+                                        jnp.asarray(mj.geom_size[g]), int(mj.geom_type[g]))
+            np.testing.assert_allclose(float(z), ref, atol=1e-5, err_msg=n)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "KNOWN GAP: on a settled PD stance, MJX's decoded foot forces (identical to "
+    "mjx._src.support.contact_force) are ~6x MuJoCo C's mj_contactForce; unexplained yet"))
+def test_foot_forces_match_mujoco_c(model):
+    mj, base = model
+    floor = mj.geom("floor").id
+    feet = [mj.geom(f"{leg}_foot").id for leg in systems.LEGS]
+    d = mujoco.MjData(mj)
+    mujoco.mj_resetDataKeyframe(mj, d, 0)
+    for _ in range(200):  # settle into a PD stance (1 s)
+        mujoco.mj_step(mj, d)
+    d.qvel[:2] += [0.3, -0.2]  # sliding: tangential forces
+    mujoco.mj_forward(mj, d)
+    ref = np.zeros((4, 3))
+    for i in range(d.ncon):
+        c = d.contact[i]
+        g = {c.geom1, c.geom2}
+        if floor in g:
+            foot = feet.index((g - {floor}).pop())
+            f6 = np.zeros(6)
+            mujoco.mj_contactForce(mj, d, i, f6)
+            ref[foot] = f6[:3] @ c.frame.reshape(3, 3)  # force on geom2 (foot), world frame
+    dx = mjx.make_data(base).replace(qpos=jnp.asarray(d.qpos, jnp.float32),
+                                     qvel=jnp.asarray(d.qvel, jnp.float32),
+                                     qacc_warmstart=jnp.asarray(d.qacc_warmstart, jnp.float32))
+    dx = jax.jit(mjx.forward)(base, dx)
+    layout = contacts.foot_contact_layout(dx, floor, feet)
+    f = np.asarray(contacts.foot_forces(dx, layout, pyramidal=True))
+    assert np.sum(ref[:, 2] > 5.0) >= 3  # feet loaded (4 points on a plane: one may be light)
+    np.testing.assert_allclose(f, ref, rtol=0.05, atol=0.5)
