@@ -203,7 +203,7 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
 
 def _postfix(sc: Dict[str, np.ndarray]) -> Dict[str, str]:
     keys = [("episode_return", "ret"), ("r_lin", "lin"), ("r_ang", "ang"),
-            ("forward_speed", "vx"), ("cmd_vx_max", "vx_max"), ("env_steps_per_s", "sps")]
+            ("env/forward_speed", "vx"), ("curriculum/vx_max", "vx_max"), ("env_steps_per_s", "sps")]
     out = {}
     for k, short in keys:
         if k in sc:

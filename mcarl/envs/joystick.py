@@ -58,6 +58,11 @@ ACTION_SIZE = 12
 HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
 
 
+# Per-step metrics (not rewards) reported for logging: body-frame forward speed (m/s), the
+# commanded vx, |v_xy - cmd_xy| (m/s) and |w_z - cmd_wz| (rad/s).
+KINEMATIC_METRICS = ("forward_speed", "cmd_vx", "lin_vel_error", "ang_vel_error")
+
+
 def _quat_to_mat(q):
     w, x, y, z = q[0], q[1], q[2], q[3]
     return jnp.array([
@@ -285,6 +290,7 @@ class JoystickEnv(Env):
         m.update({f"ep_{k}": jnp.float32(0.0) for k in rw.TERMS})
         m.update(r_lin=jnp.float32(0.0), r_ang=jnp.float32(0.0), nan_resets=jnp.float32(0.0),
                  terminated=jnp.float32(0.0), episode_length=jnp.float32(0.0))
+        m.update({k: jnp.float32(0.0) for k in KINEMATIC_METRICS})
         return m
 
     # ------------------------------------------------------------------ API
@@ -429,7 +435,11 @@ class JoystickEnv(Env):
         metrics.update(
             r_lin=dn * ep_sums["raw_lin"] / n, r_ang=dn * ep_sums["raw_ang"] / n,
             nan_resets=bad.astype(jnp.float32), terminated=terminated.astype(jnp.float32),
-            episode_length=dn * n)
+            episode_length=dn * n,
+            # per-step kinematics for logging (body-frame base velocity vs the command)
+            forward_speed=v_base[0], cmd_vx=info["command"][0],
+            lin_vel_error=jnp.linalg.norm(v_base[:2] - info["command"][:2]),
+            ang_vel_error=jnp.abs(w_base[2] - info["command"][2]))
         nxt = State(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32), done=dn,
                     metrics=metrics, info=cont_info)
         return nxt, (k_reset, rng, info["bin_id"], timeout)

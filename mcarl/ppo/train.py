@@ -166,7 +166,14 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             lambda x: jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec)), tree)
 
     v_reset = jax.vmap(env.reset)
-    v_step = jax.vmap(env.step)
+    # An env may offer a batched step that computes resets only for the envs that are done
+    # (JoystickEnv.batch_step: identical results to vmap(step), ~15% cheaper). Its gather of the
+    # done envs spans the whole batch, so with the env axis sharded over devices we keep the
+    # shard-local vmap(step).
+    if hasattr(env, "batch_step") and mesh is None:
+        v_step = env.batch_step
+    else:
+        v_step = jax.vmap(env.step)
     v_set = jax.vmap(env.set_commands) if curriculum is not None else None
 
     def select(obs):
@@ -205,9 +212,15 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     # ---------------------------------------------------------------------------- rollout
     def rollout(ts: TrainState, key):
         params, nstate, cstate = ts.params, ts.normalizer, ts.curriculum_state
+        # env metrics logged as rollout means: per-step ones (reward terms, speeds) averaged
+        # over T x N, per-episode ones ("ep_*", nonzero only at episode ends) over episodes
+        m_example = ts.env_state.metrics
+        step_keys = tuple(k for k in m_example
+                          if not k.startswith("ep_") and k not in ("r_lin", "r_ang"))
+        ep_keys = tuple(k for k in m_example if k.startswith("ep_"))
 
         def step(carry, k):
-            env_state, ep_ret, ep_len = carry
+            env_state, ep_ret, ep_len, msum = carry
             k_act, k_cur = jax.random.split(k)
             obs = select(env_state.obs)
             nobs = normalize(nstate, obs, config.norm_std_min, config.norm_clip)
@@ -231,13 +244,19 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
                             reward=nxt.reward.astype(jnp.float32), done=done, truncation=trunc)
             ep_ret = ep_ret * (1.0 - done)
             ep_len = ep_len * (1.0 - done)
-            return (nxt, ep_ret, ep_len), (tr, ev)
+            msum = {k_: msum[k_] + jnp.sum(nxt.metrics[k_].astype(jnp.float32))
+                    for k_ in msum}
+            return (nxt, ep_ret, ep_len, msum), (tr, ev)
 
-        (env_state, ep_ret, ep_len), (trs, evs) = jax.lax.scan(
-            step, (ts.env_state, ts.ep_return, ts.ep_length), jax.random.split(key, T))
+        msum0 = {k_: jnp.zeros((), jnp.float32) for k_ in step_keys + ep_keys}
+        (env_state, ep_ret, ep_len, msum), (trs, evs) = jax.lax.scan(
+            step, (ts.env_state, ts.ep_return, ts.ep_length, msum0), jax.random.split(key, T))
         trs = constrain_env(trs, axis=1)
         last_value = nets.critic(params, nobs_of(nstate, env_state.obs))
-        return env_state, ep_ret, ep_len, trs, evs, last_value
+        n_ep = jnp.maximum(jnp.sum(evs.mask.astype(jnp.float32)), 1.0)
+        env_metrics = {f"env/{k_}": msum[k_] / (T * N) for k_ in step_keys}
+        env_metrics.update({f"env/{k_}": msum[k_] / n_ep for k_ in ep_keys})
+        return env_state, ep_ret, ep_len, trs, evs, last_value, env_metrics
 
     # ----------------------------------------------------------------------------- update
     def ppo_loss(pp, params, batch, nobs, adv, ret, hp):
@@ -326,8 +345,9 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     # -------------------------------------------------------------------------- iteration
     def iteration(ts: TrainState):
         rng, k_roll, k_upd = jax.random.split(ts.rng, 3)
-        env_state, ep_ret, ep_len, trs, evs, last_value = rollout(ts, k_roll)
+        env_state, ep_ret, ep_len, trs, evs, last_value, env_metrics = rollout(ts, k_roll)
         params, opt_state, adapt_opt_state, metrics = update(ts, trs, last_value, k_upd)
+        metrics.update(env_metrics)
         nstate = ts.normalizer
         if norm_keys:
             nstate = normalizer_update(nstate, trs.obs)
@@ -335,6 +355,10 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         cstate = ts.curriculum_state
         if curriculum is not None:
             cstate = curriculum.update(cstate, flat.bin_id, flat.r_lin, flat.r_ang, flat.mask)
+        if curriculum is not None and hasattr(curriculum, "command_range"):
+            cr = curriculum.command_range(cstate)  # [3, 2] box commands are drawn from
+            metrics.update({"curriculum/vx_min": cr[0, 0], "curriculum/vx_max": cr[0, 1],
+                            "curriculum/wz_max": cr[2, 1]})
         mask = flat.mask.astype(jnp.float32)
         n_ep = jnp.sum(mask)
         denom = jnp.maximum(n_ep, 1.0)
