@@ -1,0 +1,26 @@
+"""mcarl: JAX-native Morphology-Control-Aware RL for quadruped locomotion.
+
+The public API is exported lazily (``import mcarl`` imports nothing heavy)::
+
+    mcarl.load_policy(path, seed=0)      # run dir / checkpoint step dir -> Policy
+    mcarl.rollout(policy, robot="go2", commands=[1.0, 0, 0], num_envs=4, steps=200)
+    mcarl.make_env("go2")                # JoystickEnv (fixed robot) / from a config
+    mcarl.make_train(ppo_config, env, curriculum)   # mcarl.ppo.make_train
+
+See mcarl/api.py.
+"""
+_API = ("load_policy", "rollout", "make_env", "make_train", "Policy", "Trajectory")
+
+__all__ = list(_API)
+
+
+def __getattr__(name):
+    if name in _API:
+        from mcarl import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'mcarl' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_API))

@@ -68,7 +68,29 @@ def _network_section():
         {f.name: f.default for f in dataclasses.fields(NetworkConfig)})
 
 
+def _cpu_env(c: ml_collections.ConfigDict) -> None:
+    """Env settings of the CPU scales: an easier start than the paper's, so a few million steps
+    learn to walk.
+
+    * morphology ranges: the "span" preset (the four robots' true vectors with a margin) instead
+      of the paper's Table 1, whose degenerate ranges (calf-to-foot and hip-to-thigh lengths from
+      0.0) make 30% of sampled robots fall within 2 s under their default PD (measured, zero
+      action) against 4% with "span";
+    * env factors narrowed to legged_gym-like ranges: friction [0.5, 1.25] (legged_gym
+      friction_range), payload [-1, 2] kg, COM shift +-0.05 m (mujoco_playground's torso COM
+      randomisation), restitution [0, 0.2]; walk-these-ways' wider ranges (friction down to 0.05,
+      payload to +3 kg, COM +-0.1 m) topple 17% of Go1s with zero action within 2 s.
+    """
+    c.env.morph_preset = "span"
+    c.env.factors.friction = (0.5, 1.25)
+    c.env.factors.payload = (-1.0, 2.0)
+    c.env.factors.com_displacement = (-0.05, 0.05)
+    c.env.factors.restitution = (0.0, 0.2)
+
+
 def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
+    if scale in ("quickstart", "long", "test"):
+        _cpu_env(c)
     if scale == "paper":
         c.ppo.num_envs = 4096
         c.total_env_steps = 400_000_000
@@ -82,6 +104,9 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
     elif scale == "quickstart":
         c.ppo.num_envs = 256
         c.total_env_steps = 3_000_000
+        # smaller MLPs than the paper's [512, 256, 128]: ~2x cheaper updates on 2 CPU cores
+        c.network.actor_hidden = (256, 128, 64)
+        c.network.critic_hidden = (256, 128, 64)
         c.run.checkpoint_every = 25
         c.run.log_every = 2
     elif scale == "test":  # tiny: for the test suite only
@@ -137,6 +162,8 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         num_envs=16,                     # envs per (robot, speed)
         seconds=10.0,
         settle_seconds=2.0,              # ignored at the start of the speed average
+        max_fall_rate=0.5,               # Table 3 speed: highest command tracked with fewer falls
+        distance_weights=None,           # per-component w_k of the morphology distance (None: 1)
     ))
     _apply_scale(c, scale)
     return c

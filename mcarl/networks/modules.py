@@ -246,13 +246,19 @@ def make_networks(
     def student_latent(ap, nobs):
         return adapt.apply(ap["adapt"], flatten_history(nobs["history"]))
 
-    def features(pp, nobs, latent):
+    def features(pp, nobs, latent, detach=False):
+        """x_t = [o_t, e_t or l_t, z_m]. ``detach``: the critic's copy, with the encoder outputs
+        under stop_gradient, so the encoders are trained by the policy loss only (as in rsl_rl /
+        walk-these-ways, where the critic does not train the actor's encoders); with shared
+        gradients the value loss (coef 1.0) dominated the encoders and moved the policy
+        (KL ~0.01 per iteration even at lr 1e-5)."""
+        sg = jax.lax.stop_gradient if detach else (lambda v: v)
         parts = [flat_state(nobs["state"])]
         if latent is not None:
-            parts.append(latent)
+            parts.append(sg(latent))
         z = morph_latent(pp, nobs)
         if z is not None:
-            parts.append(z)
+            parts.append(sg(z))
         return jnp.concatenate(parts, axis=-1)
 
     def actor(params, nobs):
@@ -262,14 +268,19 @@ def make_networks(
 
     def critic(params, nobs):
         pp = params["policy"]
-        x = features(pp, nobs, teacher_latent(pp, nobs))
+        x = features(pp, nobs, teacher_latent(pp, nobs), detach=True)
         return critic_mlp.apply(pp["critic"], x)[..., 0]
 
     def actor_critic(params, nobs):
         pp = params["policy"]
         x = features(pp, nobs, teacher_latent(pp, nobs))
-        return actor_mlp.apply(pp["actor"], x), pp["log_std"], critic_mlp.apply(pp["critic"], x)[
+        xc = jax.lax.stop_gradient(x[..., flat_dim(nobs):])
+        xc = jnp.concatenate([x[..., :flat_dim(nobs)], xc], axis=-1)
+        return actor_mlp.apply(pp["actor"], x), pp["log_std"], critic_mlp.apply(pp["critic"], xc)[
             ..., 0]
+
+    def flat_dim(nobs):
+        return flat_state(nobs["state"]).shape[-1]
 
     def student_actor(params, nobs):
         pp = params["policy"]

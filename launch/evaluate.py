@@ -1,0 +1,133 @@
+"""Zero-shot transfer evaluation (the paper's Table 3) and the morphology-distance analysis.
+
+    python launch/evaluate.py --run=runs/p3_quickstart
+    python launch/evaluate.py --run=runs/p3 --speeds=0.5,1,2,3 --num_envs=32 --seconds=10
+    python launch/evaluate.py --runs=runs/p0,runs/p3,runs/p4 --out=runs/compare    # several runs
+    python launch/evaluate.py --runs=runs/p3_go1,runs/p3_go2 --reuse   # reuse <run>/eval/ tables
+
+Each run is evaluated with mcarl/evaluate.py (the deterministic student policy on every robot
+of ``config.eval.robots`` with its true morphology / control vector, a forward-speed sweep,
+factors and observation noise off unless ``--noisy``); the flags override ``config.eval``.
+Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}``.
+
+Then (into ``--out``, default ``<run>/eval`` for one run, ``runs/eval_compare`` for several):
+``table.md`` / ``table.csv`` (one Table 3 line per run), ``distance.md`` / ``distance.png`` (the
+D_weighted matrix of the four robots), ``transfer.csv`` and ``transfer_loss.png`` /
+``transfer_ratio.png`` (train-robot speed minus / over test-robot speed against D(train, test))
+and, when the runs were trained on several robots, ``transfer_heatmap.png`` (train x test
+robot, mean forward speed; the last run per train robot wins).
+"""
+import csv
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import app, flags  # noqa: E402
+
+_RUN = flags.DEFINE_string("run", None, "run dir (or checkpoint step dir) to evaluate")
+_RUNS = flags.DEFINE_list("runs", None, "several run dirs, comma separated")
+_SEED = flags.DEFINE_integer("seed", 0, "seed of a num_seeds > 1 run")
+_STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the newest)")
+_ROBOTS = flags.DEFINE_list("robots", None, "robots (default config.eval.robots)")
+_SPEEDS = flags.DEFINE_list("speeds", None, "forward speeds in m/s (default config.eval.speeds)")
+_NUM_ENVS = flags.DEFINE_integer("num_envs", None, "envs per speed (default config.eval)")
+_SECONDS = flags.DEFINE_float("seconds", None, "rollout length (default config.eval)")
+_SETTLE = flags.DEFINE_float("settle_seconds", None, "ignored at the start (default config)")
+_NOISY = flags.DEFINE_bool("noisy", False, "keep env-factor randomisation and obs noise")
+_MAX_FALL = flags.DEFINE_float("max_fall_rate", 0.5, "headline: highest speed below this")
+_REUSE = flags.DEFINE_bool("reuse", False, "reuse an existing <run>/eval/table.csv")
+_OUT = flags.DEFINE_string("out", None, "output dir of the comparison files")
+_WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (default 1)")
+
+
+def _table_of(run):
+    from mcarl import evaluate as ev
+
+    path = os.path.join(run, "eval", "table.csv")
+    if _REUSE.value and os.path.isfile(path):
+        rows = ev.read_csv(path)
+        for r in rows:
+            for k in ("variant", "inputs", "curriculum", "train_robot", "robot"):
+                r[k] = "" if r.get(k) is None else str(r[k])
+        print(f"{run}: reusing {path}")
+        return rows
+    res = ev.evaluate(
+        run, seed=_SEED.value, step=_STEP.value, robots=_ROBOTS.value,
+        speeds=None if _SPEEDS.value is None else [float(v) for v in _SPEEDS.value],
+        num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
+        noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value)
+    print(f"{run}: wrote {res.out_dir}")
+    return res.table
+
+
+def main(argv):
+    del argv
+    import numpy as np
+
+    from mcarl import analysis
+    from mcarl import evaluate as ev
+
+    runs = list(_RUNS.value or []) + ([_RUN.value] if _RUN.value else [])
+    if not runs:
+        raise app.UsageError("give --run=DIR or --runs=DIR1,DIR2,...")
+    weights = None
+    if _WEIGHTS.value:
+        w = [float(v) for v in _WEIGHTS.value]
+        weights = w[0] if len(w) == 1 else np.asarray(w)
+
+    tables = [_table_of(r) for r in runs]
+    robots = list(dict.fromkeys(row["robot"] for t in tables for row in t))
+    out = _OUT.value or (os.path.join(runs[0], "eval") if len(runs) == 1
+                         else os.path.join("runs", "eval_compare"))
+    os.makedirs(out, exist_ok=True)
+
+    md = ev.table3_markdown(tables, robots)
+    with open(os.path.join(out, "table.md"), "w") as f:
+        f.write(md + f"\n{ev.DEFINITION}.\n")
+    with open(os.path.join(out, "table.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, ("run",) + ev.TABLE_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for run, t in zip(runs, tables):
+            for row in t:
+                w.writerow(dict(row, run=run))
+    print("\nTable 3 (mean forward speed, m/s; " + ev.DEFINITION + ")\n")
+    print(md)
+
+    d_robots = list(dict.fromkeys(list(analysis.DEFAULT_ROBOTS) + robots))
+    d = analysis.robot_distances(d_robots, weights=weights, reference_robots=d_robots)
+    dmd = analysis.distance_markdown(d_robots, d)
+    with open(os.path.join(out, "distance.md"), "w") as f:
+        f.write(dmd)
+    analysis.plot_heatmap(d, d_robots, d_robots, os.path.join(out, "distance.png"),
+                          title="morphology distance D_weighted", cbar="D_weighted")
+    print("Morphology distance (z-scored over the robots, w_k = "
+          f"{'1' if weights is None else 'custom'})\n")
+    print(dmd)
+
+    pts = analysis.transfer_points(tables, weights=weights)
+    with open(os.path.join(out, "transfer.csv"), "w", newline="") as f:
+        fields = ("variant", "train_robot", "robot", "distance", "speed_train", "speed", "loss",
+                  "ratio")
+        w = csv.DictWriter(f, fields)
+        w.writeheader()
+        for p in pts:
+            w.writerow(p)
+    analysis.plot_transfer(pts, os.path.join(out, "transfer_loss.png"), metric="loss")
+    analysis.plot_transfer(pts, os.path.join(out, "transfer_ratio.png"), metric="ratio")
+
+    trains = list(dict.fromkeys(t[0]["train_robot"] for t in tables if t))
+    if len(trains) > 1:
+        m = np.full((len(trains), len(robots)), np.nan)
+        for t in tables:
+            for row in t:
+                m[trains.index(row["train_robot"]), robots.index(row["robot"])] = \
+                    row["speed_mean"]
+        analysis.plot_heatmap(m, trains, robots, os.path.join(out, "transfer_heatmap.png"),
+                              title="mean forward speed (m/s): train robot (rows) x test robot",
+                              cbar="m/s")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    app.run(main)

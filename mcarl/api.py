@@ -1,0 +1,496 @@
+"""The programmatic API: load a trained policy, roll it out on any robot, build envs / trainers.
+
+    import jax, mcarl
+
+    # a zero-action rollout (PD control to the default pose) needs no checkpoint:
+    traj = mcarl.rollout(None, robot="go2", commands=[1.0, 0.0, 0.0], num_envs=2, steps=50,
+                         key=jax.random.PRNGKey(0))
+    print(traj.qpos.shape)                       # (50, 2, 19)
+    print(float(traj.base_lin_vel[..., 0].mean()))   # forward speed (m/s, body frame)
+
+and with a trained policy (a run dir -> its newest checkpoint, or one checkpoint step dir)::
+
+    policy = mcarl.load_policy("runs/p3_quickstart")
+    traj = mcarl.rollout(policy, robot="mini_cheetah", commands=[1.5, 0.0, 0.0], num_envs=16,
+                         steps=500, key=jax.random.PRNGKey(0))
+    action = policy.apply(traj.obs_at(0))   # pure, jit-able, vmap-able (student path)
+
+``load_policy``
+  rebuilds the run's config from ``config.json``, builds the trainer (nothing big is executed:
+  the restore template is ``jax.eval_shape`` of the trainer's ``init``), restores the whole
+  TrainState from the checkpoint and keeps the network params and the observation normaliser
+  (of seed ``seed`` for ``num_seeds > 1`` runs). ``Policy.apply(obs)`` is exactly the trainer's
+  ``deploy_policy``: the deterministic student path (actor mean with the adaptation module's
+  latent from the observation history; no privileged observation needed).
+
+``rollout``
+  runs the joystick env in fixed-robot mode (``morph_mode = "fixed"``: the robot's own MJCF and
+  its true morphology / control vector as the policy's ``morph`` / ``ctrl`` input) as ONE jitted
+  ``lax.scan`` over ``steps`` policy steps of ``num_envs`` envs. Given ``morph`` (14) and/or
+  ``ctrl`` (8), the robot's model is edited with those vectors by ``mcarl.systems.edit.apply``
+  (the missing one is the robot's true vector) and they are what the policy observes. The
+  command of every env is written into the env state before every step (``env.set_commands``),
+  so it holds through auto-resets. Env domain randomisation (factors) and observation noise are
+  off unless ``noisy=True``. Compiled rollouts are memoised per (env config, robot, policy
+  structure, num_envs, steps): a second call with new params, vectors, commands or key does not
+  recompile.
+
+Trajectory time indexing (``T = steps``): ``obs[t]``, ``commands[t]``, ``actions[t]`` are what the
+policy saw / did at step t; ``qpos[t]``, ``qvel[t]``, ``base_lin_vel[t]``, ``rewards[t]``,
+``dones[t]``, ``terminated[t]`` are the outcome of step t. Where ``dones[t]`` is set the env has
+already been auto-reset, so ``qpos[t]`` / ``qvel[t]`` are the new episode's first state.
+``qpos0`` holds the state before step 0 (for rendering).
+
+Not here: the env's internals. The morphology edit of a fixed-mode env is done on a shallow copy
+of the env whose ``base_sys`` / ``sysb`` / ``true_morph`` / ``true_ctrl`` are the edited ones (see
+``_edited_view``), because ``JoystickEnv`` has no constructor argument for a fixed custom vector.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import json
+import logging
+import os
+from typing import Any, Dict, Optional, Sequence, Tuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+__all__ = ["Policy", "PolicySpec", "Trajectory", "load_policy", "rollout", "make_env",
+           "make_train", "env_config_for", "resolve_checkpoint", "read_config"]
+
+# --------------------------------------------------------------------------------------------
+# Policy
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """The static (hashable) structure of a policy: what its networks are and what they read."""
+
+    network: Any  # mcarl.networks.NetworkConfig (frozen, hashable)
+    action_size: int
+    obs_shapes: Tuple[Tuple[str, Tuple[int, ...]], ...]  # single-env observation part shapes
+    used_keys: Tuple[str, ...]  # observation parts the student path reads
+    norm_std_min: float
+    norm_clip: float
+
+
+@functools.lru_cache(maxsize=16)
+def _networks(spec: PolicySpec):
+    from mcarl.networks import make_networks
+
+    obs_ex = {k: jnp.zeros(s, jnp.float32) for k, s in spec.obs_shapes}
+    return make_networks(spec.network, obs_ex, spec.action_size)
+
+
+@flax.struct.dataclass
+class Policy:
+    """A trained deterministic student policy: network params + observation normaliser.
+
+    A pytree (params and normaliser are its leaves; the spec and the run's config JSON are
+    static), so ``jax.jit(lambda p, o: p.apply(o))`` compiles once for every policy of the same
+    structure. ``apply(obs)`` takes an observation dict with any leading batch axes (parts not
+    read are ignored, ``privileged`` is never read) and returns the action mean [..., 12].
+    """
+
+    params: Any
+    normalizer: Any
+    spec: PolicySpec = flax.struct.field(pytree_node=False)
+    config_json: str = flax.struct.field(pytree_node=False, default="{}")
+    step: int = flax.struct.field(pytree_node=False, default=-1)  # checkpoint step (iteration)
+
+    @property
+    def config(self) -> ml_collections.ConfigDict:
+        """The run's top-level config (as trained)."""
+        return config_from_dict(json.loads(self.config_json))
+
+    @property
+    def networks(self):
+        return _networks(self.spec)
+
+    def apply(self, obs: Dict[str, jax.Array]) -> jax.Array:
+        from mcarl.networks import normalize
+
+        missing = [k for k in self.spec.used_keys if k not in obs]
+        if missing:
+            raise ValueError(f"Policy.apply: observation lacks parts {missing}; the policy reads "
+                             f"{self.spec.used_keys}")
+        sel = {k: obs[k] for k in self.spec.used_keys}
+        nobs = normalize(self.normalizer, sel, self.spec.norm_std_min, self.spec.norm_clip)
+        return self.networks.student_actor(self.params, nobs)
+
+    __call__ = apply
+
+
+def _tuples(x):
+    """JSON lists -> tuples (the configs hold tuples; JSON has no tuples)."""
+    if isinstance(x, dict):
+        return {k: _tuples(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return tuple(_tuples(v) for v in x)
+    return x
+
+
+def config_from_dict(d: Dict[str, Any]) -> ml_collections.ConfigDict:
+    """A top-level config from its ``to_dict()`` / ``config.json`` form."""
+    return ml_collections.ConfigDict(_tuples(d))
+
+
+def read_config(run_dir: str) -> ml_collections.ConfigDict:
+    """The config of a run directory (its ``config.json``)."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{run_dir}: no config.json (not a run directory)")
+    with open(path) as f:
+        return config_from_dict(json.load(f))
+
+
+def resolve_checkpoint(path: str) -> Tuple[Optional[str], str, Optional[int]]:
+    """(run dir or None, checkpoints dir, step or None = newest) of a run / checkpoint path.
+
+    Accepted: a run dir (holds ``checkpoints/``), its ``checkpoints`` dir, or one step dir
+    ``<run>/checkpoints/<step>`` (holds ``state/``).
+    """
+    p = os.path.abspath(os.fspath(path))
+    if not os.path.isdir(p):
+        raise FileNotFoundError(f"load_policy: {path!r} is not a directory")
+    if os.path.isdir(os.path.join(p, "checkpoints")):
+        return p, os.path.join(p, "checkpoints"), None
+    name = os.path.basename(p)
+    if name.isdigit() and os.path.isdir(os.path.join(p, "state")):
+        ck = os.path.dirname(p)
+        run = os.path.dirname(ck)
+        return (run if os.path.isfile(os.path.join(run, "config.json")) else None), ck, int(name)
+    if name == "checkpoints":
+        run = os.path.dirname(p)
+        return (run if os.path.isfile(os.path.join(run, "config.json")) else None), p, None
+    raise FileNotFoundError(
+        f"load_policy: {path!r} is neither a run directory (with checkpoints/) nor a "
+        "checkpoint step directory (<run>/checkpoints/<step> with state/)")
+
+
+def _policy_spec(trainer, env) -> PolicySpec:
+    cfg = trainer.config
+    ncfg = cfg.network
+    used = ("state",) + ncfg.encoder_parts + (("history",) if ncfg.use_privileged else ())
+    st = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    shapes = tuple(sorted((k, tuple(v.shape)) for k, v in st.obs.items()))
+    return PolicySpec(network=ncfg, action_size=int(env.action_size), obs_shapes=shapes,
+                      used_keys=used, norm_std_min=float(cfg.norm_std_min),
+                      norm_clip=float(cfg.norm_clip))
+
+
+def policy_from_train_state(ts, trainer, env, config, seed: Optional[int] = None,
+                            step: int = -1) -> Policy:
+    """The ``Policy`` of a TrainState (``seed`` picks one along a leading seed axis)."""
+    from mcarl import checkpoint as ckpt
+
+    params, nstate = ts.params, ts.normalizer
+    if seed is not None:
+        params, nstate = jax.tree.map(lambda x: x[seed], (params, nstate))
+    return Policy(params=params, normalizer=nstate, spec=_policy_spec(trainer, env),
+                  config_json=json.dumps(ckpt.to_jsonable(config.to_dict()), sort_keys=True),
+                  step=int(step))
+
+
+def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None) -> Policy:
+    """Load the deterministic student policy of a run dir (newest checkpoint) or a step dir.
+
+    ``seed`` picks one seed of a ``num_seeds > 1`` run (ignored otherwise); ``step`` picks a
+    checkpoint of a run dir (default: the newest).
+    """
+    from mcarl import checkpoint as ckpt
+    from mcarl import config as mcfg
+    from mcarl import run as mrun
+
+    run_dir, ck_dir, path_step = resolve_checkpoint(path)
+    if step is not None and path_step is not None and step != path_step:
+        raise ValueError(f"load_policy: step={step} contradicts the step dir {path!r}")
+    step = path_step if step is None else step
+    # orbax warns (absl WARNING) about every read-only option it adjusts: not useful here
+    absl_logger = logging.getLogger("absl")
+    old_level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
+    try:
+        manager = ckpt.make_manager(ck_dir, read_only=True, async_save=False)
+        try:
+            if run_dir is not None:
+                config = read_config(run_dir)
+            else:
+                meta = ckpt.restore_metadata(manager, step)
+                if "config" not in meta:
+                    raise ValueError(f"load_policy: {path!r} has no config.json beside it and "
+                                     "no config in its checkpoint metadata")
+                config = config_from_dict(meta["config"])
+            mcfg.validate(config)
+            n_seeds = int(config.num_seeds)
+            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < n_seeds:
+                raise ValueError(f"load_policy: seed={seed!r}; the run has num_seeds={n_seeds} "
+                                 f"(allowed 0..{n_seeds - 1})")
+            trainer, env, _, hparams, _, _ = mrun.make_trainer(config)
+            key = jax.random.PRNGKey(config.seed)
+            if n_seeds == 1:
+                like = jax.eval_shape(trainer.init_fn, key, hparams)
+            else:
+                keys = jax.random.split(key, n_seeds)
+                like = jax.eval_shape(jax.vmap(trainer.init_fn, in_axes=(0, None)), keys,
+                                      hparams)
+            ts, meta = ckpt.restore(manager, like=like, step=step)
+        finally:
+            ckpt.close(manager)
+    finally:
+        absl_logger.setLevel(old_level)
+    return policy_from_train_state(ts, trainer, env, config, seed if n_seeds > 1 else None,
+                                   step=int(meta.get("step", -1)))
+
+
+# --------------------------------------------------------------------------------------------
+# Envs
+
+
+def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
+                   episode_seconds: Optional[float] = None) -> ml_collections.ConfigDict:
+    """The env config of a fixed-robot rollout / evaluation.
+
+    ``env_config``: a base env config (e.g. a trained run's ``config.env``; default: the env's
+    defaults). Sets ``morph_mode = "fixed"``, ``robot``, no mid-episode command resampling; with
+    ``noisy=False`` also observation noise off and nominal env factors (no domain
+    randomisation). ``episode_seconds`` raises the episode length to at least that (so a rollout
+    of that length has no time-outs).
+    """
+    from mcarl.envs import config as ecfg
+
+    if robot not in ecfg.ROBOTS:
+        raise ValueError(f"robot: {robot!r}; allowed {ecfg.ROBOTS}")
+    c = ecfg.default_config() if env_config is None else copy.deepcopy(env_config)
+    c.robot = robot
+    c.morph_mode = "fixed"
+    c.command.resample_s = 0.0
+    if not noisy:
+        c.obs.add_noise = False
+        c.factors.randomize = False
+    if episode_seconds is not None:
+        c.episode_length_s = float(max(c.episode_length_s, episode_seconds))
+    ecfg.validate(c)
+    return c
+
+
+def make_env(config=None, **overrides):
+    """A ``JoystickEnv`` from a robot name (fixed mode, default env config), a top-level config
+    (uses its ``env`` section) or an env config; ``overrides`` set env config fields
+    (dotted names allowed, e.g. ``**{"obs.add_noise": False}``)."""
+    from mcarl.envs import JoystickEnv
+    from mcarl.envs import config as ecfg
+
+    if config is None:
+        c = ecfg.default_config()
+    elif isinstance(config, str):
+        c = env_config_for(config, noisy=True)
+    elif isinstance(config, ml_collections.ConfigDict):
+        c = copy.deepcopy(config.env if "env" in config else config)
+    else:
+        raise ValueError(f"make_env: config must be None, a robot name {ecfg.ROBOTS}, a top-level "
+                         f"or an env ConfigDict; got {type(config).__name__}")
+    for k, v in overrides.items():
+        node = c
+        parts = k.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        if parts[-1] not in node:
+            raise ValueError(f"make_env: unknown env config field {k!r}")
+        node[parts[-1]] = v
+    return JoystickEnv(c)
+
+
+def make_train(*args, **kwargs):
+    """``mcarl.ppo.make_train`` (PPOConfig, env, curriculum=None) -> Trainer."""
+    from mcarl.ppo import make_train as _mt
+
+    return _mt(*args, **kwargs)
+
+
+@functools.lru_cache(maxsize=8)
+def _env_cached(env_json: str):
+    from mcarl.envs import JoystickEnv
+
+    return JoystickEnv(config_from_dict(json.loads(env_json)))
+
+
+def _edited_view(env, morph, ctrl):
+    """A shallow copy of a fixed-mode env whose robot is ``edit.apply(base, morph, ctrl)``.
+
+    Works with traced vectors (inside jit): the edited System's leaves are then tracers and the
+    per-env leaves (the env factors' fields) are taken from it at every reset.
+    """
+    from mcarl import systems
+    from mcarl.envs import sysbatch
+
+    base = systems.edit.apply(env.base_sys, morph, ctrl)
+    view = copy.copy(env)
+    view.base_sys = base
+    view.sysb = sysbatch.SysBatch(base, env.sysb.names)
+    view.true_morph = jnp.asarray(morph, jnp.float32)
+    view.true_ctrl = jnp.asarray(ctrl, jnp.float32)
+    return view
+
+
+# --------------------------------------------------------------------------------------------
+# Rollout
+
+
+@flax.struct.dataclass
+class Trajectory:
+    """Arrays of a rollout, time-major: [T, N, ...] (see the module docstring for indexing)."""
+
+    qpos0: jax.Array  # [N, nq] before step 0
+    qpos: jax.Array  # [T, N, nq]
+    qvel: jax.Array  # [T, N, nv]
+    base_lin_vel: jax.Array  # [T, N, 3] body frame (x forward, y left, z up), m/s
+    base_ang_vel: jax.Array  # [T, N, 3] body frame, rad/s
+    obs: Dict[str, jax.Array]  # each part [T, N, ...]
+    actions: jax.Array  # [T, N, 12]
+    rewards: jax.Array  # [T, N]
+    dones: jax.Array  # [T, N] (1 = the episode ended in this step: terminated or timed out)
+    terminated: jax.Array  # [T, N] (1 = fell: contact / tilt / height termination)
+    commands: jax.Array  # [T, N, 3]
+    morph: jax.Array  # [N, 14] the vectors simulated (and observed)
+    ctrl: jax.Array  # [N, 8]
+    dt: float = flax.struct.field(pytree_node=False, default=0.02)
+    robot: str = flax.struct.field(pytree_node=False, default="")
+
+    def obs_at(self, t: int) -> Dict[str, jax.Array]:
+        """The observation dict at step t ([N, ...])."""
+        return {k: v[t] for k, v in self.obs.items()}
+
+
+def _quat_rotate_inv(q, v):
+    """R(q)^T v for a unit quaternion q = (w, x, y, z) (world -> body)."""
+    w, u = q[..., :1], q[..., 1:]
+    # R^T v = v - 2 w (u x v) + 2 u x (u x v)  (rotation by the conjugate quaternion)
+    t = 2.0 * jnp.cross(u, v)
+    return v - w * t + jnp.cross(u, t)
+
+
+def _commands_array(commands, steps: int, num_envs: int) -> np.ndarray:
+    c = np.asarray(commands, np.float32)
+    if c.shape == (3,):
+        c = np.broadcast_to(c, (steps, num_envs, 3))
+    elif c.shape == (num_envs, 3):
+        c = np.broadcast_to(c[None], (steps, num_envs, 3))
+    elif c.shape != (steps, num_envs, 3):
+        raise ValueError(f"rollout: commands must have shape (3,), (num_envs={num_envs}, 3) or "
+                         f"(steps={steps}, num_envs={num_envs}, 3); got {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ValueError("rollout: commands must be finite")
+    return np.ascontiguousarray(c)
+
+
+DEFAULT_OBS_KEYS = ("state", "privileged", "morph", "ctrl", "robot_id")
+
+
+@functools.lru_cache(maxsize=16)
+def _rollout_fn(env_json: str, num_envs: int, steps: int, edited: bool,
+                spec: Optional[PolicySpec], obs_keys: Tuple[str, ...]):
+    """jit(run(params, normalizer, morph, ctrl, commands, key) -> Trajectory) for one env
+    config, policy structure (``spec``; None = zero actions) and shape."""
+    env = _env_cached(env_json)
+    n = num_envs
+    has_policy = spec is not None
+
+    def run(params, normalizer, morph, ctrl, commands, key):
+        policy = Policy(params=params, normalizer=normalizer, spec=spec) if has_policy else None
+        e = _edited_view(env, morph, ctrl) if edited else env
+        reset = jax.vmap(e.reset)
+        step = e.batch_step if hasattr(e, "batch_step") else jax.vmap(e.step)
+        setc = jax.vmap(e.set_commands)
+        bins = jnp.zeros((n,), jnp.int32)
+        mask = jnp.ones((n,), bool)
+        s0 = reset(jax.random.split(key, n))
+
+        def body(s, cmd):
+            s = setc(s, cmd, bins, mask)
+            obs = s.obs
+            if has_policy:
+                a = policy.apply(obs)
+            else:
+                a = jnp.zeros((n, e.action_size), jnp.float32)
+            nxt = step(s, a)
+            qpos, qvel = nxt.pipeline_state.qpos, nxt.pipeline_state.qvel
+            out = dict(
+                qpos=qpos, qvel=qvel,
+                base_lin_vel=_quat_rotate_inv(qpos[:, 3:7], qvel[:, 0:3]),
+                base_ang_vel=qvel[:, 3:6],
+                obs={k: obs[k] for k in obs_keys if k in obs}, actions=a,
+                rewards=nxt.reward, dones=nxt.done,
+                terminated=nxt.metrics["terminated"], commands=cmd)
+            return nxt, out
+
+        _, tr = jax.lax.scan(body, s0, commands)
+        return Trajectory(qpos0=s0.pipeline_state.qpos, morph=s0.info["morph"],
+                          ctrl=s0.info["ctrl"], dt=float(env.dt), robot=str(env.cfg.robot),
+                          **tr)
+
+    return jax.jit(run)
+
+
+def rollout(policy: Optional[Policy], robot: str = "go1", *, morph=None, ctrl=None,
+            commands=(1.0, 0.0, 0.0), num_envs: int = 1, steps: int = 100, key=None,
+            env_config=None, noisy: bool = False, obs_keys: Sequence[str] = DEFAULT_OBS_KEYS
+            ) -> Trajectory:
+    """Roll ``policy`` (or zero actions for ``policy=None``) out on ``robot`` in one jitted scan.
+
+    Args:
+      policy: a ``Policy`` (``load_policy``) or None (action 0 = PD to the default pose).
+      robot: go1 | go2 | a1 | mini_cheetah (its own MJCF and true vectors).
+      morph, ctrl: optional true vectors (14 / 8, SI units, ``mcarl.systems.MORPH_FIELDS`` /
+        ``CTRL_FIELDS``) to edit the robot's model with; they are also what the policy observes.
+      commands: (vx, vy, wz) for every env and step, [num_envs, 3] per env, or
+        [steps, num_envs, 3] per step and env.
+      env_config: the base env config (default: the policy's training env config, or the env
+        defaults without a policy); see ``env_config_for`` for what is overridden.
+      noisy: keep the env-factor randomisation and the observation noise of the config.
+      obs_keys: observation parts recorded in ``Trajectory.obs`` (``"history"`` is large:
+        [T, N, H, 45]; not recorded by default).
+    """
+    from mcarl.systems import morphology
+
+    for name, v in (("num_envs", num_envs), ("steps", steps)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"rollout: {name} must be an int >= 1; got {v!r}")
+    if policy is not None and not isinstance(policy, Policy):
+        raise ValueError(f"rollout: policy must be a mcarl Policy (load_policy) or None; got "
+                         f"{type(policy).__name__}")
+    if env_config is None and policy is not None:
+        env_config = policy.config.env
+    cfg = env_config_for(robot, env_config, noisy=noisy)
+    if policy is not None:
+        want = dict(policy.spec.obs_shapes).get("history")
+        if want is not None and int(cfg.history_len) != want[0]:
+            raise ValueError(f"rollout: env_config.history_len={cfg.history_len} but the policy "
+                             f"was trained with history_len={want[0]}")
+    m_true, c_true = morphology.robot_vectors(robot)
+    edited = morph is not None or ctrl is not None
+    m = morphology.check_vector(m_true if morph is None else morph, "morph")
+    c = morphology.check_vector(c_true if ctrl is None else ctrl, "ctrl")
+    keys = tuple(obs_keys)
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    cmds = _commands_array(commands, int(steps), int(num_envs))
+    env_json = json.dumps(_jsonable(cfg.to_dict()), sort_keys=True)
+    spec = None if policy is None else policy.spec
+    fn = _rollout_fn(env_json, int(num_envs), int(steps), edited, spec, keys)
+    params = None if policy is None else policy.params
+    nstate = None if policy is None else policy.normalizer
+    return fn(params, nstate, jnp.asarray(m, jnp.float32), jnp.asarray(c, jnp.float32),
+              jnp.asarray(cmds), key)
+
+
+def _jsonable(x):
+    from mcarl import checkpoint as ckpt
+
+    return ckpt.to_jsonable(x)
