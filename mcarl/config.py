@@ -88,9 +88,21 @@ def _cpu_env(c: ml_collections.ConfigDict) -> None:
     c.env.factors.restitution = (0.0, 0.2)
 
 
+def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
+    """PPO settings of the CPU scales: a fixed lr of 3e-4 (mujoco_playground's Go1 joystick PPO
+    lr) instead of the paper's adaptive-KL schedule. With 256 envs a minibatch holds only 1536
+    samples; the adaptive rule (20 lr updates per iteration, x or / 1.5 each) then oscillated
+    and sat at its 1e-5 floor for most of a 3M-step run (measured: lr 1e-5 to 7.6e-5 at KL
+    ~0.01 from iteration 2 on), while a fixed 3e-4 keeps KL at 0.01-0.025."""
+    c.ppo.lr_schedule = "fixed"
+    c.ppo.hparams.learning_rate = 3e-4
+
+
 def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
     if scale in ("quickstart", "long", "test"):
         _cpu_env(c)
+    if scale in ("quickstart", "long"):
+        _cpu_ppo(c)
     if scale == "paper":
         c.ppo.num_envs = 4096
         c.total_env_steps = 400_000_000

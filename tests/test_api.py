@@ -65,7 +65,7 @@ def test_rollout_shapes(zero_go2):
     assert tr.rewards.shape == tr.dones.shape == tr.terminated.shape == (T, N)
     np.testing.assert_array_equal(tr.commands, cmds)
     assert set(tr.obs) == set(api.DEFAULT_OBS_KEYS)
-    assert tr.obs["state"].shape == (T, N, 45)
+    assert tr.obs["state"].shape == (T, N, 48)
     m, c = morphology.robot_vectors("go2")
     np.testing.assert_allclose(tr.morph, np.tile(m, (N, 1)), rtol=1e-6)
     np.testing.assert_allclose(tr.ctrl, np.tile(c, (N, 1)), rtol=1e-6)

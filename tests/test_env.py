@@ -44,7 +44,7 @@ def test_observation_sizes(rand):
     s = traj[0]
     for k, shape in env.observation_size.items():
         assert s.obs[k].shape == (N,) + tuple(shape), k
-    assert env.observation_size["state"] == (45,)
+    assert env.observation_size["state"] == (48,)
     assert env.observation_size["privileged"] == (18,)
     assert env.observation_size["morph"] == (14,) and env.observation_size["ctrl"] == (8,)
     assert JoystickEnv.observation_size.fget  # property
@@ -72,6 +72,7 @@ def test_state_obs_layout_matches_physics(rand):
         np.testing.assert_allclose(o[STATE_LAYOUT["dof_pos"]], qpos[7:19] - q0, atol=1e-5)
         np.testing.assert_allclose(o[STATE_LAYOUT["dof_vel"]], 0.05 * qvel[6:18], atol=1e-5)
         np.testing.assert_allclose(o[STATE_LAYOUT["last_action"]], actions[0][i], atol=1e-6)
+        np.testing.assert_allclose(o[STATE_LAYOUT["lin_vel"]], 2.0 * R.T @ qvel[0:3], atol=1e-5)
 
 
 def test_history_shift(rand):

@@ -68,9 +68,10 @@ def test_state_obs_layout_and_noise_bounds():
     c = default_config().obs
     w, g, cmd = jnp.array([1.0, 2.0, 3.0]), jnp.array([0.0, 0.0, -1.0]), jnp.array([1.0, 0.5, 2.0])
     qr, qd, la = jnp.full(12, 0.1), jnp.full(12, 10.0), jnp.full(12, -0.3)
+    v = jnp.array([0.5, -0.25, 0.1])
     key = jax.random.PRNGKey(1)
     c.add_noise = False
-    s = obs.state_obs(w, g, cmd, qr, qd, la, c, obs.noise_amplitudes(c), key)
+    s = obs.state_obs(w, g, cmd, qr, qd, la, v, c, obs.noise_amplitudes(c), key)
     L = obs.STATE_LAYOUT
     np.testing.assert_allclose(s[L["ang_vel"]], [0.25, 0.5, 0.75])
     np.testing.assert_allclose(s[L["gravity"]], [0, 0, -1])
@@ -78,13 +79,15 @@ def test_state_obs_layout_and_noise_bounds():
     np.testing.assert_allclose(s[L["dof_pos"]], 0.1, rtol=1e-6)
     np.testing.assert_allclose(s[L["dof_vel"]], 0.5, rtol=1e-6)
     np.testing.assert_allclose(s[L["last_action"]], -0.3, rtol=1e-6)
+    np.testing.assert_allclose(s[L["lin_vel"]], [1.0, -0.5, 0.2], rtol=1e-6)
     c.add_noise = True
     amp = obs.noise_amplitudes(c)
     # legged_gym: noise = noise_scale * noise_level * obs_scale
     np.testing.assert_allclose(amp[L["ang_vel"]], 0.2 * 0.25)
     np.testing.assert_allclose(amp[L["dof_vel"]], 1.5 * 0.05)
+    np.testing.assert_allclose(amp[L["lin_vel"]], 0.1 * 2.0)
     assert np.all(amp[L["command"]] == 0) and np.all(amp[L["last_action"]] == 0)
-    noisy = jax.vmap(lambda k: obs.state_obs(w, g, cmd, qr, qd, la, c, amp, k))(
+    noisy = jax.vmap(lambda k: obs.state_obs(w, g, cmd, qr, qd, la, v, c, amp, k))(
         jax.random.split(key, 2000))
     dev = np.abs(np.asarray(noisy) - np.asarray(s))
     assert np.all(dev <= amp + 1e-6)

@@ -63,13 +63,15 @@ def default_config() -> ml_collections.ConfigDict:
     # Observation.
     c.history_len = 30
     c.obs = ml_collections.ConfigDict()
+    c.obs.lin_vel_scale = 2.0        # LG obs_scales.lin_vel (0: no base velocity in the obs)
     c.obs.ang_vel_scale = 0.25       # LG/WTW obs_scales.ang_vel
     c.obs.dof_pos_scale = 1.0        # LG/WTW obs_scales.dof_pos
     c.obs.dof_vel_scale = 0.05       # LG/WTW obs_scales.dof_vel
     c.obs.command_scale = (2.0, 2.0, 0.25)  # LG commands_scale = (lin_vel, lin_vel, ang_vel)
     c.obs.add_noise = True           # LG noise.add_noise
     c.obs.noise_level = 1.0          # LG noise.noise_level
-    c.obs.noise_ang_vel = 0.2        # LG noise_scales (uniform +-, times the obs scale)
+    c.obs.noise_lin_vel = 0.1        # LG noise_scales (uniform +-, times the obs scale)
+    c.obs.noise_ang_vel = 0.2
     c.obs.noise_gravity = 0.05
     c.obs.noise_dof_pos = 0.01
     c.obs.noise_dof_vel = 1.5

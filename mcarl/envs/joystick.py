@@ -233,9 +233,10 @@ class JoystickEnv(Env):
         return v_base, w_base, gravity
 
     def _state_obs(self, qpos, qvel, command, last_action, key):
-        _, w_base, gravity = self._base_state(qpos, qvel)
+        v_base, w_base, gravity = self._base_state(qpos, qvel)
         return obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.q_default,
-                                qvel[6:18], last_action, self.cfg.obs, self.noise_amp, key)
+                                qvel[6:18], last_action, v_base, self.cfg.obs, self.noise_amp,
+                                key)
 
     def _new_episode(self, key):
         """(data fields, obs, info) of a fresh episode drawn from ``key``.

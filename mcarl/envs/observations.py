@@ -1,7 +1,6 @@
 """Observation parts of the joystick env: layout, scaling, noise and the history buffer.
 
-``obs['state']`` (45) is the proprioceptive observation available on the robot, in this order
-(``STATE_LAYOUT``):
+``obs['state']`` (48) is the robot's own observation, in this order (``STATE_LAYOUT``):
 
 =========  =====  ===========================================================================
 slice      size   content
@@ -12,7 +11,16 @@ slice      size   content
 9:21       12     joint positions minus the default pose (rad) * dof_pos_scale (1)
 21:33      12     joint velocities (rad/s) * dof_vel_scale (0.05)
 33:45      12     previous action (the action applied in the step that produced this obs)
+45:48      3      base linear velocity, base frame (m/s) * lin_vel_scale (2.0)
 =========  =====  ===========================================================================
+
+The base linear velocity is what legged_gym and mujoco_playground's Go1 joystick observe (a
+real robot gets it from a state estimator). Without it the actor has no feedback on its own
+speed: the actor sees ``state`` and the encoders' latents, not the history (only the adaptation
+module does, and it regresses the 18 env factors, which hold no velocity). Measured: a 3M-step
+CPU quickstart without it learned yaw-rate tracking (r_ang 0.36 -> 0.78) but no linear tracking
+(r_lin flat at ~0.2, forward speed ~0 at every command). ``lin_vel_scale = 0`` gives the
+strictly proprioceptive observation (zeros in 45:48) for experiments that want it.
 
 Joint order FR, FL, RR, RL x (hip, thigh, calf). Scales and uniform noise amplitudes are the
 legged_gym ones (obs_scales, noise_scales; noise amplitude = noise_scale * noise_level *
@@ -38,8 +46,9 @@ STATE_LAYOUT = {
     "dof_pos": slice(9, 21),
     "dof_vel": slice(21, 33),
     "last_action": slice(33, 45),
+    "lin_vel": slice(45, 48),
 }
-STATE_SIZE = 45
+STATE_SIZE = 48
 
 PRIVILEGED_LAYOUT = {
     "friction": slice(0, 1),
@@ -59,7 +68,7 @@ def normalise(x, low, high):
 
 
 def noise_amplitudes(obs_cfg) -> np.ndarray:
-    """Per-entry uniform noise half-width of the state observation (45,)."""
+    """Per-entry uniform noise half-width of the state observation (48,)."""
     amp = np.zeros(STATE_SIZE, np.float32)
     if obs_cfg.add_noise:
         lvl = obs_cfg.noise_level
@@ -67,11 +76,13 @@ def noise_amplitudes(obs_cfg) -> np.ndarray:
         amp[STATE_LAYOUT["gravity"]] = obs_cfg.noise_gravity * lvl
         amp[STATE_LAYOUT["dof_pos"]] = obs_cfg.noise_dof_pos * lvl * obs_cfg.dof_pos_scale
         amp[STATE_LAYOUT["dof_vel"]] = obs_cfg.noise_dof_vel * lvl * obs_cfg.dof_vel_scale
+        amp[STATE_LAYOUT["lin_vel"]] = obs_cfg.noise_lin_vel * lvl * obs_cfg.lin_vel_scale
     return amp
 
 
-def state_obs(w_base, gravity, command, q_rel, qdot, last_action, obs_cfg, noise_amp, key):
-    """The 45-D ``state`` observation (see the module table); ``noise_amp`` from
+def state_obs(w_base, gravity, command, q_rel, qdot, last_action, v_base, obs_cfg, noise_amp,
+              key):
+    """The 48-D ``state`` observation (see the module table); ``noise_amp`` from
     ``noise_amplitudes``; ``key`` draws the uniform noise (unused when all amplitudes are 0)."""
     obs = jnp.concatenate([
         w_base * obs_cfg.ang_vel_scale,
@@ -80,6 +91,7 @@ def state_obs(w_base, gravity, command, q_rel, qdot, last_action, obs_cfg, noise
         q_rel * obs_cfg.dof_pos_scale,
         qdot * obs_cfg.dof_vel_scale,
         last_action,
+        v_base * obs_cfg.lin_vel_scale,
     ])
     if np.any(noise_amp > 0):
         obs = obs + noise_amp * jax.random.uniform(key, (STATE_SIZE,), minval=-1.0, maxval=1.0)
