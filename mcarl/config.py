@@ -86,6 +86,11 @@ def _cpu_env(c: ml_collections.ConfigDict) -> None:
     c.env.factors.payload = (-1.0, 2.0)
     c.env.factors.com_displacement = (-0.05, 0.05)
     c.env.factors.restitution = (0.0, 0.2)
+    # action rate: legged_gym / walk-these-ways' -0.01 instead of the paper's 0.2. With a std-1
+    # exploration policy E||a_t - a_{t-1}||^2 = 24, so 0.2 costs 4.8 per second against at most
+    # 6 of tracking reward: clipped at 0 (only_positive_rewards), most steps carried no signal,
+    # and two 3M-step runs learned to stand still (r_lin flat at ~0.2).
+    c.env.rewards.scales.action_rate = -0.01
 
 
 def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
