@@ -37,14 +37,21 @@ _SETTLE = flags.DEFINE_float("settle_seconds", None, "ignored at the start (defa
 _NOISY = flags.DEFINE_bool("noisy", False, "keep env-factor randomisation and obs noise")
 _MAX_FALL = flags.DEFINE_float("max_fall_rate", 0.5, "headline: highest speed below this")
 _REUSE = flags.DEFINE_bool("reuse", False, "reuse an existing <run>/eval/table.csv")
+_PATH = flags.DEFINE_enum("policy_path", "student", ["student", "teacher"],
+                          "student: deployable (adaptation module); teacher: privileged "
+                          "env factors (sim-only diagnostic, written to <run>/eval_teacher)")
 _OUT = flags.DEFINE_string("out", None, "output dir of the comparison files")
 _WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (default 1)")
+
+
+def _eval_dir():
+    return "eval" if _PATH.value == "student" else "eval_teacher"
 
 
 def _table_of(run):
     from mcarl import evaluate as ev
 
-    path = os.path.join(run, "eval", "table.csv")
+    path = os.path.join(run, _eval_dir(), "table.csv")
     if _REUSE.value and os.path.isfile(path):
         rows = ev.read_csv(path)
         for r in rows:
@@ -56,7 +63,7 @@ def _table_of(run):
         run, seed=_SEED.value, step=_STEP.value, robots=_ROBOTS.value,
         speeds=None if _SPEEDS.value is None else [float(v) for v in _SPEEDS.value],
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
-        noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value)
+        noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value)
     print(f"{run}: wrote {res.out_dir}")
     return res.table
 
@@ -78,7 +85,7 @@ def main(argv):
 
     tables = [_table_of(r) for r in runs]
     robots = list(dict.fromkeys(row["robot"] for t in tables for row in t))
-    out = _OUT.value or (os.path.join(runs[0], "eval") if len(runs) == 1
+    out = _OUT.value or (os.path.join(runs[0], _eval_dir()) if len(runs) == 1
                          else os.path.join("runs", "eval_compare"))
     os.makedirs(out, exist_ok=True)
 

@@ -75,9 +75,13 @@ class PolicySpec:
     network: Any  # mcarl.networks.NetworkConfig (frozen, hashable)
     action_size: int
     obs_shapes: Tuple[Tuple[str, Tuple[int, ...]], ...]  # single-env observation part shapes
-    used_keys: Tuple[str, ...]  # observation parts the student path reads
+    used_keys: Tuple[str, ...]  # observation parts the policy path reads
     norm_std_min: float
     norm_clip: float
+    # "student": deployable (adaptation-module latent from the history); "teacher": the
+    # training-time actor on the privileged env factors (simulation only: a diagnostic upper
+    # bound on what the student path can reach)
+    path: str = "student"
 
 
 @functools.lru_cache(maxsize=16)
@@ -95,7 +99,7 @@ class Policy:
     A pytree (params and normaliser are its leaves; the spec and the run's config JSON are
     static), so ``jax.jit(lambda p, o: p.apply(o))`` compiles once for every policy of the same
     structure. ``apply(obs)`` takes an observation dict with any leading batch axes (parts not
-    read are ignored, ``privileged`` is never read) and returns the action mean [..., 12].
+    read are ignored, ``privileged`` is read only by the teacher path) and returns the action mean [..., 12].
     """
 
     params: Any
@@ -122,6 +126,8 @@ class Policy:
                              f"{self.spec.used_keys}")
         sel = {k: obs[k] for k in self.spec.used_keys}
         nobs = normalize(self.normalizer, sel, self.spec.norm_std_min, self.spec.norm_clip)
+        if self.spec.path == "teacher":
+            return self.networks.actor(self.params, nobs)[0]
         return self.networks.student_actor(self.params, nobs)
 
     __call__ = apply
@@ -174,36 +180,50 @@ def resolve_checkpoint(path: str) -> Tuple[Optional[str], str, Optional[int]]:
         "checkpoint step directory (<run>/checkpoints/<step> with state/)")
 
 
-def _policy_spec(trainer, env) -> PolicySpec:
+POLICY_PATHS = ("student", "teacher")
+
+
+def _policy_spec(trainer, env, path: str = "student") -> PolicySpec:
+    if path not in POLICY_PATHS:
+        raise ValueError(f"policy path: {path!r}; allowed {POLICY_PATHS}")
     cfg = trainer.config
     ncfg = cfg.network
     used = ("state",) + ncfg.encoder_parts + (("history",) if ncfg.use_privileged else ())
     st = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    if "clock" in st.obs:
+        used = used + ("clock",)
+    if path == "teacher" and ncfg.use_privileged:
+        used = used + ("privileged",)
+    st = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     shapes = tuple(sorted((k, tuple(v.shape)) for k, v in st.obs.items()))
     return PolicySpec(network=ncfg, action_size=int(env.action_size), obs_shapes=shapes,
                       used_keys=used, norm_std_min=float(cfg.norm_std_min),
-                      norm_clip=float(cfg.norm_clip))
+                      norm_clip=float(cfg.norm_clip), path=path)
 
 
 def policy_from_train_state(ts, trainer, env, config, seed: Optional[int] = None,
-                            step: int = -1) -> Policy:
+                            step: int = -1, path: str = "student") -> Policy:
     """The ``Policy`` of a TrainState (``seed`` picks one along a leading seed axis)."""
     from mcarl import checkpoint as ckpt
 
     params, nstate = ts.params, ts.normalizer
     if seed is not None:
         params, nstate = jax.tree.map(lambda x: x[seed], (params, nstate))
-    return Policy(params=params, normalizer=nstate, spec=_policy_spec(trainer, env),
+    return Policy(params=params, normalizer=nstate, spec=_policy_spec(trainer, env, path),
                   config_json=json.dumps(ckpt.to_jsonable(config.to_dict()), sort_keys=True),
                   step=int(step))
 
 
-def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None) -> Policy:
+def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None,
+                policy_path: str = "student") -> Policy:
     """Load the deterministic student policy of a run dir (newest checkpoint) or a step dir.
 
     ``seed`` picks one seed of a ``num_seeds > 1`` run (ignored otherwise); ``step`` picks a
-    checkpoint of a run dir (default: the newest).
+    checkpoint of a run dir (default: the newest); ``policy_path="teacher"`` loads the
+    training-time actor on privileged env factors instead (simulation-only diagnostic).
     """
+    if policy_path not in POLICY_PATHS:
+        raise ValueError(f"load_policy: policy_path={policy_path!r}; allowed {POLICY_PATHS}")
     from mcarl import checkpoint as ckpt
     from mcarl import config as mcfg
     from mcarl import run as mrun
@@ -246,7 +266,7 @@ def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None) -> Poli
     finally:
         absl_logger.setLevel(old_level)
     return policy_from_train_state(ts, trainer, env, config, seed if n_seeds > 1 else None,
-                                   step=int(meta.get("step", -1)))
+                                   step=int(meta.get("step", -1)), path=policy_path)
 
 
 # --------------------------------------------------------------------------------------------

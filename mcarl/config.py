@@ -27,7 +27,7 @@ the fixed-rule grid, which shares HACL's bins; ``--config.curriculum.kind`` is n
 Scales:
 
 * ``quickstart``: CPU (2 cores), about 30 minutes end to end (train -> evaluate -> plot).
-* ``long``: CPU, a few hours in the background.
+* ``long``: CPU, 512 envs and 16M steps (~1.3-2 h in the background).
 * ``paper``: the paper's 4000 envs (4096 here: a power of two shards evenly) and 400M steps.
 """
 from __future__ import annotations
@@ -91,6 +91,15 @@ def _cpu_env(c: ml_collections.ConfigDict) -> None:
     # 6 of tracking reward: clipped at 0 (only_positive_rewards), most steps carried no signal,
     # and two 3M-step runs learned to stand still (r_lin flat at ~0.2).
     c.env.rewards.scales.action_rate = -0.01
+    # A 3 Hz trot clock (obs['clock'] + the feet_phase foot-height reward, see envs/config.py)
+    # and no legged_gym air-time term (its 0.5 s air-time target contradicts a 3 Hz trot's
+    # 0.17 s swing). With the std cap below, a 1.84M-step run without the clock walked on
+    # Go1 (1.08 m/s at a 1.0 m/s command) but fell in some low-speed transfer cells (Go2 at
+    # 0.3 m/s, Mini Cheetah at 0.6 m/s: 100 %); with it, no falls on any of the four robots at
+    # 0.3 / 0.6 / 1.0 m/s and 0.88-0.97 m/s at 1.0 m/s.
+    c.env.gait.frequency = 3.0
+    c.env.rewards.scales.feet_phase = 1.0
+    c.env.rewards.scales.feet_air_time = 0.0
 
 
 def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
@@ -101,11 +110,47 @@ def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
     ~0.01 from iteration 2 on), while a fixed 3e-4 keeps KL at 0.01-0.025."""
     c.ppo.lr_schedule = "fixed"
     c.ppo.hparams.learning_rate = 3e-4
+    # Teacher-student gap: with the paper's plain teacher-student training the actor only ever
+    # sees the teacher latent e_t; a fixed-Go1 run that tracked 0.18 m/s in training fell in
+    # 100 % of evaluation episodes on the student latent l_t. ROA (Fu et al. 2022): half the
+    # envs act on l_t (rollout and loss) and MSE(e_t, sg(l_t)) is in the PPO loss; the same run
+    # then tracks on the student path (-0.60 m/s at a -0.8 command, no falls).
+    c.ppo.student_rollout_frac = 0.5
+    c.ppo.hparams.latent_reg_coef = 0.2
+    # Exploration-std cap 1.0 -> 0.2 over the run. With rsl_rl's free learned std (init 1.0,
+    # entropy 0.01) the std *grew* (to 1.45 by 1M steps): the noise itself moved the robots
+    # (training speed tracked the command) while the deterministic policy stood still at every
+    # command in evaluation. A lower fixed start (0.5, entropy 0.003) found no gait at all in
+    # 1.8M steps. Capped, the mean action learns the gait: 0.97 m/s on Go1 at a 1.0 m/s command.
+    c.ppo.max_std = (1.0, 0.2)
+
+
+def _cpu_curriculum(c: ml_collections.ConfigDict) -> None:
+    """Command space of the CPU scales: forward first, no lateral commands.
+
+    * vx: max box [-1, 6] (the paper's forward maximum), initial box [0, 1]; backward bins open
+      only as the frontier reaches them. With the paper's symmetric [-1, 1] start, HACL's
+      rich-get-richer weights (w += 0.2 (r_lin + r_ang) / 2) amplified whichever direction was
+      learned first: two 1.8M-step runs learned to walk backward only (mean commanded vx
+      -0.27 and -0.45 m/s at the end, standing still at +0.4 m/s), while the Table 3
+      evaluation commands forward speed.
+    * vy: one bin in [-0.1, 0.1] (the paper gives no vy range; with legged_gym's [-1, 1] from
+      the start a 3M-step random-morphology run learned no linear tracking at all).
+    """
+    cur = c.curriculum
+    if "vx_max" in cur:
+        cur.vx_max = (-1.0, 6.0)
+        cur.vx_init = (0.0, 1.0)
+        cur.vy_max = (-0.1, 0.1)
+        cur.vy_init = (-0.1, 0.1)
+        cur.n_bins = (20, 1, 20)
 
 
 def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
     if scale in ("quickstart", "long", "test"):
         _cpu_env(c)
+    if scale in ("quickstart", "long"):
+        _cpu_curriculum(c)
     if scale in ("quickstart", "long"):
         _cpu_ppo(c)
     if scale == "paper":
@@ -115,9 +160,12 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.run.log_every = 10
     elif scale == "long":
         c.ppo.num_envs = 512
-        c.total_env_steps = 40_000_000
+        c.total_env_steps = 16_000_000   # ~1.3 h alone on 2 cores
+        c.network.actor_hidden = (256, 128, 64)
+        c.network.critic_hidden = (256, 128, 64)
         c.run.checkpoint_every = 50
         c.run.log_every = 5
+        c.eval.speeds = (0.5, 1.0, 1.5, 2.0, 3.0)
     elif scale == "quickstart":
         c.ppo.num_envs = 256
         c.total_env_steps = 3_000_000
@@ -126,6 +174,9 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.network.critic_hidden = (256, 128, 64)
         c.run.checkpoint_every = 25
         c.run.log_every = 2
+        # the sweep a 4M-step policy can reach (the default goes to 6 m/s): ~1.5 min on CPU
+        c.eval.speeds = (0.5, 1.0, 1.5, 2.0)
+        c.eval.seconds = 8.0
     elif scale == "test":  # tiny: for the test suite only
         c.ppo.num_envs = 8
         c.ppo.rollout_length = 8
@@ -223,7 +274,8 @@ def ppo_config(c: ml_collections.ConfigDict):
     known = {f.name for f in dataclasses.fields(NetworkConfig)}
     extra = set(net) - known
     _require(not extra, "network", f"unknown fields {sorted(extra)}; allowed {sorted(known)}")
-    ppo = {k: v for k, v in c.ppo.to_dict().items() if k != "hparams"}
+    ppo = {k: (tuple(v) if isinstance(v, (list, tuple)) else v)
+           for k, v in c.ppo.to_dict().items() if k != "hparams"}
     known = {f.name for f in dataclasses.fields(PPOConfig)} - {"network"}
     extra = set(ppo) - known
     _require(not extra, "ppo", f"unknown fields {sorted(extra)}; allowed {sorted(known)}")

@@ -274,15 +274,17 @@ def read_csv(path) -> List[Dict[str, Any]]:
 
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              out_dir: Optional[str] = None, key=None, write: bool = True,
-             **overrides) -> EvalResult:
+             policy_path: str = "student", **overrides) -> EvalResult:
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate
-    (None = the run's ``config.eval`` value).
+    (None = the run's ``config.eval`` value). ``policy_path="teacher"``: the training-time
+    actor on privileged env factors (a simulation-only diagnostic; written to
+    ``<run>/eval_teacher`` by default).
     """
     from mcarl import api
 
-    policy = api.load_policy(run, seed=seed, step=step)
+    policy = api.load_policy(run, seed=seed, step=step, policy_path=policy_path)
     config = policy.config
     settings = settings_from_config(config, **overrides)
     sweep = evaluate_policy(policy, settings, key=key)
@@ -295,13 +297,14 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     md = table3_markdown([table], settings.robots)
     run_dir, _, _ = api.resolve_checkpoint(run)
     meta = dict(run=os.path.abspath(run), checkpoint_step=policy.step, seed=seed,
+                policy_path=policy_path,
                 variant=config.variant, train_robot=config.env.robot,
                 settings=dataclasses.asdict(settings), definition=DEFINITION)
     res = EvalResult(sweep=sweep, table=table, settings=settings, markdown=md, meta=meta)
     if write:
         if out_dir is None:
             base = run_dir if run_dir is not None else os.path.abspath(run)
-            out_dir = os.path.join(base, "eval")
+            out_dir = os.path.join(base, "eval" if policy_path == "student" else "eval_teacher")
         os.makedirs(out_dir, exist_ok=True)
         _write_csv(os.path.join(out_dir, "sweep.csv"), sweep, SWEEP_FIELDS)
         _write_csv(os.path.join(out_dir, "table.csv"), table, TABLE_FIELDS)

@@ -186,6 +186,26 @@ def test_load_policy_matches_deploy_policy(trained):
     assert not np.allclose(np.asarray(pol1.apply(obs)), want)
 
 
+def test_teacher_policy_path(trained):
+    """policy_path="teacher": the training-time actor mean on the privileged env factors."""
+    from mcarl.networks import normalize
+
+    ts, trainer = trained["state"], trained["trainer"]
+    obs = ts.env_state.obs
+    pol = mcarl.load_policy(trained["workdir"], policy_path="teacher")
+    assert "privileged" in pol.spec.used_keys
+    sel = {k: obs[k] for k in pol.spec.used_keys}
+    nobs = normalize(ts.normalizer, sel, trainer.config.norm_std_min, trainer.config.norm_clip)
+    want = np.asarray(trainer.networks.actor(ts.params, nobs)[0])
+    np.testing.assert_allclose(np.asarray(pol.apply(obs)), want, rtol=1e-5, atol=1e-6)
+    student = np.asarray(mcarl.load_policy(trained["workdir"]).apply(obs))
+    assert not np.allclose(student, want)
+    obs2 = dict(obs, privileged=obs["privileged"] + 1.0)
+    assert not np.allclose(np.asarray(pol.apply(obs2)), want)
+    with pytest.raises(ValueError, match="policy_path"):
+        mcarl.load_policy(trained["workdir"], policy_path="oracle")
+
+
 def test_load_policy_errors(trained, tmp_path):
     with pytest.raises(FileNotFoundError):
         mcarl.load_policy(str(tmp_path / "nothing"))

@@ -308,3 +308,45 @@ def test_batch_step_equals_vmapped_step(rand):
                                        rtol=1e-5, atol=1e-6)
     assert 0 in seen and N in seen and (seen - {0, N})
     assert bstep._cache_size() == 1
+
+
+def test_gait_clock_and_feet_phase():
+    """gait.frequency > 0: obs['clock'] = sin(2 pi (phi + offset_i)), phi advancing f * dt per
+    step; foot heights of a standing robot are ~0, so feet_phase = 1 without a command and
+    exp(-2 h^2 / sigma) with the diagonal pair mid-swing (checked against MuJoCo C's foot
+    positions)."""
+    cfg = default_config()
+    cfg.morph_mode = "fixed"
+    cfg.factors.randomize = False
+    cfg.obs.add_noise = False
+    cfg.gait.frequency = 2.5
+    cfg.rewards.scales.feet_phase = 1.0
+    env = JoystickEnv(cfg)
+    assert env.observation_size["clock"] == (4,)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    setc = jax.jit(env.set_commands)
+    s = reset(jax.random.PRNGKey(0))
+    s = setc(s, jnp.zeros(3), jnp.int32(0), True)
+    offs = np.asarray(cfg.gait.offsets)
+    for t in range(1, 11):
+        s = step(s, jnp.zeros(12))
+        phi = (t * 2.5 * env.dt) % 1.0
+        np.testing.assert_allclose(float(s.info["gait_phase"]), phi, atol=1e-5)
+        np.testing.assert_allclose(s.obs["clock"], np.sin(2 * np.pi * ((phi + offs) % 1.0)),
+                                   atol=1e-5)
+    # standing, no command: targets 0 and feet on the floor -> term ~1 (metric = scale dt term)
+    np.testing.assert_allclose(float(s.metrics["feet_phase"]) / env.dt, 1.0, atol=0.02)
+    # foot heights vs MuJoCo C at this state
+    mj = env.mj_model
+    d = mujoco.MjData(mj)
+    d.qpos[:] = np.asarray(s.pipeline_state.qpos)
+    mujoco.mj_forward(mj, d)
+    z_c = np.array([d.geom_xpos[g, 2] - mj.geom_size[g, 0] for g in env.foot_geoms])
+    assert np.all(np.abs(z_c) < 0.01), z_c
+    # a forward command at phi = 0.75: FR and RL (offset 0) mid-swing, target h each
+    s = s.replace(info=dict(s.info, gait_phase=jnp.float32(0.75)))
+    s = setc(s, jnp.array([1.0, 0.0, 0.0]), jnp.int32(0), True)
+    s2 = step(s, jnp.zeros(12))
+    h, sig = cfg.gait.swing_height, cfg.gait.sigma
+    want = np.exp(-(np.sum(np.square(z_c - np.array([h, 0.0, 0.0, h])))) / sig)
+    np.testing.assert_allclose(float(s2.metrics["feet_phase"]) / env.dt, want, rtol=0.1)

@@ -157,3 +157,69 @@ def test_bad_config_raises_before_compile(env):
         make_train(PPOConfig(num_envs=0), env)
     with pytest.raises(ValueError, match="input_set"):
         make_train(PPOConfig(network=NetworkConfig(input_set="morph")), env)
+
+
+def _latent_gap(tr, ts):
+    """mean (e_t - l_t)^2 on the state's current observations."""
+    from mcarl.networks import normalize
+
+    cfg = tr.config
+    obs = {k: ts.env_state.obs[k] for k in ("state", "privileged", "history", "morph")}
+    nobs = normalize(ts.normalizer, obs, cfg.norm_std_min, cfg.norm_clip)
+    e = tr.networks.teacher_latent(ts.params["policy"], nobs)
+    l = tr.networks.student_latent(ts.params["adapt"], nobs)
+    return float(jnp.mean((e - l) ** 2))
+
+
+def test_student_rollout_mask_and_latent_regulariser(env):
+    """ROA: envs under the student mask act on the adaptation module's latent (the rest on the
+    teacher's), and latent_reg_coef pulls the teacher latent towards the student's."""
+    cfg = PPOConfig(num_envs=32, rollout_length=8, num_minibatches=2, network=SMALL_NET,
+                    student_rollout_frac=0.5)
+    tr = make_train(cfg, env, CURRICULUM)
+    ts = tr.init(jax.random.PRNGKey(3))
+    from mcarl.networks import normalize
+
+    obs = {k: ts.env_state.obs[k] for k in ("state", "privileged", "history", "morph")}
+    nobs = normalize(ts.normalizer, obs, cfg.norm_std_min, cfg.norm_clip)
+    mask = jnp.arange(32) < 16
+    mu, _, v = tr.networks.actor_critic(ts.params, nobs, mask)
+    mu_t, _, v_t = tr.networks.actor_critic(ts.params, nobs)
+    mu_s = tr.networks.student_actor(ts.params, nobs)
+    np.testing.assert_allclose(mu[:16], mu_s[:16], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(mu[16:], mu_t[16:], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(v, v_t, rtol=1e-5, atol=1e-6)  # the critic stays privileged
+    assert not np.allclose(mu_s[:16], mu_t[:16])
+    # the iteration runs, and its first minibatch saw ratio 1 (rollout and loss used one mask)
+    ts1, m = tr.train_iteration(ts)
+    assert np.isfinite(float(m["loss"])) and float(m["latent_reg"]) > 0
+    # the regulariser: 6 iterations with a large coefficient leave a smaller latent gap
+    gaps = {}
+    for coef in (0.0, 20.0):
+        t = tr.init(jax.random.PRNGKey(3), HParams(latent_reg_coef=coef, adapt_learning_rate=0.0))
+        for _ in range(6):
+            t, _ = tr.train_iteration(t)
+        gaps[coef] = _latent_gap(tr, t)
+    assert gaps[20.0] < 0.75 * gaps[0.0], gaps  # measured 0.86 vs 1.58
+    with pytest.raises(ValueError, match="student_rollout_frac"):
+        make_train(PPOConfig(student_rollout_frac=1.5, network=SMALL_NET), env)
+
+
+def test_max_std_cap(env):
+    """PPOConfig.max_std: rollout and loss use min(std, cap), cap linear from start to end."""
+    import math
+
+    cfg = PPOConfig(num_envs=16, rollout_length=8, num_minibatches=2, num_iterations=3,
+                    network=SMALL_NET, max_std=(0.5, 0.1))
+    tr = make_train(cfg, env, CURRICULUM)
+    ts = tr.init(jax.random.PRNGKey(0))  # learned std 1.0, above the cap
+    ts, m = tr.train_iteration(ts)
+    # the loss at iteration 0 saw std 0.5: the Gaussian entropy of 12 dims at sigma 0.5
+    want = 12 * (0.5 + 0.5 * math.log(2 * math.pi) + math.log(0.5))
+    np.testing.assert_allclose(float(m["entropy"]), want, rtol=1e-5)
+    np.testing.assert_allclose(float(m["action_std"]), 0.3, rtol=1e-5)  # cap at iteration 1
+    ts, m = tr.train_iteration(ts)
+    np.testing.assert_allclose(float(m["action_std"]), 0.1, rtol=1e-5)
+    assert np.isfinite(float(m["loss"]))
+    with pytest.raises(ValueError, match="max_std"):
+        make_train(PPOConfig(max_std=(1.0,), network=SMALL_NET), env)

@@ -115,6 +115,13 @@ def test_combine_dt_clip_and_termination_after_clip():
     close(total, -0.01 - 0.2, 1e-6)
 
 
+def test_feet_phase():
+    z = jnp.array([0.0, 0.05, 0.0, 0.02])
+    zt = jnp.array([0.0, 0.08, 0.0, 0.08])
+    close(rw.feet_phase(z, zt, 0.01), np.exp(-(0.03**2 + 0.06**2) / 0.01), 1e-6)
+    close(rw.feet_phase(zt, zt, 0.01), 1.0, 1e-7)
+
+
 def test_all_terms_keys_and_jit_vmap():
     n = 3
     key = jax.random.PRNGKey(0)
@@ -128,9 +135,10 @@ def test_all_terms_keys_and_jit_vmap():
         "air_time": jnp.ones((n, 4)), "first_contact": jnp.ones((n, 4)),
         "foot_forces": jnp.ones((n, 4, 3)), "collision_contact": jnp.zeros((n, 8), bool),
         "reset": jnp.zeros(n, bool), "timeout": jnp.zeros(n, bool),
+        "foot_z": jnp.zeros((n, 4)), "foot_z_target": jnp.zeros((n, 4)),
     }
     params = dict(tracking_sigma=0.25, dt=0.02, energy_eps=1e-3, feet_air_time_target=0.5,
-                  min_command=0.1, max_contact_force=100.0)
+                  min_command=0.1, max_contact_force=100.0, gait_sigma=0.01)
     out = jax.jit(jax.vmap(lambda x: rw.all_terms(x, params)))(q)
     assert set(out) == set(rw.TERMS)
     for k, v in out.items():

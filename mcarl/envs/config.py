@@ -44,6 +44,7 @@ REWARD_SCALES = {
     "stand_still": 0.0,            # WTW legged_robot_config (= LG)
     "stumble": 0.0,                # WTW legged_robot_config feet_stumble (= LG)
     "feet_contact_forces": 0.0,    # WTW legged_robot_config
+    "feet_phase": 0.0,             # not in the paper: gait-clock foot-height tracking (c.gait)
 }
 assert set(REWARD_SCALES) == set(rw.TERMS)
 
@@ -101,6 +102,18 @@ def default_config() -> ml_collections.ConfigDict:
     c.termination.contact_bodies = ("trunk", "thigh")   # lowest geom point below the floor
     c.termination.max_tilt = 1.0     # rad between the base z axis and the world z axis
     c.termination.min_base_height = 0.12  # m
+    # Gait clock (not in the paper; off by default). With frequency > 0 the env keeps a phase
+    # phi advancing at `frequency` Hz, observes each foot's clock sin(2 pi (phi + offset_i))
+    # (obs['clock'], 4; walk-these-ways' clock_inputs) and scores the feet_phase reward term:
+    # exp(-sum_i (z_i - z*_i)^2 / sigma), z_i the foot's lowest point above the floor, z*_i a
+    # half-sine of height swing_height over the foot's swing phase (phase >= duty) while a
+    # command is given, 0 otherwise. Offsets (FR, FL, RR, RL) 0, 0.5, 0.5, 0 are a trot.
+    c.gait = ml_collections.ConfigDict()
+    c.gait.frequency = 0.0           # Hz; 0 = no clock (the paper's observation set)
+    c.gait.offsets = (0.0, 0.5, 0.5, 0.0)
+    c.gait.duty = 0.5                # stance fraction of the cycle
+    c.gait.swing_height = 0.08       # m (walk-these-ways footswing_height nominal 0.08-0.09)
+    c.gait.sigma = 0.01              # m^2
     # Rewards.
     c.rewards = ml_collections.ConfigDict()
     c.rewards.scales = ml_collections.ConfigDict(dict(REWARD_SCALES))
@@ -159,6 +172,17 @@ def validate(c: ml_collections.ConfigDict) -> None:
         _range((c.command.low[i], c.command.high[i]), f"command.low/high[{ax}]")
         if int(c.command.bins[i]) != c.command.bins[i] or c.command.bins[i] < 1:
             raise ValueError(f"command.bins[{ax}]: must be an integer >= 1")
+    g = c.gait
+    if not (math.isfinite(g.frequency) and g.frequency >= 0):
+        raise ValueError(f"gait.frequency: must be >= 0 Hz (0 = off), got {g.frequency!r}")
+    if len(g.offsets) != 4 or not all(0.0 <= o < 1.0 for o in g.offsets):
+        raise ValueError(f"gait.offsets: need 4 phase offsets in [0, 1) (FR, FL, RR, RL), got "
+                         f"{g.offsets!r}")
+    if not 0.0 < g.duty < 1.0:
+        raise ValueError(f"gait.duty: must be in (0, 1), got {g.duty!r}")
+    if not (g.swing_height >= 0 and g.sigma > 0):
+        raise ValueError(f"gait.swing_height / gait.sigma: need >= 0 / > 0, got "
+                         f"{g.swing_height!r} / {g.sigma!r}")
     if c.command.resample_s < 0:
         raise ValueError(f"command.resample_s: must be >= 0 (0 = off), got {c.command.resample_s}")
     for f in ("friction", "restitution", "payload", "com_displacement", "motor_strength"):

@@ -160,7 +160,10 @@ class JoystickEnv(Env):
             energy_eps=float(cfg.rewards.energy_eps),
             feet_air_time_target=float(cfg.rewards.feet_air_time_target),
             min_command=float(cfg.rewards.min_command),
-            max_contact_force=float(cfg.rewards.max_contact_force))
+            max_contact_force=float(cfg.rewards.max_contact_force),
+            gait_sigma=float(cfg.gait.sigma))
+        self.gait_on = float(cfg.gait.frequency) > 0.0
+        self.gait_offsets = jnp.asarray(cfg.gait.offsets, jnp.float32)
 
         # --- which System leaves are stored per env (exact, from jaxprs; sysbatch.py)
         data0 = mjx.make_data(base)
@@ -182,11 +185,14 @@ class JoystickEnv(Env):
     # ------------------------------------------------------------------ brax Env properties
     @property
     def observation_size(self):
-        return {"state": (obslib.STATE_SIZE,),
-                "history": (int(self.cfg.history_len), obslib.STATE_SIZE),
-                "privileged": (obslib.PRIVILEGED_SIZE,),
-                "morph": (morphology.N_MORPH,), "ctrl": (morphology.N_CTRL,),
-                "robot_id": (len(cfglib.ROBOTS),)}
+        sizes = {"state": (obslib.STATE_SIZE,),
+                 "history": (int(self.cfg.history_len), obslib.STATE_SIZE),
+                 "privileged": (obslib.PRIVILEGED_SIZE,),
+                 "morph": (morphology.N_MORPH,), "ctrl": (morphology.N_CTRL,),
+                 "robot_id": (len(cfglib.ROBOTS),)}
+        if self.gait_on:
+            sizes["clock"] = (4,)
+        return sizes
 
     @property
     def action_size(self) -> int:
@@ -238,6 +244,24 @@ class JoystickEnv(Env):
                                 qvel[6:18], last_action, v_base, self.cfg.obs, self.noise_amp,
                                 key)
 
+    def _foot_phases(self, phase):
+        return jnp.mod(phase + self.gait_offsets, 1.0)
+
+    def _clock(self, phase):
+        """obs['clock']: sin(2 pi phi_i) of each foot's gait phase (FR, FL, RR, RL)."""
+        return jnp.sin(2.0 * jnp.pi * self._foot_phases(phase))
+
+    def _foot_targets(self, phase, command):
+        """Gait-clock foot-height targets z*_i: a half-sine over each foot's swing phase while
+        a command is given (||v_xy|| or |w_z| above rewards.min_command), else 0."""
+        g = self.cfg.gait
+        ph = self._foot_phases(phase)
+        swing = (ph - g.duty) / (1.0 - g.duty)
+        z = jnp.where(ph >= g.duty, g.swing_height * jnp.sin(jnp.pi * swing), 0.0)
+        moving = ((jnp.linalg.norm(command[:2]) > self.cfg.rewards.min_command)
+                  | (jnp.abs(command[2]) > self.cfg.rewards.min_command))
+        return jnp.where(moving, z, 0.0)
+
     def _new_episode(self, key):
         """(data fields, obs, info) of a fresh episode drawn from ``key``.
 
@@ -264,12 +288,15 @@ class JoystickEnv(Env):
             "ctrl": morphology.normalise(ctrl, self.ranges.ctrl_low, self.ranges.ctrl_high),
             "robot_id": jax.nn.one_hot(self.robot_index, len(cfglib.ROBOTS), dtype=jnp.float32),
         }
+        if self.gait_on:
+            obs["clock"] = self._clock(jnp.float32(0.0))
         info = {
             "sys": fields, "morph": morph, "ctrl": ctrl, "factors": fac,
             "command": command, "bin_id": bin_id, "episode_bin_id": bin_id,
             "step": jnp.int32(0), "first": jnp.float32(1.0), "truncation": jnp.float32(0.0),
             "last_action": zeros12, "last_qvel": zeros12,
             "feet_air_time": jnp.zeros(4, jnp.float32), "last_contact": jnp.zeros(4, bool),
+            "gait_phase": jnp.float32(0.0),
             "height_target": (height if self.cfg.rewards.base_height_target < 0
                               else jnp.float32(self.cfg.rewards.base_height_target)),
             "ep_sums": {k: jnp.float32(0.0) for k in rw.TERMS + ("raw_lin", "raw_ang")},
@@ -394,13 +421,24 @@ class JoystickEnv(Env):
         tau_max = sys.actuator_forcerange[np.asarray(self.actuators), 1] * \
             cfg.rewards.soft_torque_limit
         coll = contacts.geoms_below_floor(data, geom_size, self.coll_geoms, self.coll_types)
+        # gait clock: the phase of this step's action; foot heights (lowest sphere point)
+        phase = info["gait_phase"]
+        if self.gait_on:
+            fg = np.asarray(self.foot_geoms)
+            foot_z = data.geom_xpos[fg, 2] - geom_size[fg, 0]
+            foot_z = jnp.where(bad, 0.0, foot_z)
+            foot_z_target = self._foot_targets(phase, info["command"])
+        else:
+            foot_z = foot_z_target = jnp.zeros(4, jnp.float32)
+        next_phase = jnp.mod(phase + float(cfg.gait.frequency) * self.dt, 1.0)
         quant = dict(
             v_base=v_base, w_base=w_base, gravity=gravity, cmd=info["command"], height=height,
             height_target=info["height_target"], tau=tau, qdot=qd, last_qdot=info["last_qvel"],
             q=q, q_default=self.q_default, q_low=lo, q_high=hi, qdot_max=self.qdot_max,
             tau_max=tau_max, action=a, last_action=info["last_action"], air_time=air_time,
             first_contact=first_contact.astype(jnp.float32), foot_forces=f_feet,
-            collision_contact=coll & ~bad, reset=terminated | timeout, timeout=timeout)
+            collision_contact=coll & ~bad, reset=terminated | timeout, timeout=timeout,
+            foot_z=foot_z, foot_z_target=foot_z_target)
         terms = rw.all_terms(quant, self.reward_params)
         reward, scaled = rw.combine(terms, self.reward_scales, self.dt, cfg.rewards.only_positive)
         reward = jnp.where(bad, 0.0, reward)
@@ -422,12 +460,14 @@ class JoystickEnv(Env):
         obs = dict(state.obs)
         obs["state"] = s
         obs["history"] = obslib.history_push(state.obs["history"], s)
+        if self.gait_on:
+            obs["clock"] = self._clock(next_phase)
         cont_info = dict(info)
         cont_info.update(
             command=command, bin_id=bin_id, step=step_i, first=jnp.float32(0.0),
             truncation=jnp.float32(0.0), last_action=a, last_qvel=qd,
             feet_air_time=air_time * ~contact_filt, last_contact=contact, ep_sums=ep_sums,
-            rng=rng)
+            gait_phase=next_phase, rng=rng)
 
         n = step_i.astype(jnp.float32)
         dn = done.astype(jnp.float32)

@@ -170,12 +170,19 @@ def feet_contact_forces(foot_forces, max_force):
     return jnp.sum(jnp.maximum(jnp.linalg.norm(foot_forces, axis=-1) - max_force, 0.0))
 
 
+def feet_phase(foot_z, foot_z_target, sigma):
+    """exp(-sum_feet (z - z*)^2 / sigma): foot heights against the gait clock's targets (a
+    half-sine swing, 0 in stance; see the env config's ``gait`` section). Not a paper term: a
+    periodic-reward shaping in the spirit of walk-these-ways' contact-schedule rewards."""
+    return jnp.exp(-jnp.sum(jnp.square(foot_z - foot_z_target)) / sigma)
+
+
 # The order in which the env evaluates and reports the terms (metrics keys).
 TERMS = (
     "tracking_lin_vel", "tracking_ang_vel", "feet_air_time", "energy", "energy_efficiency",
     "lin_vel_z", "ang_vel_xy", "orientation", "base_height", "torques", "dof_vel", "dof_acc",
     "action_rate", "collision", "termination", "survival", "dof_pos_limits", "dof_vel_limits",
-    "torque_limits", "stand_still", "stumble", "feet_contact_forces",
+    "torque_limits", "stand_still", "stumble", "feet_contact_forces", "feet_phase",
 )
 
 
@@ -185,9 +192,10 @@ def all_terms(q: dict, params: dict) -> dict:
     ``q`` keys: v_base (3), w_base (3), gravity (3), cmd (3), height, height_target, tau (12),
     qdot (12), last_qdot (12), q (12), q_default (12), q_low/q_high (12, soft limits), qdot_max
     (12), tau_max (12), action (12), last_action (12), air_time (4), first_contact (4),
-    foot_forces (4, 3), collision_contact (k,) bool, reset, timeout (bool).
+    foot_forces (4, 3), collision_contact (k,) bool, reset, timeout (bool), foot_z (4),
+    foot_z_target (4).
     ``params`` keys: tracking_sigma, dt, energy_eps, feet_air_time_target, min_command,
-    max_contact_force.
+    max_contact_force, gait_sigma.
     """
     cmd_xy = q["cmd"][:2]
     return {
@@ -216,6 +224,7 @@ def all_terms(q: dict, params: dict) -> dict:
         "stand_still": stand_still(q["q"], q["q_default"], cmd_xy, params["min_command"]),
         "stumble": stumble(q["foot_forces"]),
         "feet_contact_forces": feet_contact_forces(q["foot_forces"], params["max_contact_force"]),
+        "feet_phase": feet_phase(q["foot_z"], q["foot_z_target"], params["gait_sigma"]),
     }
 
 

@@ -22,7 +22,8 @@ Math
   The paper writes both as sigma(W x) without naming sigma; we read them as in walk-these-ways
   (Margolis et al., ``actor_critic.py``): ELU hidden layers and a *linear* output layer, so the
   student can regress an unbounded teacher latent.
-* Actor / critic: MLP [512, 256, 128], ELU, on x_t = [o_t, e_t (teacher) or l_t (student), z_m].
+* Actor / critic: MLP [512, 256, 128], ELU, on x_t = [o_t, e_t (teacher) or l_t (student), z_m]
+  (plus the gait clock, obs['clock'], right after o_t when the env provides one).
   The policy is N(mu_t, diag(sigma^2)) with a state-independent learned log-std vector
   (rsl_rl ``ActorCritic``, init std 1.0 = ``init_noise_std``).
 * The morphology encoder and the env-factor encoder are shared by actor and critic (as the
@@ -191,7 +192,7 @@ class ActorCriticNetworks:
     student_latent: Callable  # (adapt_params, nobs) -> l_t
     actor: Callable  # (params, nobs) -> (mu, log_std), teacher path
     critic: Callable  # (params, nobs) -> V, teacher path
-    actor_critic: Callable  # (params, nobs) -> (mu, log_std, V), latents computed once
+    actor_critic: Callable  # (params, nobs, student_mask=None) -> (mu, log_std, V)
     student_actor: Callable  # (params, nobs) -> mu, student path (no privileged obs)
     flatten_history: Callable
 
@@ -212,6 +213,8 @@ def make_networks(
             f"{sorted(obs_example)}"
         )
     act = _ACTIVATIONS[config.activation]
+    # an env with a gait clock (obs['clock']) feeds it to actor and critic beside o_t
+    use_clock = "clock" in obs_example
     state_ndim = jnp.ndim(obs_example["state"])
     hist_ndim = jnp.ndim(obs_example["history"]) if "history" in obs_example else 1
 
@@ -252,11 +255,15 @@ def make_networks(
         walk-these-ways, where the critic does not train the actor's encoders); with shared
         gradients the value loss (coef 1.0) dominated the encoders and moved the policy
         (KL ~0.01 per iteration even at lr 1e-5)."""
+        return _concat(nobs, latent, morph_latent(pp, nobs), detach)
+
+    def _concat(nobs, latent, z, detach=False):
         sg = jax.lax.stop_gradient if detach else (lambda v: v)
         parts = [flat_state(nobs["state"])]
+        if use_clock:
+            parts.append(nobs["clock"])
         if latent is not None:
             parts.append(sg(latent))
-        z = morph_latent(pp, nobs)
         if z is not None:
             parts.append(sg(z))
         return jnp.concatenate(parts, axis=-1)
@@ -271,16 +278,22 @@ def make_networks(
         x = features(pp, nobs, teacher_latent(pp, nobs), detach=True)
         return critic_mlp.apply(pp["critic"], x)[..., 0]
 
-    def actor_critic(params, nobs):
+    def actor_critic(params, nobs, student_mask=None):
+        """(mu, log_std, V) with the encoders evaluated once. ``student_mask`` (bool,
+        broadcastable to the batch axes): where set, the *actor* reads the adaptation module's
+        latent l_t (stop-gradient) in place of e_t, so PPO also trains the actor on the
+        latent it is deployed with; the critic always reads the privileged e_t."""
         pp = params["policy"]
-        x = features(pp, nobs, teacher_latent(pp, nobs))
-        xc = jax.lax.stop_gradient(x[..., flat_dim(nobs):])
-        xc = jnp.concatenate([x[..., :flat_dim(nobs)], xc], axis=-1)
-        return actor_mlp.apply(pp["actor"], x), pp["log_std"], critic_mlp.apply(pp["critic"], xc)[
-            ..., 0]
-
-    def flat_dim(nobs):
-        return flat_state(nobs["state"]).shape[-1]
+        e = teacher_latent(pp, nobs)
+        z = morph_latent(pp, nobs)
+        lat = e
+        if student_mask is not None and e is not None:
+            lat_s = jax.lax.stop_gradient(student_latent(params["adapt"], nobs))
+            lat = jnp.where(student_mask[..., None], lat_s, e)
+        x = _concat(nobs, lat, z)
+        xc = _concat(nobs, e, z, detach=True)
+        return (actor_mlp.apply(pp["actor"], x), pp["log_std"],
+                critic_mlp.apply(pp["critic"], xc)[..., 0])
 
     def student_actor(params, nobs):
         pp = params["policy"]

@@ -31,6 +31,11 @@ class HParams:
     desired_kl: jax.Array = 0.01
     gamma: jax.Array = 0.99
     gae_lambda: jax.Array = 0.95
+    # Regularised online adaptation (Fu et al. 2022, "Deep Whole-Body Control", ROA): weight of
+    # MSE(e_t, stop_grad(l_t)) in the PPO loss, pulling the teacher latent towards what the
+    # adaptation module can infer from the history, so the deployed student path acts like the
+    # teacher. 0 = the paper's plain teacher-student (walk-these-ways) training.
+    latent_reg_coef: jax.Array = 0.0
 
     def as_arrays(self) -> "HParams":
         """float32 arrays (never weak-typed python floats: those would recompile)."""
@@ -74,6 +79,13 @@ class PPOConfig:
     norm_clip: float = 10.0
     num_devices: int = 1  # data parallel over the env batch axis (jax.sharding.Mesh)
     donate: bool = False  # donate the TrainState buffers to train_iteration (saves memory)
+    # Fraction of envs (the first round(frac * num_envs)) whose actor reads the adaptation
+    # module's latent l_t instead of the teacher's e_t, in the rollout and in the PPO loss
+    # (ROA's mixed rollouts): PPO then also trains the actor on the deployed input.
+    student_rollout_frac: float = 0.0
+    # Cap on the exploration std, (start, end) linear over num_iterations; () = none (the
+    # paper / rsl_rl: a free learned std). The rollout and the loss use min(std, cap).
+    max_std: tuple = ()
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
 
     def validate(self) -> "PPOConfig":
@@ -96,6 +108,16 @@ class PPOConfig:
             raise ValueError(
                 f"PPOConfig.num_devices={self.num_devices}: only {jax.device_count()} devices "
                 f"available ({jax.devices()})")
+        if not 0.0 <= self.student_rollout_frac <= 1.0:
+            raise ValueError(f"PPOConfig.student_rollout_frac={self.student_rollout_frac!r}: "
+                             "must be in [0, 1]")
+        if self.student_rollout_frac > 0 and not self.network.use_privileged:
+            raise ValueError("PPOConfig.student_rollout_frac > 0 needs "
+                             "network.use_privileged=True (there is no student latent)")
+        if self.max_std and not (len(self.max_std) == 2 and all(
+                isinstance(v, (int, float)) and v > 0 for v in self.max_std)):
+            raise ValueError(f"PPOConfig.max_std={self.max_std!r}: need () or (start, end) "
+                             "with both > 0")
         if not self.max_grad_norm > 0:
             raise ValueError(f"PPOConfig.max_grad_norm={self.max_grad_norm!r}: must be > 0")
         self.network.validate()

@@ -140,7 +140,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     ncfg = config.network
     obs_ex = _obs_example(env)
     nets = make_networks(ncfg, obs_ex, env.action_size)
-    used_keys = ("state",) + ncfg.encoder_parts
+    used_keys = ("state",) + ncfg.encoder_parts + (("clock",) if "clock" in obs_ex else ())
     if ncfg.use_privileged:
         used_keys += ("privileged", "history")
     norm_keys = tuple(k for k in ncfg.normalize_keys if k in used_keys) if config.normalize_obs \
@@ -175,6 +175,17 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     else:
         v_step = jax.vmap(env.step)
     v_set = jax.vmap(env.set_commands) if curriculum is not None else None
+    # envs whose actor reads the student latent (rollout and loss), see PPOConfig
+    n_student = int(round(config.student_rollout_frac * N)) if ncfg.use_privileged else 0
+    student_mask = (jnp.arange(N) < n_student) if n_student else None
+
+    def log_std_cap(iteration):
+        """log of the exploration-std cap at ``iteration`` (PPOConfig.max_std; +inf: none)."""
+        if not config.max_std:
+            return jnp.float32(jnp.inf)
+        s0, s1 = (float(v) for v in config.max_std)
+        frac = jnp.clip(iteration.astype(jnp.float32) / max(config.num_iterations - 1, 1), 0, 1)
+        return jnp.log(s0 + (s1 - s0) * frac)
 
     def select(obs):
         return {k: obs[k] for k in used_keys}
@@ -212,6 +223,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     # ---------------------------------------------------------------------------- rollout
     def rollout(ts: TrainState, key):
         params, nstate, cstate = ts.params, ts.normalizer, ts.curriculum_state
+        log_cap = log_std_cap(ts.iteration)
         # env metrics logged as rollout means: per-step ones (reward terms, speeds) averaged
         # over T x N, per-episode ones ("ep_*", nonzero only at episode ends) over episodes
         m_example = ts.env_state.metrics
@@ -224,7 +236,8 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             k_act, k_cur = jax.random.split(k)
             obs = select(env_state.obs)
             nobs = normalize(nstate, obs, config.norm_std_min, config.norm_clip)
-            mu, log_std, value = nets.actor_critic(params, nobs)
+            mu, log_std, value = nets.actor_critic(params, nobs, student_mask)
+            log_std = jnp.minimum(log_std, log_cap)
             action = mu + jnp.exp(log_std) * jax.random.normal(k_act, mu.shape)
             logp = diag_gaussian_log_prob(mu, log_std, action)
             nxt = v_step(env_state, action)
@@ -259,24 +272,34 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         return env_state, ep_ret, ep_len, trs, evs, last_value, env_metrics
 
     # ----------------------------------------------------------------------------- update
-    def ppo_loss(pp, params, batch, nobs, adv, ret, hp):
+    def ppo_loss(pp, params, batch, nobs, adv, ret, hp, log_cap):
         full = {"policy": pp, "adapt": params["adapt"]}
-        mu, log_std, value = nets.actor_critic(full, nobs)
+        mb_mask = None if student_mask is None else student_mask[:, None]  # [N, T/M]
+        mu, log_std, value = nets.actor_critic(full, nobs, mb_mask)
+        log_std = jnp.minimum(log_std, log_cap)
         logp = diag_gaussian_log_prob(mu, log_std, batch["action"])
         surr = losses.surrogate_loss(logp, batch["logp"], adv, hp.clip_eps)
         vloss = losses.value_loss(value, batch["value"], ret, hp.value_clip_eps)
         ent = jnp.mean(diag_gaussian_entropy(log_std, logp.shape))
         loss = surr + hp.value_coef * vloss - hp.entropy_coef * ent
+        aux = {}
+        if ncfg.use_privileged:
+            # ROA: pull e_t towards the (stopped) student latent; hp.latent_reg_coef = 0 is
+            # plain teacher-student training (the term is still logged)
+            lat_s = jax.lax.stop_gradient(nets.student_latent(params["adapt"], nobs))
+            reg = losses.adaptation_loss(nets.teacher_latent(pp, nobs), lat_s)
+            loss = loss + hp.latent_reg_coef * reg
+            aux["latent_reg"] = reg
         kl = jnp.mean(diag_gaussian_kl(batch["mu"], batch["log_std"], jax.lax.stop_gradient(mu),
                                        jax.lax.stop_gradient(log_std)))
-        return loss, dict(surrogate=surr, value_loss=vloss, entropy=ent, kl=kl)
+        return loss, dict(aux, surrogate=surr, value_loss=vloss, entropy=ent, kl=kl)
 
     def minibatch_step(carry, mb):
-        params, opt_state, adapt_opt_state, nstate, hp = carry
+        params, opt_state, adapt_opt_state, nstate, hp, log_cap = carry
         batch, adv, ret = mb
         nobs = normalize(nstate, batch["obs"], config.norm_std_min, config.norm_clip)
         (loss, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-            params["policy"], params, batch, nobs, adv, ret, hp)
+            params["policy"], params, batch, nobs, adv, ret, hp, log_cap)
         lr = opt_state.hyperparams["learning_rate"]
         if config.lr_schedule == "adaptive":
             lr = losses.adaptive_lr(lr, aux["kl"], hp.desired_kl, config.lr_factor,
@@ -300,7 +323,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             # Scale for reading the MSE: the teacher latent's variance over the minibatch.
             metrics["teacher_latent_var"] = jnp.mean(jnp.var(
                 target.reshape(-1, target.shape[-1]), axis=0))
-        return (dict(policy=pp, adapt=ap), opt_state, adapt_opt_state, nstate, hp), metrics
+        return (dict(policy=pp, adapt=ap), opt_state, adapt_opt_state, nstate, hp, log_cap), metrics
 
     def update(ts: TrainState, trs: Transition, last_value, key):
         hp = ts.hparams
@@ -310,7 +333,8 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             adv_n = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
         else:
             adv_n = adv
-        log_std = ts.params["policy"]["log_std"]
+        log_cap = log_std_cap(ts.iteration)
+        log_std = jnp.minimum(ts.params["policy"]["log_std"], log_cap)
         data = dict(obs=trs.obs, action=trs.action, logp=trs.logp, mu=trs.mu, value=trs.value,
                     log_std=jnp.broadcast_to(log_std, trs.mu.shape))
         # [T, N, ...] -> [N, T, ...] so each env's steps are contiguous on its shard.
@@ -330,8 +354,8 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
 
             return jax.lax.scan(mb_fn, carry, idx)
 
-        carry = (ts.params, ts.opt_state, ts.adapt_opt_state, ts.normalizer, hp)
-        (params, opt_state, adapt_opt_state, _, _), m = jax.lax.scan(
+        carry = (ts.params, ts.opt_state, ts.adapt_opt_state, ts.normalizer, hp, log_cap)
+        (params, opt_state, adapt_opt_state, _, _, _), m = jax.lax.scan(
             epoch, carry, jax.random.split(key, E))
         metrics = jax.tree.map(jnp.mean, m)
         metrics["learning_rate"] = m["learning_rate"][-1, -1]
@@ -367,8 +391,8 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             episode_return=jnp.sum(flat.ep_return * mask) / denom,
             episode_length=jnp.sum(flat.ep_length * mask) / denom,
             r_lin=jnp.sum(flat.r_lin * mask) / denom, r_ang=jnp.sum(flat.r_ang * mask) / denom,
-            timeouts=jnp.sum(trs.truncation), action_std=jnp.mean(jnp.exp(
-                params["policy"]["log_std"])))
+            timeouts=jnp.sum(trs.truncation), action_std=jnp.mean(jnp.exp(jnp.minimum(
+                params["policy"]["log_std"], log_std_cap(ts.iteration + 1)))))
         new = ts.replace(
             params=params, opt_state=opt_state, adapt_opt_state=adapt_opt_state,
             normalizer=nstate, env_state=env_state, curriculum_state=cstate, rng=rng,
