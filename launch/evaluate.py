@@ -45,7 +45,9 @@ _WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (
 
 
 def _eval_dir():
-    return "eval" if _PATH.value == "student" else "eval_teacher"
+    from mcarl import evaluate as ev
+
+    return ev.EVAL_DIRS[_PATH.value]
 
 
 def _table_of(run):

@@ -188,12 +188,7 @@ def _policy_spec(trainer, env, path: str = "student") -> PolicySpec:
         raise ValueError(f"policy path: {path!r}; allowed {POLICY_PATHS}")
     cfg = trainer.config
     ncfg = cfg.network
-    used = ("state",) + ncfg.encoder_parts + (("history",) if ncfg.use_privileged else ())
-    st = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    if "clock" in st.obs:
-        used = used + ("clock",)
-    if path == "teacher" and ncfg.use_privileged:
-        used = used + ("privileged",)
+    used = tuple(k for k in trainer.used_keys if path == "teacher" or k != "privileged")
     st = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     shapes = tuple(sorted((k, tuple(v.shape)) for k, v in st.obs.items()))
     return PolicySpec(network=ncfg, action_size=int(env.action_size), obs_shapes=shapes,

@@ -272,6 +272,10 @@ def read_csv(path) -> List[Dict[str, Any]]:
     return out
 
 
+# output dir of an evaluation inside its run dir, per policy path
+EVAL_DIRS = {"student": "eval", "teacher": "eval_teacher"}
+
+
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              out_dir: Optional[str] = None, key=None, write: bool = True,
              policy_path: str = "student", **overrides) -> EvalResult:
@@ -304,7 +308,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     if write:
         if out_dir is None:
             base = run_dir if run_dir is not None else os.path.abspath(run)
-            out_dir = os.path.join(base, "eval" if policy_path == "student" else "eval_teacher")
+            out_dir = os.path.join(base, EVAL_DIRS[policy_path])
         os.makedirs(out_dir, exist_ok=True)
         _write_csv(os.path.join(out_dir, "sweep.csv"), sweep, SWEEP_FIELDS)
         _write_csv(os.path.join(out_dir, "table.csv"), table, TABLE_FIELDS)

@@ -193,6 +193,7 @@ class ActorCriticNetworks:
     actor: Callable  # (params, nobs) -> (mu, log_std), teacher path
     critic: Callable  # (params, nobs) -> V, teacher path
     actor_critic: Callable  # (params, nobs, student_mask=None) -> (mu, log_std, V)
+    actor_critic_latents: Callable  # ... -> (mu, log_std, V, e_t, stop_grad(l_t))
     student_actor: Callable  # (params, nobs) -> mu, student path (no privileged obs)
     flatten_history: Callable
 
@@ -278,22 +279,28 @@ def make_networks(
         x = features(pp, nobs, teacher_latent(pp, nobs), detach=True)
         return critic_mlp.apply(pp["critic"], x)[..., 0]
 
-    def actor_critic(params, nobs, student_mask=None):
-        """(mu, log_std, V) with the encoders evaluated once. ``student_mask`` (bool,
-        broadcastable to the batch axes): where set, the *actor* reads the adaptation module's
-        latent l_t (stop-gradient) in place of e_t, so PPO also trains the actor on the
-        latent it is deployed with; the critic always reads the privileged e_t."""
+    def actor_critic_latents(params, nobs, student_mask=None):
+        """(mu, log_std, V, e_t, sg(l_t)) with every encoder evaluated once (the latents are
+        None without privileged inputs). ``student_mask`` (bool, broadcastable to the batch
+        axes): where set, the *actor* reads the adaptation module's latent l_t (stop-gradient)
+        in place of e_t, so PPO also trains the actor on the latent it is deployed with; the
+        critic always reads the privileged e_t."""
         pp = params["policy"]
         e = teacher_latent(pp, nobs)
         z = morph_latent(pp, nobs)
+        lat_s = None if e is None else jax.lax.stop_gradient(
+            student_latent(params["adapt"], nobs))
         lat = e
         if student_mask is not None and e is not None:
-            lat_s = jax.lax.stop_gradient(student_latent(params["adapt"], nobs))
             lat = jnp.where(student_mask[..., None], lat_s, e)
         x = _concat(nobs, lat, z)
         xc = _concat(nobs, e, z, detach=True)
         return (actor_mlp.apply(pp["actor"], x), pp["log_std"],
-                critic_mlp.apply(pp["critic"], xc)[..., 0])
+                critic_mlp.apply(pp["critic"], xc)[..., 0], e, lat_s)
+
+    def actor_critic(params, nobs, student_mask=None):
+        """(mu, log_std, V); see ``actor_critic_latents``."""
+        return actor_critic_latents(params, nobs, student_mask)[:3]
 
     def student_actor(params, nobs):
         pp = params["policy"]
@@ -321,5 +328,6 @@ def make_networks(
     return ActorCriticNetworks(
         config=config, action_size=action_size, init=init, morph_latent=morph_latent,
         teacher_latent=teacher_latent, student_latent=student_latent, actor=actor,
-        critic=critic, actor_critic=actor_critic, student_actor=student_actor, flatten_history=flatten_history,
+        critic=critic, actor_critic=actor_critic,
+        actor_critic_latents=actor_critic_latents, student_actor=student_actor, flatten_history=flatten_history,
     )

@@ -123,6 +123,7 @@ class Trainer(NamedTuple):
     config: PPOConfig
     mesh: Optional[Mesh]
     deploy_policy: Callable
+    used_keys: tuple  # observation parts the teacher path reads (the student: all but privileged)
 
 
 def _obs_example(env):
@@ -176,7 +177,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         v_step = jax.vmap(env.step)
     v_set = jax.vmap(env.set_commands) if curriculum is not None else None
     # envs whose actor reads the student latent (rollout and loss), see PPOConfig
-    n_student = int(round(config.student_rollout_frac * N)) if ncfg.use_privileged else 0
+    n_student = int(round(config.student_rollout_frac * N))  # 0 unless use_privileged
     student_mask = (jnp.arange(N) < n_student) if n_student else None
 
     def log_std_cap(iteration):
@@ -275,7 +276,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     def ppo_loss(pp, params, batch, nobs, adv, ret, hp, log_cap):
         full = {"policy": pp, "adapt": params["adapt"]}
         mb_mask = None if student_mask is None else student_mask[:, None]  # [N, T/M]
-        mu, log_std, value = nets.actor_critic(full, nobs, mb_mask)
+        mu, log_std, value, lat_t, lat_s = nets.actor_critic_latents(full, nobs, mb_mask)
         log_std = jnp.minimum(log_std, log_cap)
         logp = diag_gaussian_log_prob(mu, log_std, batch["action"])
         surr = losses.surrogate_loss(logp, batch["logp"], adv, hp.clip_eps)
@@ -286,8 +287,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         if ncfg.use_privileged:
             # ROA: pull e_t towards the (stopped) student latent; hp.latent_reg_coef = 0 is
             # plain teacher-student training (the term is still logged)
-            lat_s = jax.lax.stop_gradient(nets.student_latent(params["adapt"], nobs))
-            reg = losses.adaptation_loss(nets.teacher_latent(pp, nobs), lat_s)
+            reg = losses.adaptation_loss(lat_t, lat_s)
             loss = loss + hp.latent_reg_coef * reg
             aux["latent_reg"] = reg
         kl = jnp.mean(diag_gaussian_kl(batch["mu"], batch["log_std"], jax.lax.stop_gradient(mu),
@@ -443,4 +443,4 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
 
     return Trainer(init=init_j, train_iteration=iter_j, train=train, init_fn=init_fn,
                    iteration=iteration, networks=nets, config=config, mesh=mesh,
-                   deploy_policy=deploy_policy)
+                   deploy_policy=deploy_policy, used_keys=used_keys)
