@@ -62,15 +62,19 @@ def test_stands_under_default_pd(bases, robot):
 
 
 @pytest.mark.parametrize("robot", ["go1", "mini_cheetah"])
-def test_edited_physics_matches_mujoco_c(bases, robot):
-    sys0, _ = bases[robot]
+def test_edited_physics_matches_mujoco_c(robot):
+    # without the joints' dry friction: its stick / slip switches amplify float32 round-off
+    # (MJX vs C differ by 1e-4-1e-3 rad after a few steps with it, by ~1e-7 without), which
+    # would hide what this test measures, the derived constants of the edit
+    sys0 = S.load_system(robot, frictionloss=False)
     r = S.ranges("paper")
     errs, stale_errs = [], []
     for seed in (1, 2):
         m, c = S.sample(jax.random.PRNGKey(seed), r)
         sys = edit.apply(sys0, m, c)
         stale = edit.apply(sys0, m, c, recompute=False)
-        mj = S.load_mj_model(robot, np.asarray(m, np.float64), np.asarray(c, np.float64))
+        mj = S.load_mj_model(robot, np.asarray(m, np.float64), np.asarray(c, np.float64),
+                             frictionloss=False)
         q0 = mj.key_qpos[0].copy()
         q0[2] -= 1e-3
         ctrl = mj.key_ctrl[0]

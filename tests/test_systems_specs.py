@@ -66,6 +66,25 @@ def test_values_follow_fact_sheet(models):
     np.testing.assert_allclose(mc.key_qpos[0, 10:13], [0.1, 0.8, -1.62])
 
 
+def test_rotor_merge_matches_menagerie():
+    """Go1's thigh / calf rotors merged into hip / thigh by the parallel-axis rule reproduce the
+    independently published merged links of menagerie's Go1 (MEN_GO1, FR leg, robots.md):
+    hip 0.68 kg at (-0.0049166, 0.00762615, -8.865e-05), thigh 1.009 kg at (-0.00304722,
+    0.019315, -0.0305004). The spec holds FL values (y mirrored)."""
+    go1 = S.get_spec("go1")
+    np.testing.assert_allclose(go1.hip.mass, 0.68, rtol=1e-12)
+    np.testing.assert_allclose(go1.thigh.mass, 1.009, rtol=1e-12)
+    np.testing.assert_allclose(go1.hip.com, [-0.0049166, -0.00762615, -8.865e-05], atol=2e-8)
+    np.testing.assert_allclose(go1.thigh.com, [-0.00304722, -0.019315, -0.0305004], atol=2e-8)
+    # a rotor at the COM adds only its own inertia; one off the COM adds m d^2 across the offset
+    link = S.specs.Link(1.0, (0.0, 0.0, 0.0), (1.0, 2.0, 3.0))
+    merged = S.specs.with_rotor(link, 1.0, (0.0, 0.0, 0.0), (0.1, 0.2, 0.3))
+    np.testing.assert_allclose(merged.inertia, [1.1, 2.2, 3.3])
+    merged = S.specs.with_rotor(link, 1.0, (0.0, 2.0, 0.0), (0.0, 0.0, 0.0))
+    np.testing.assert_allclose(merged.com, [0.0, 1.0, 0.0])
+    np.testing.assert_allclose(merged.inertia, [1.0 + 2.0, 2.0, 3.0 + 2.0])  # 2 x 1 kg x 1 m^2
+
+
 def test_mirroring(models):
     m = models["go1"]
     fl, fr = m.body("FL_thigh").id, m.body("FR_thigh").id
@@ -99,9 +118,14 @@ def test_options_mjx_friendly(models):
         assert m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
         assert m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
         assert 1 <= m.opt.iterations <= 4 and 5 <= m.opt.ls_iterations <= 8
-        assert np.all(m.dof_frictionloss == 0)
-    mf = S.load_mj_model("go1", frictionloss=True)
-    assert np.all(mf.dof_frictionloss[6:] > 0)
+    # the vendor-grade joint model is the default: damping, armature and dry friction written
+    for robot, m in models.items():
+        spec = S.get_spec(robot)
+        np.testing.assert_allclose(m.dof_frictionloss[6:], np.tile(spec.frictionloss, 4))
+        np.testing.assert_allclose(m.dof_damping[6:], np.tile(spec.damping, 4))
+        np.testing.assert_allclose(m.dof_armature[6:], np.tile(spec.armature, 4))
+    assert np.all(S.load_mj_model("go1", frictionloss=False).dof_frictionloss == 0)
+    np.testing.assert_allclose(S.load_mj_model("go1").dof_damping[6:9], [1.0, 2.0, 2.0])
 
 
 def test_home_keyframe_feet_touch_floor(models):
@@ -132,6 +156,7 @@ def test_collision_modes():
     names_all = {n for pair in _contacts(allc, q) for n in pair}
     assert names_feet <= {"floor"} | {f"{leg}_foot" for leg in S.LEGS}
     assert "trunk" in names_all and any(n.endswith("_calf") or n.endswith("_thigh") for n in names_all)
+    assert any(n.endswith("_hip") for n in names_all)  # full-body: the hip capsules too
     for pair in _contacts(allc, q):  # only floor-robot pairs, no self-collisions
         assert "floor" in pair
 

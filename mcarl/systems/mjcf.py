@@ -14,10 +14,14 @@ Model layout (all robots)
   named after its body.
 * 12 ``general`` actuators "{LEG}_{hip,thigh,calf}" in joint order: PD position servos,
   ctrl = joint target (not ctrl-limited), force-limited to +-torque limit.
-* Options tuned for MJX: timestep 0.005, Euler, Newton with few iterations, pyramidal cones.
+* Options tuned for MJX: timestep 0.005, Euler (joint damping integrated implicitly), Newton
+  with few iterations, pyramidal cones (``SimOptions``: timestep, cone and impratio can be set,
+  e.g. for sim-to-sim checks).
+* Joints carry the spec's damping, armature and frictionloss (the vendor-grade joint model,
+  specs.py); ``frictionloss=False`` leaves the dry friction out (no friction rows in MJX).
 * Collisions: only floor-robot pairs exist (floor contype 1 / conaffinity 0, robot geoms
   contype 0). ``collisions="feet"`` (default): only the feet have conaffinity 1;
-  ``collisions="all"``: trunk, thigh and calf geoms too. The hip capsules are visual only.
+  ``collisions="all"``: trunk, hip, thigh and calf geoms too (full-body contact).
   The floor has priority 1, so its friction (1.0, legged_gym's terrain friction, LG_BASE) is
   used for every contact; condim 3.
 * Keyframe "home": the default pose at the standing height of the (overridden) morphology, with
@@ -36,6 +40,7 @@ from mcarl.systems import rules
 from mcarl.systems.specs import JOINTS, LEG_SIGNS, LEGS, RobotSpec, get_spec
 
 COLLISIONS = ("feet", "all")
+CONES = ("pyramidal", "elliptic")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +64,13 @@ class SimOptions:
     # left at 1; the cost is a slow stance creep of the soft friction (Go2 under Kp 20 sinks
     # 0.241 -> 0.228 m between 2 s and 8 s while its feet slide outward ~3 cm).
     impratio: float = 1.0
+    cone: str = "pyramidal"  # or "elliptic" (menagerie's vendor-grade models, with impratio 100)
+
+    def __post_init__(self):
+        if self.cone not in CONES:
+            raise ValueError(f"SimOptions.cone must be one of {CONES}, got {self.cone!r}")
+        if not self.timestep > 0:
+            raise ValueError(f"SimOptions.timestep must be > 0, got {self.timestep!r}")
 
 
 def _f(x) -> str:
@@ -174,12 +186,13 @@ def _leg_xml(r: Resolved, leg: str, geom_attr: dict, frictionloss: bool) -> str:
 
 
 def to_mjcf(robot, morph=None, ctrl=None, collisions: str = "feet", *,
-            frictionloss: bool = False, options: Optional[SimOptions] = None) -> str:
+            frictionloss: bool = True, options: Optional[SimOptions] = None) -> str:
     """MJCF string of ``robot`` (name in ROBOTS or a RobotSpec) with optional overrides.
 
     morph: [14] (MORPH_FIELDS) or None for the robot's true vector; ctrl: [8] (CTRL_FIELDS) or
     None. collisions: "feet" (only foot-floor contacts) or "all" (trunk/thigh/calf also touch
-    the floor). frictionloss: write the spec's joint dry friction (adds constraint rows in MJX).
+    the floor). frictionloss: write the spec's joint dry friction (default; adds 12 constraint
+    rows in MJX).
     """
     if collisions not in COLLISIONS:
         raise ValueError(f"collisions must be one of {COLLISIONS}, got {collisions!r}")
@@ -188,10 +201,9 @@ def to_mjcf(robot, morph=None, ctrl=None, collisions: str = "feet", *,
     opt = options or SimOptions()
     r = resolve(robot, morph, ctrl)
     s = r.spec
-    visual = 'contype="0" conaffinity="0" group="1"'
     touch = 'contype="0" conaffinity="1" condim="3" group="3"'
     body_geom = touch if collisions == "all" else 'contype="0" conaffinity="0" group="3"'
-    geom_attr = {"hip": visual, "thigh": body_geom, "calf": body_geom, "foot": touch}
+    geom_attr = {"hip": body_geom, "thigh": body_geom, "calf": body_geom, "foot": touch}
     legs = "".join(_leg_xml(r, leg, geom_attr, frictionloss) for leg in LEGS)
     t = s.trunk
     gain, bq, bqd = r.gains
@@ -208,7 +220,7 @@ def to_mjcf(robot, morph=None, ctrl=None, collisions: str = "feet", *,
     key_qpos = _f(np.concatenate([[0.0, 0.0, r.height, 1.0, 0.0, 0.0, 0.0], q0]))
     return f"""<mujoco model="{s.name}">
   <compiler angle="radian" autolimits="true" inertiafromgeom="false"/>
-  <option timestep="{_f(opt.timestep)}" integrator="Euler" solver="Newton" iterations="{opt.iterations}" ls_iterations="{opt.ls_iterations}" cone="pyramidal" impratio="{_f(opt.impratio)}"/>
+  <option timestep="{_f(opt.timestep)}" integrator="Euler" solver="Newton" iterations="{opt.iterations}" ls_iterations="{opt.ls_iterations}" cone="{opt.cone}" impratio="{_f(opt.impratio)}"/>
   <worldbody>
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="0" condim="3" priority="1" friction="{_f([opt.floor_friction, 0.005, 0.0001])}"/>

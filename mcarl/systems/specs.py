@@ -19,9 +19,18 @@ Conventions (docs/architecture.md)
   morphology edit, rules.py) stays a per-axis operation that MuJoCo C and the JAX edit agree on
   exactly. The trunk keeps its full URDF inertia (``fullinertia``): the trunk is only ever
   mass-scaled, which leaves its principal frame unchanged.
-* Rotor links (Unitree URDFs carry 0.089 kg rotor bodies) are not modelled as bodies: their
-  spin inertia enters as joint armature (reflected inertia J*N^2) and their mass is dropped, so
-  the total masses are the URDF link masses only (documented per robot in docs/systems.md).
+* Rotor links (the Go1 / Go2 URDFs carry 0.089 kg rotor bodies) are not separate bodies: their
+  spin inertia enters as joint armature and their mass is merged into the link that carries
+  them (``with_rotor``: the thigh rotor sits in the hip link, the calf rotor in the thigh link,
+  as in the manufacturer's URDF and menagerie's Go1, MEN_GO1 hip 0.68 = 0.591 + 0.089). The
+  abduction rotor is fixed to the trunk and, as in menagerie, dropped.
+
+Actuators and joints (the "vendor-grade" joint model, on by default in every generated MJCF):
+passive joint damping, dry friction (frictionloss) and armature are those of the public
+vendor-grade MJCF models (menagerie MEN_GO1 / MEN_GO2 / MEN_A1: damping 1 on the abduction and
+2 on thigh and knee, armature 0.01, frictionloss 0.2), Mini Cheetah's from Cheetah-Software
+(CS: damping 0.01, dry friction 0.2, armature J*N^2). URDFs carry zero damping and friction;
+the env randomises all three around these nominal values (envs/factors.py).
 
 Source keys are those of shared/robots/robots.md (UR_GO1, UR_GO2, LG, CS, WTW_MC, WTW_CFG, ...).
 """
@@ -50,6 +59,24 @@ class Link:
     mass: float  # kg
     com: Vec3  # m, in the link (body) frame
     inertia: Vec3  # kg m^2, (ixx, iyy, izz) about the COM
+
+
+def with_rotor(link: Link, rotor_mass: float, rotor_pos: Vec3, rotor_inertia: Vec3) -> Link:
+    """``link`` with a rotor (point mass at ``rotor_pos`` in the link frame, own diagonal
+    inertia ``rotor_inertia``) merged in: mass added, COM moved, diagonal inertia about the new
+    COM by the parallel-axis rule (products of inertia dropped, as for every leg link)."""
+    m0, mr = link.mass, rotor_mass
+    m = m0 + mr
+    c0, pr = link.com, rotor_pos
+    com = tuple((m0 * a + mr * b) / m for a, b in zip(c0, pr))
+
+    def shifted(inertia, mass, p):
+        d = [p[i] - com[i] for i in range(3)]
+        return tuple(inertia[i] + mass * (sum(x * x for x in d) - d[i] * d[i]) for i in range(3))
+
+    i0 = shifted(link.inertia, m0, c0)
+    i1 = shifted(rotor_inertia, mr, pr)
+    return Link(m, com, tuple(a + b for a, b in zip(i0, i1)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +117,7 @@ class RobotSpec:
     torque_limits: Vec3  # hip, thigh, calf (N m)
     armature: Vec3  # reflected rotor inertia J*N^2 per joint (kg m^2)
     damping: Vec3  # passive joint damping (N m s / rad)
-    frictionloss: Vec3  # dry friction (N m); only written when frictionloss is enabled
+    frictionloss: Vec3  # dry friction (N m)
     # RL control defaults (the true control vector)
     kp: float
     kd: float
@@ -131,7 +158,25 @@ class RobotSpec:
 # times N^2 with N = 6 (hip, thigh) and 9 (knee) as used by mjlab (MJLAB); the real gear ratios
 # are UNVERIFIED (robots.md). Go2's URDF carries the same rotor; A1 has no rotor figure in any
 # source read, so the same estimate is used.
-_UNITREE_ARMATURE = (1.11842e-4 * 6**2, 1.11842e-4 * 6**2, 1.11842e-4 * 9**2)
+_UNITREE_ARMATURE_DERIVED = (1.11842e-4 * 6**2, 1.11842e-4 * 6**2, 1.11842e-4 * 9**2)
+# What the vendor-grade MJCF models use (MEN_GO1, MEN_GO2, MEN_A1: 0.01 on every joint). With the
+# unverified gear ratios J*N^2 gives 0.004-0.010 (N 6 to 9.5); 0.01 is the value the public
+# vendor-grade models run with, and the env randomises it x[0.3, 2.5] (envs/config.py).
+_UNITREE_ARMATURE = (0.01, 0.01, 0.01)
+# Passive joint damping of the vendor-grade models: MEN_GO1 / MEN_A1 1 (abduction), 2 (thigh,
+# knee); MEN_GO2 2 on every joint. URDFs carry 0.
+_MEN_DAMPING = (1.0, 2.0, 2.0)
+# Unitree rotor body (UR_GO1 rotor links, same in UR_GO2): 0.089 kg, inertia 1.11842e-4 about the
+# spin axis (y for thigh and calf rotors), 5.9647e-5 about the others. FL mounting: the thigh
+# rotor in the hip link at (0, -0.00015, 0), the calf rotor in the thigh link at (0, -0.03235, 0).
+_ROTOR_MASS = 0.089
+_ROTOR_INERTIA = (5.9647e-5, 1.11842e-4, 5.9647e-5)
+# RL PD gains. walk-these-ways' Kp 20 / Kd 0.5 (WTW_CFG, tuned in Isaac Gym on joints with no
+# passive damping) cannot drive a leg with the vendor damping (2 N m s/rad) through a 3 Hz trot
+# (measured: peak joint speed 4 rad/s instead of 9-14, sim-to-sim falls, issue 10). Kp 30 is the
+# upper end of the paper's Table 1 stiffness range [20, 30] (mujoco_playground and mjlab use 35
+# on Go1 with damped MJCF joints, PG / MJLAB); Kd 0.5 as everywhere.
+_KP = 30.0
 
 GO1 = RobotSpec(
     name="go1",
@@ -142,13 +187,17 @@ GO1 = RobotSpec(
     ),
     sources={
         "kinematics": "UR_GO1 (= MEN_GO1, PG, WTW)",
-        "foot_radius": "UR_GO1 collision sphere 0.02",
-        "mass_properties": "UR_GO1 link inertials (FL); products of inertia dropped on legs",
+        "foot_radius": "MEN_GO1 foot sphere 0.023 (UR_GO1 collision sphere 0.02)",
+        "mass_properties": "UR_GO1 link inertials (FL); products of inertia dropped on legs; "
+                           "thigh and calf rotors (UR_GO1 rotor links) merged into hip and "
+                           "thigh (with_rotor; MEN_GO1 hip 0.68, thigh 1.009)",
         "limits": "UR_GO1 (= MEN_GO1, PG)",
         "torque_limits": "UR_GO1 (= MEN_GO1, PG forcerange)",
-        "armature": "derived J*N^2, J from UR_GO1 rotor, N 6/6/9 as MJLAB",
+        "armature": "MEN_GO1 0.01 (J*N^2 from the UR_GO1 rotor: 0.004-0.010, N unverified)",
+        "damping": "MEN_GO1 1 (abduction), 2 (thigh, knee)",
         "frictionloss": "MEN_GO1 0.2",
-        "control": "WTW_CFG: Kp 20, Kd 0.5, action_scale 0.25, hip_scale_reduction 0.5",
+        "control": "Kp 30 (paper Table 1 upper; PG / MJLAB 35), Kd 0.5, action_scale 0.25, "
+                   "hip_scale_reduction 0.5 (WTW_CFG)",
         "default_pose": "WTW_CFG (legged_gym convention)",
         "imu": "UR_GO1 imu joint (= PG)",
     },
@@ -156,7 +205,7 @@ GO1 = RobotSpec(
     hip_to_thigh=0.08,
     thigh_length=0.213,
     calf_length=0.213,
-    foot_radius=0.02,
+    foot_radius=0.023,
     trunk=Trunk(
         mass=5.204,
         com=(0.0223, 0.002, -0.0005),
@@ -165,9 +214,12 @@ GO1 = RobotSpec(
         box_half=(0.1881, 0.04675, 0.057),  # 0.3762 x 0.0935 x 0.114 (UR_GO1 const.xacro)
         imu_pos=(-0.01592, -0.06659, -0.00617),
     ),
-    hip=Link(0.591, (-0.005657, -0.008752, -0.000102), (3.34008405e-4, 6.19101213e-4, 4.0057614e-4)),
-    thigh=Link(0.92, (-0.003342, -0.018054, -0.033451),
-               (4.431760472e-3, 4.485671726e-3, 7.40309489e-4)),
+    hip=with_rotor(Link(0.591, (-0.005657, -0.008752, -0.000102),
+                        (3.34008405e-4, 6.19101213e-4, 4.0057614e-4)),
+                   _ROTOR_MASS, (0.0, -0.00015, 0.0), _ROTOR_INERTIA),
+    thigh=with_rotor(Link(0.92, (-0.003342, -0.018054, -0.033451),
+                          (4.431760472e-3, 4.485671726e-3, 7.40309489e-4)),
+                     _ROTOR_MASS, (0.0, -0.03235, 0.0), _ROTOR_INERTIA),
     calf=Link(0.135862, (0.006197, 0.001408, -0.116695),
               (1.088793059e-3, 1.100428748e-3, 2.4787446e-5)),
     foot_mass=0.06,
@@ -176,9 +228,9 @@ GO1 = RobotSpec(
     calf_range=(-2.818, -0.888),
     torque_limits=(23.7, 23.7, 35.55),
     armature=_UNITREE_ARMATURE,
-    damping=(0.0, 0.0, 0.0),  # URDF dynamics damping 0 (UR_GO1)
+    damping=_MEN_DAMPING,
     frictionloss=(0.2, 0.2, 0.2),
-    kp=20.0,
+    kp=_KP,
     kd=0.5,
     action_scale=0.25,
     hip_scale=0.5,
@@ -199,10 +251,12 @@ GO2 = RobotSpec(
         "limits": "UR_GO2; thigh = intersection of front [-1.5708, 3.4907] and rear "
                   "[-0.5236, 4.5379] ranges (one range for all legs)",
         "torque_limits": "UR_GO2 (calf 45.43; the xacro's 35.55 is a Go1 copy)",
-        "armature": "derived J*N^2 (Go1 rotor figures, same rotor link in UR_GO2), N 6/6/9",
+        "armature": "MEN_GO2 0.01",
+        "damping": "MEN_GO2 2 (every joint)",
         "frictionloss": "MEN_GO2 0.2",
-        "control": "URLGYM_GO2: Kp 20, Kd 0.5, action_scale 0.25; hip_scale 0.5 follows WTW_CFG "
-                   "(unitree_rl_gym has no hip scale reduction, i.e. 1.0)",
+        "rotors": "UR_GO2 rotor links (0.089 kg) merged into hip and thigh (with_rotor)",
+        "control": "Kp 30 (paper Table 1 upper; URLGYM_GO2 20), Kd 0.5, action_scale 0.25; "
+                   "hip_scale 0.5 follows WTW_CFG (unitree_rl_gym has none, i.e. 1.0)",
         "default_pose": "URLGYM_GO2",
         "imu": "UR_GO2 (= MEN_GO2)",
     },
@@ -218,8 +272,10 @@ GO2 = RobotSpec(
         box_half=(0.1881, 0.04675, 0.057),
         imu_pos=(-0.02557, 0.0, 0.04232),
     ),
-    hip=Link(0.678, (-0.0054, 0.00194, -0.000105), (4.8e-4, 8.84e-4, 5.96e-4)),
-    thigh=Link(1.152, (-0.00374, -0.0223, -0.0327), (5.84e-3, 5.8e-3, 1.03e-3)),
+    hip=with_rotor(Link(0.678, (-0.0054, 0.00194, -0.000105), (4.8e-4, 8.84e-4, 5.96e-4)),
+                   _ROTOR_MASS, (0.0, -0.00015, 0.0), _ROTOR_INERTIA),
+    thigh=with_rotor(Link(1.152, (-0.00374, -0.0223, -0.0327), (5.84e-3, 5.8e-3, 1.03e-3)),
+                     _ROTOR_MASS, (0.0, -0.03235, 0.0), _ROTOR_INERTIA),
     calf=Link(0.154, (0.00548, -0.000975, -0.115), (1.08e-3, 1.1e-3, 3.29e-5)),
     foot_mass=0.04,
     hip_range=(-1.0472, 1.0472),
@@ -227,9 +283,9 @@ GO2 = RobotSpec(
     calf_range=(-2.7227, -0.83776),
     torque_limits=(23.7, 23.7, 45.43),
     armature=_UNITREE_ARMATURE,
-    damping=(0.0, 0.0, 0.0),
+    damping=(2.0, 2.0, 2.0),
     frictionloss=(0.2, 0.2, 0.2),
-    kp=20.0,
+    kp=_KP,
     kd=0.5,
     action_scale=0.25,
     hip_scale=0.5,
@@ -251,9 +307,12 @@ A1 = RobotSpec(
         "limits": "LG (= UR_A1, MEN_A1)",
         "torque_limits": "UR_A1 33.5 on all joints (= MEN_A1, ISAACLAB); the LG URDF's "
                          "20/55/55 is noted in docs",
-        "armature": "estimate: Go1 rotor J*N^2, N 6/6/9 (no A1 rotor figure in any source)",
+        "armature": "MEN_A1 0.01 (no A1 rotor figure in any source; rotor masses are in the "
+                    "LG link masses)",
+        "damping": "MEN_A1 1 (abduction), 2 (thigh, knee)",
         "frictionloss": "MEN_A1 0.2",
-        "control": "LG_A1_CFG: Kp 20, Kd 0.5, action_scale 0.25; hip_scale 0.5 follows WTW_CFG",
+        "control": "Kp 30 (paper Table 1 upper; LG_A1_CFG 20), Kd 0.5, action_scale 0.25; "
+                   "hip_scale 0.5 follows WTW_CFG",
         "default_pose": "LG_A1_CFG",
         "imu": "MEN_A1 imu site at the trunk origin",
     },
@@ -278,9 +337,9 @@ A1 = RobotSpec(
     calf_range=(-2.69653369433, -0.916297857297),
     torque_limits=(33.5, 33.5, 33.5),
     armature=_UNITREE_ARMATURE,
-    damping=(0.0, 0.0, 0.0),
+    damping=_MEN_DAMPING,
     frictionloss=(0.2, 0.2, 0.2),
-    kp=20.0,
+    kp=_KP,
     kd=0.5,
     action_scale=0.25,
     hip_scale=0.5,
@@ -307,7 +366,8 @@ MINI_CHEETAH = RobotSpec(
         "armature": "derived J*N^2, CS rotor J 63e-6, N 6/6/9.33",
         "damping": "CS joint damping 0.01",
         "frictionloss": "CS joint dry friction 0.2",
-        "control": "RLR_MC_CFG: Kp 20, Kd 0.5, action_scale 0.25, hip_scale_reduction 0.5",
+        "control": "Kp 30 (paper Table 1 upper; RLR_MC_CFG 20), Kd 0.5, action_scale 0.25, "
+                   "hip_scale_reduction 0.5 (RLR_MC_CFG)",
         "default_pose": "RLR_MC_CFG (0.1, -0.8, 1.62) converted to (0.1, 0.8, -1.62)",
         "imu": "trunk origin (no IMU offset in any source)",
     },
@@ -335,7 +395,7 @@ MINI_CHEETAH = RobotSpec(
     armature=(63e-6 * 6**2, 63e-6 * 6**2, 63e-6 * 9.33**2),
     damping=(0.01, 0.01, 0.01),
     frictionloss=(0.2, 0.2, 0.2),
-    kp=20.0,
+    kp=_KP,
     kd=0.5,
     action_scale=0.25,
     hip_scale=0.5,
