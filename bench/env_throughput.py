@@ -6,6 +6,10 @@ generated Go1, feet-only collisions) and the same 4 substeps of 0.005 s per env 
 * ``env``      : ``JoystickEnv.batch_step`` (random morphology per episode, env factors,
                  auto-reset, observations, history, all reward terms), T steps in a lax.scan;
 * ``env/vmap`` : ``jax.vmap(JoystickEnv.step)`` (reset branch evaluated for every env), optional;
+* ``env/nofl`` : the env without the joints' dry friction (``env.frictionloss = False``: no MJX
+                 friction-loss rows, the frictionless joint model before issue 10), to state
+                 the cost of the vendor-grade joint model (also its damping / armature / latency
+                 factors are in both);
 * ``mjx``      : a bare ``jax.vmap(mjx.step)`` loop (lax.scan over T x fori_loop(4)) on the
                  base System with the same PD-target sequence, nothing else;
 * ``C``        : ``mujoco.rollout`` on the MjModel of the same MJCF, same controls, over
@@ -48,6 +52,10 @@ def main():
     cfg = default_config()
     cfg.morph_mode = args.morph_mode
     env = JoystickEnv(cfg)
+    cfg_nofl = default_config()
+    cfg_nofl.morph_mode = args.morph_mode
+    cfg_nofl.frictionloss = False
+    env_nofl = JoystickEnv(cfg_nofl)
     base = env.base_sys
     mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions)
     q_default = np.asarray(mj.key_qpos[0, 7:19])
@@ -65,6 +73,12 @@ def main():
         @jax.jit
         def env_roll(s):
             return jax.lax.scan(lambda s, a: (env.batch_step(s, a), None), s, acts)[0]
+
+        @jax.jit
+        def nofl_roll(s):
+            return jax.lax.scan(lambda s, a: (env_nofl.batch_step(s, a), None), s, acts)[0]
+
+        s0_nofl = jax.jit(jax.vmap(env_nofl.reset))(jax.random.split(jax.random.PRNGKey(2), n))
 
         @jax.jit
         def vmap_roll(s):
@@ -92,7 +106,8 @@ def main():
         def c_roll():
             rollout.rollout(mj, datas, init, ctrl)
 
-        fns = {"env": (env_roll, s0), "mjx": (bare_roll, s0.pipeline_state)}
+        fns = {"env": (env_roll, s0), "env/nofl": (nofl_roll, s0_nofl),
+               "mjx": (bare_roll, s0.pipeline_state)}
         if args.vmap:
             fns["env/vmap"] = (vmap_roll, s0)
         compile_s = {}
@@ -117,11 +132,13 @@ def main():
               + " | compile " + ", ".join(f"{k} {v:.0f}s" for k, v in compile_s.items()),
               flush=True)
 
-    print("\n| envs | env steps/s | bare MJX | overhead vs MJX | MuJoCo C "
-          f"({args.threads} thr) | env / C |" + (" vmap(step) |" if args.vmap else ""))
-    print("|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
+    print("\n| envs | env steps/s | env, no joint friction | joint-friction cost | bare MJX | "
+          f"overhead vs MJX | MuJoCo C ({args.threads} thr) | env / C |"
+          + (" vmap(step) |" if args.vmap else ""))
+    print("|---|---|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
     for n, sps, _ in rows:
-        line = (f"| {n} | {sps['env']:,.0f} | {sps['mjx']:,.0f} | "
+        line = (f"| {n} | {sps['env']:,.0f} | {sps['env/nofl']:,.0f} | "
+                f"{sps['env/nofl'] / sps['env'] - 1:+.1%} | {sps['mjx']:,.0f} | "
                 f"{sps['mjx'] / sps['env'] - 1:+.1%} | {sps['C']:,.0f} | "
                 f"{sps['env'] / sps['C']:.2f} |")
         if args.vmap:

@@ -11,6 +11,7 @@ import pytest
 
 from mcarl import systems
 from mcarl.envs import JoystickEnv, STATE_LAYOUT, default_config
+from mcarl.envs.observations import PRIVILEGED_LAYOUT
 from mcarl.envs import config as cfglib
 from mcarl.systems import morphology
 
@@ -44,8 +45,8 @@ def test_observation_sizes(rand):
     s = traj[0]
     for k, shape in env.observation_size.items():
         assert s.obs[k].shape == (N,) + tuple(shape), k
-    assert env.observation_size["state"] == (48,)
-    assert env.observation_size["privileged"] == (18,)
+    assert env.observation_size["state"] == (45,)
+    assert env.observation_size["privileged"] == (31,)
     assert env.observation_size["morph"] == (14,) and env.observation_size["ctrl"] == (8,)
     assert JoystickEnv.observation_size.fget  # property
     assert env.action_size == 12
@@ -72,7 +73,10 @@ def test_state_obs_layout_matches_physics(rand):
         np.testing.assert_allclose(o[STATE_LAYOUT["dof_pos"]], qpos[7:19] - q0, atol=1e-5)
         np.testing.assert_allclose(o[STATE_LAYOUT["dof_vel"]], 0.05 * qvel[6:18], atol=1e-5)
         np.testing.assert_allclose(o[STATE_LAYOUT["last_action"]], actions[0][i], atol=1e-6)
-        np.testing.assert_allclose(o[STATE_LAYOUT["lin_vel"]], 2.0 * R.T @ qvel[0:3], atol=1e-5)
+        # the base velocity is not measured by a robot: only the teacher's privileged input has it
+        p = np.asarray(s.obs["privileged"][i], np.float64)
+        np.testing.assert_allclose(p[PRIVILEGED_LAYOUT["lin_vel"]], 2.0 * R.T @ qvel[0:3],
+                                   atol=1e-5)
 
 
 def test_history_shift(rand):
@@ -100,6 +104,9 @@ def _mj_model_of(env, info_i):
     mj.actuator_gainprm[list(env.actuators), 0] *= f["motor_strength"]
     mj.actuator_biasprm[list(env.actuators), 1] *= f["motor_strength"]
     mj.actuator_biasprm[list(env.actuators), 2] *= f["motor_strength"]
+    spec = systems.get_spec("go1")
+    for name in ("damping", "frictionloss", "armature"):  # per joint type, the same on 4 legs
+        getattr(mj, f"dof_{name}")[6:] = np.tile(np.asarray(getattr(spec, name)) * f[name], 4)
     return mj
 
 
@@ -114,7 +121,8 @@ def test_per_env_system_matches_mujoco_c(rand):
         sys_i = env.sysb.build(jax.tree.map(jnp.asarray, info["sys"]))
         for name in ("body_pos", "body_mass", "body_ipos", "body_inertia", "jnt_range",
                      "geom_size", "geom_pos", "geom_friction", "actuator_gainprm",
-                     "actuator_biasprm", "actuator_forcerange"):
+                     "actuator_biasprm", "actuator_forcerange", "dof_damping",
+                     "dof_frictionloss", "dof_armature"):
             a, b = np.asarray(getattr(sys_i, name)), getattr(mj, name)
             if name == "jnt_range":  # brax writes (-inf, inf) for the free joint
                 a, b = a[1:], b[1:]
@@ -137,8 +145,11 @@ def test_step_matches_mujoco_c(rand):
         ctrl = info["ctrl"]
         hip = np.array([ctrl[3], 1.0, 1.0] * 4)
         q0 = np.asarray(systems.get_spec("go1").default_qpos())
-        d.ctrl[:] = q0 + ctrl[2] * hip * np.asarray(actions[0][i], np.float64)
-        for _ in range(4):
+        target = q0 + ctrl[2] * hip * np.asarray(actions[0][i], np.float64)
+        # action latency: the previous target (the default pose at an episode start) holds
+        hold = int(round(float(info["factors"]["latency"]) / env.cfg.sim_dt))
+        for k in range(4):
+            d.ctrl[:] = q0 if k < hold else target
             mujoco.mj_step(mj, d)
         np.testing.assert_allclose(np.asarray(s1.pipeline_state.qpos[i]), d.qpos, atol=2e-3)
         np.testing.assert_allclose(np.asarray(s1.pipeline_state.ctrl[i]), d.ctrl, atol=1e-5)
@@ -285,7 +296,8 @@ def test_fixed_mode_keeps_system():
         np.testing.assert_array_equal(obs["robot_id"][2], np.eye(4)[cfglib.ROBOTS.index("go2")])
     # the per-env leaves are only the factor fields in fixed mode
     assert set(env.sysb.names) == {"geom_friction", "geom_solref", "body_mass", "body_ipos",
-                                   "actuator_gainprm", "actuator_biasprm"}
+                                   "actuator_gainprm", "actuator_biasprm", "dof_damping",
+                                   "dof_frictionloss", "dof_armature"}
 
 
 def test_batch_step_equals_vmapped_step(rand):

@@ -68,10 +68,10 @@ def test_state_obs_layout_and_noise_bounds():
     c = default_config().obs
     w, g, cmd = jnp.array([1.0, 2.0, 3.0]), jnp.array([0.0, 0.0, -1.0]), jnp.array([1.0, 0.5, 2.0])
     qr, qd, la = jnp.full(12, 0.1), jnp.full(12, 10.0), jnp.full(12, -0.3)
-    v = jnp.array([0.5, -0.25, 0.1])
     key = jax.random.PRNGKey(1)
     c.add_noise = False
-    s = obs.state_obs(w, g, cmd, qr, qd, la, v, c, obs.noise_amplitudes(c), key)
+    s = obs.state_obs(w, g, cmd, qr, qd, la, c, obs.noise_amplitudes(c), key)
+    assert s.shape == (45,) and "lin_vel" not in obs.STATE_LAYOUT  # not measured on a robot
     L = obs.STATE_LAYOUT
     np.testing.assert_allclose(s[L["ang_vel"]], [0.25, 0.5, 0.75])
     np.testing.assert_allclose(s[L["gravity"]], [0, 0, -1])
@@ -79,15 +79,15 @@ def test_state_obs_layout_and_noise_bounds():
     np.testing.assert_allclose(s[L["dof_pos"]], 0.1, rtol=1e-6)
     np.testing.assert_allclose(s[L["dof_vel"]], 0.5, rtol=1e-6)
     np.testing.assert_allclose(s[L["last_action"]], -0.3, rtol=1e-6)
-    np.testing.assert_allclose(s[L["lin_vel"]], [1.0, -0.5, 0.2], rtol=1e-6)
     c.add_noise = True
     amp = obs.noise_amplitudes(c)
     # legged_gym: noise = noise_scale * noise_level * obs_scale
     np.testing.assert_allclose(amp[L["ang_vel"]], 0.2 * 0.25)
     np.testing.assert_allclose(amp[L["dof_vel"]], 1.5 * 0.05)
-    np.testing.assert_allclose(amp[L["lin_vel"]], 0.1 * 2.0)
+    np.testing.assert_allclose(amp[L["gravity"]], 0.05)
+    np.testing.assert_allclose(amp[L["dof_pos"]], 0.01)
     assert np.all(amp[L["command"]] == 0) and np.all(amp[L["last_action"]] == 0)
-    noisy = jax.vmap(lambda k: obs.state_obs(w, g, cmd, qr, qd, la, v, c, amp, k))(
+    noisy = jax.vmap(lambda k: obs.state_obs(w, g, cmd, qr, qd, la, c, amp, k))(
         jax.random.split(key, 2000))
     dev = np.abs(np.asarray(noisy) - np.asarray(s))
     assert np.all(dev <= amp + 1e-6)
@@ -98,12 +98,22 @@ def test_privileged_normalisation():
     r = factors.ranges_from_config(default_config().factors)
     f = {"friction": jnp.float32(r["friction"][1]), "restitution": jnp.float32(r["restitution"][0]),
          "payload": jnp.float32(1.0), "com_displacement": jnp.array([0.0, 0.1, -0.1]),
-         "motor_strength": jnp.full(12, 1.0)}
-    p = np.asarray(obs.privileged_obs(f, r))
-    assert p.shape == (18,)
+         "motor_strength": jnp.full(12, 1.0), "damping": jnp.array([0.0, 1.0, 2.0]),
+         "frictionloss": jnp.array([2.0, 0.0, 1.0]), "armature": jnp.array([0.3, 2.5, 1.4]),
+         "latency": jnp.float32(0.01)}
+    v = jnp.array([0.5, -0.25, 0.1])
+    p = np.asarray(obs.privileged_obs(f, r, v, 2.0))
+    L = obs.PRIVILEGED_LAYOUT
+    assert p.shape == (31,) and obs.PRIVILEGED_SIZE == 31
     np.testing.assert_allclose(p[:3], [1.0, -1.0, 0.0], atol=1e-6)  # payload 1 in [-1, 3] -> 0
     np.testing.assert_allclose(p[3:6], [0.0, 1.0, -1.0], atol=1e-6)
-    np.testing.assert_allclose(p[6:], 0.0, atol=1e-6)
+    np.testing.assert_allclose(p[L["motor_strength"]], 0.0, atol=1e-6)
+    # joint model scales: damping / frictionloss in [0, 2], armature in [0.3, 2.5]
+    np.testing.assert_allclose(p[L["damping"]], [-1.0, 0.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(p[L["frictionloss"]], [1.0, -1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(p[L["armature"]], [-1.0, 1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(p[L["latency"]], [0.0], atol=1e-6)  # 10 ms in [0, 20] ms
+    np.testing.assert_allclose(p[L["lin_vel"]], [1.0, -0.5, 0.2], atol=1e-6)
 
 
 def test_restitution_mapping():

@@ -18,7 +18,7 @@ from mcarl.envs import rewards as rw
 ROBOTS = ("go1", "go2", "a1", "mini_cheetah")
 MORPH_MODES = ("random", "fixed")
 PRESETS = ("paper", "span")
-COLLISIONS = ("feet",)
+COLLISIONS = ("feet", "all")
 
 # Reward scales (per second; the env multiplies by the policy dt = 0.02 s, as LG does).
 REWARD_SCALES = {
@@ -56,7 +56,14 @@ def default_config() -> ml_collections.ConfigDict:
     c.robot = "go1"                  # base robot (random mode) or the robot simulated (fixed mode)
     c.morph_mode = "random"          # "random": new morph+ctrl vector per env per episode
     c.morph_preset = "paper"         # systems range preset for sampling and normalisation
-    c.collisions = "feet"            # only feet collide (MJX-friendly; playground feetonly)
+    # "feet": only feet collide (MJX-friendly; playground feetonly) -- training; the trunk /
+    # thigh termination and thigh / calf penalty are geometric tests (contacts.py), so they act
+    # without contacts. "all": trunk, hips, thighs and calves collide too (evaluation).
+    c.collisions = "feet"
+    # joint dry friction of the spec (vendor-grade joint model) in the MJCF: MJX then solves 12
+    # friction-loss rows per env (bench/env_throughput.py measures the cost); False = the
+    # frictionless joints of the URDFs (the factors' frictionloss scale then does nothing)
+    c.frictionloss = True
     # Timing (paper "Episode Design": 20 s, dt 0.005; WTW go1_config decimation 4 -> 50 Hz).
     c.sim_dt = 0.005
     c.decimation = 4
@@ -64,15 +71,14 @@ def default_config() -> ml_collections.ConfigDict:
     # Observation.
     c.history_len = 30
     c.obs = ml_collections.ConfigDict()
-    c.obs.lin_vel_scale = 2.0        # LG obs_scales.lin_vel (0: no base velocity in the obs)
+    c.obs.lin_vel_scale = 2.0        # LG obs_scales.lin_vel (the teacher's privileged velocity)
     c.obs.ang_vel_scale = 0.25       # LG/WTW obs_scales.ang_vel
     c.obs.dof_pos_scale = 1.0        # LG/WTW obs_scales.dof_pos
     c.obs.dof_vel_scale = 0.05       # LG/WTW obs_scales.dof_vel
     c.obs.command_scale = (2.0, 2.0, 0.25)  # LG commands_scale = (lin_vel, lin_vel, ang_vel)
     c.obs.add_noise = True           # LG noise.add_noise
     c.obs.noise_level = 1.0          # LG noise.noise_level
-    c.obs.noise_lin_vel = 0.1        # LG noise_scales (uniform +-, times the obs scale)
-    c.obs.noise_ang_vel = 0.2
+    c.obs.noise_ang_vel = 0.2        # LG noise_scales (uniform +-, times the obs scale)
     c.obs.noise_gravity = 0.05
     c.obs.noise_dof_pos = 0.01
     c.obs.noise_dof_vel = 1.5
@@ -85,7 +91,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.command.high = (1.0, 1.0, 1.0)
     c.command.bins = (1, 1, 1)       # uniform sampler's bin grid (bin_id = ravelled cell index)
     c.command.resample_s = 0.0       # mid-episode resampling period; 0 = off (paper: per episode)
-    # Env factors (privileged, 18-D), WTW go1_config domain_rand ranges.
+    # Env factors (the teacher's privileged input), WTW go1_config domain_rand ranges; the
+    # joint model (issue 10) as scales of the MJCF's vendor-grade values (specs.py).
     c.factors = ml_collections.ConfigDict()
     c.factors.randomize = True       # False: nominal factors (friction 1, e 0, 0 kg, 0 m, 1)
     c.factors.friction = (0.05, 4.5)
@@ -93,13 +100,26 @@ def default_config() -> ml_collections.ConfigDict:
     c.factors.payload = (-1.0, 3.0)          # kg added to the trunk
     c.factors.com_displacement = (-0.1, 0.1)  # m, trunk COM shift per axis
     c.factors.motor_strength = (0.9, 1.1)    # per-joint factor on the actuator gains
+    # joint damping x[0, 2] of the vendor 1-2 N m s/rad (0: URDF / Isaac Gym joints, 2x: 4 on
+    # the knee); dry friction x[0, 2] of 0.2 N m; armature x[0.3, 2.5] of 0.01 kg m^2 (0.003
+    # is below J*N^2 = 0.004 for N = 6; lower leaves the explicit Kd term of the calf,
+    # I ~ 1e-3, near Euler's stability bound at dt 0.005; 2.5x = 0.025 covers the grid's x2.5).
+    c.factors.damping = (0.0, 2.0)
+    c.factors.frictionloss = (0.0, 2.0)
+    c.factors.armature = (0.3, 2.5)
+    # action latency (s): the previous PD target is held for round(latency / sim_dt) physics
+    # steps of each policy step; 0-20 ms (one policy step; walk-these-ways lag_timesteps 6 x
+    # 5 ms at most in its actuator-net setup, WTW_CFG).
+    c.factors.latency = (0.0, 0.02)
     # Initial state.
     c.init = ml_collections.ConfigDict()
     c.init.joint_noise = 0.05        # rad, uniform +- around the default pose
     c.init.base_vel_noise = 0.0      # m/s and rad/s, uniform +- on the base velocities
     # Termination (our choices; LG terminates on base contact only).
     c.termination = ml_collections.ConfigDict()
-    c.termination.contact_bodies = ("trunk", "thigh")   # lowest geom point below the floor
+    # lowest geom point below the floor; trunk / hip contact ends the episode, thigh / calf
+    # contact is penalised (rewards.collision_bodies), as the paper's collision term
+    c.termination.contact_bodies = ("trunk", "hip")
     c.termination.max_tilt = 1.0     # rad between the base z axis and the world z axis
     c.termination.min_base_height = 0.12  # m
     # Gait clock (not in the paper; off by default). With frequency > 0 the env keeps a phase
@@ -149,6 +169,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         raise ValueError(f"morph_mode: {c.morph_mode!r}; allowed {MORPH_MODES}")
     if c.morph_preset not in PRESETS:
         raise ValueError(f"morph_preset: {c.morph_preset!r}; allowed {PRESETS}")
+    if not isinstance(c.frictionloss, bool):
+        raise ValueError(f"frictionloss: must be a bool, got {c.frictionloss!r}")
     if c.collisions not in COLLISIONS:
         raise ValueError(f"collisions: {c.collisions!r}; allowed {COLLISIONS}")
     if not c.sim_dt > 0:
@@ -185,8 +207,18 @@ def validate(c: ml_collections.ConfigDict) -> None:
                          f"{g.swing_height!r} / {g.sigma!r}")
     if c.command.resample_s < 0:
         raise ValueError(f"command.resample_s: must be >= 0 (0 = off), got {c.command.resample_s}")
-    for f in ("friction", "restitution", "payload", "com_displacement", "motor_strength"):
+    from mcarl.envs import factors as faclib
+    for f in faclib.NAMES:
+        if f not in c.factors:
+            raise ValueError(f"factors.{f}: missing (every factor needs a (low, high) range)")
         _range(c.factors[f], f"factors.{f}")
+    for f in ("damping", "frictionloss", "armature"):
+        if c.factors[f][0] < 0:
+            raise ValueError(f"factors.{f}: scales must be >= 0, got {c.factors[f]!r}")
+    max_lat = c.decimation * c.sim_dt
+    if c.factors.latency[0] < 0 or c.factors.latency[1] > max_lat + 1e-9:
+        raise ValueError(f"factors.latency: must lie in [0, decimation * sim_dt = {max_lat}] s "
+                         f"(one policy step), got {c.factors.latency!r}")
     if c.factors.friction[0] <= 0:
         raise ValueError(f"factors.friction: must be > 0, got {c.factors.friction!r}")
     if c.factors.restitution[0] < 0 or c.factors.restitution[1] > 1:

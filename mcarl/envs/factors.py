@@ -1,7 +1,11 @@
-"""Env factors (the 18-D privileged vector): sampling and their effect on the physics.
+"""Env factors (per-episode domain randomisation, observed by the teacher): sampling and their
+effect on the physics.
 
 Factors (walk-these-ways go1_config ``domain_rand``, its priv_observe_* set; NOTES.md):
-friction (1), restitution (1), payload (1, kg), COM displacement (3, m), motor strength (12).
+friction (1), restitution (1), payload (1, kg), COM displacement (3, m), motor strength (12);
+and the actuator / joint model (issue 10): joint damping, dry friction and armature scales
+(3 each: hip, thigh, calf joints, multiplying the model's vendor-grade values, specs.py) and
+the action latency (1, seconds).
 
 How each enters the System (``apply``):
 
@@ -24,6 +28,16 @@ How each enters the System (``apply``):
   ``biasprm[:, 1]``, ``biasprm[:, 2]`` (on top of the control vector's scalar motor strength,
   which systems' edit already applied). The torque limit (forcerange) is not scaled, as
   walk-these-ways scales the PD torque before clipping.
+* damping / frictionloss / armature scale (per joint type, the same on the four legs) ->
+  multiply the model's ``dof_damping``, ``dof_frictionloss``, ``dof_armature`` of the leg dofs.
+  MJX makes friction-loss constraint rows only for dofs whose base-model frictionloss is
+  non-zero (static), so the base model carries the spec's frictionloss (mjcf.to_mjcf default)
+  and a scale of 0 gives a row with zero bound. Damping is integrated implicitly by MuJoCo's
+  Euler integrator, so large damping is stable at dt 0.005. The armature's effect on the qpos0
+  derived constant ``dof_invweight0`` (constraint regularisation only) is not recomputed, as
+  mujoco_playground's armature randomiser does not.
+* latency -> not a System leaf: the env holds the previous PD target for the first
+  ``round(latency / sim_dt)`` physics steps of each policy step (joystick.py).
 """
 from __future__ import annotations
 
@@ -33,12 +47,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-NAMES = ("friction", "restitution", "payload", "com_displacement", "motor_strength")
+NAMES = ("friction", "restitution", "payload", "com_displacement", "motor_strength",
+         "damping", "frictionloss", "armature", "latency")
 SHAPES = {"friction": (), "restitution": (), "payload": (), "com_displacement": (3,),
-          "motor_strength": (12,)}
+          "motor_strength": (12,), "damping": (3,), "frictionloss": (3,), "armature": (3,),
+          "latency": ()}
+# nominal value of each factor (no randomisation): the MJCF's own model
+NOMINAL = {"friction": 1.0, "restitution": 0.0, "payload": 0.0, "com_displacement": 0.0,
+           "motor_strength": 1.0, "damping": 1.0, "frictionloss": 1.0, "armature": 1.0,
+           "latency": 0.0}
 # System leaves the factors write (names as sysbatch.leaf_names gives them).
 FIELDS = ("geom_friction", "geom_solref", "body_mass", "body_ipos", "actuator_gainprm",
-          "actuator_biasprm")
+          "actuator_biasprm", "dof_damping", "dof_frictionloss", "dof_armature")
 
 
 def ranges_from_config(fcfg) -> Dict[str, tuple]:
@@ -50,17 +70,14 @@ NOMINAL_FRICTION = 1.0  # the generated floor's friction (legged_gym terrain fri
 
 def nominal(factor_ranges) -> Dict[str, jax.Array]:
     """Factors without randomisation: friction 1.0 (the MJCF floor's), restitution 0, payload 0,
-    no COM shift, strength 1; each clipped into its configured range."""
-    def clip(name, x):
-        lo, hi = factor_ranges[name]
-        return jnp.clip(jnp.asarray(x, jnp.float32), lo, hi)
-    return {
-        "friction": clip("friction", NOMINAL_FRICTION),
-        "restitution": clip("restitution", 0.0),
-        "payload": clip("payload", 0.0),
-        "com_displacement": clip("com_displacement", jnp.zeros(3)),
-        "motor_strength": clip("motor_strength", jnp.ones(12)),
-    }
+    no COM shift, strength 1, the model's own joints (scales 1), no latency; each clipped into
+    its configured range."""
+    assert NOMINAL["friction"] == NOMINAL_FRICTION
+    out = {}
+    for n in NAMES:
+        lo, hi = factor_ranges[n]
+        out[n] = jnp.clip(jnp.full(SHAPES[n], NOMINAL[n], jnp.float32), lo, hi)
+    return out
 
 
 def sample(key, factor_ranges) -> Dict[str, jax.Array]:
@@ -78,11 +95,15 @@ def restitution_to_dampratio(e):
 
 
 def apply(fields: Dict[str, jax.Array], factors: Dict[str, jax.Array], *, trunk: int,
-          contact_geoms: Sequence[int], actuators: Sequence[int]) -> Dict[str, jax.Array]:
+          contact_geoms: Sequence[int], actuators: Sequence[int],
+          leg_dofs: Sequence[int]) -> Dict[str, jax.Array]:
     """The per-env System leaves ``fields`` (geom_friction, geom_solref, body_mass, body_ipos,
-    actuator_gainprm, actuator_biasprm, ...) with the factors applied (see module doc)."""
+    actuator_gainprm, actuator_biasprm, dof_damping, dof_frictionloss, dof_armature, ...) with
+    the factors applied (see module doc). ``leg_dofs``: the 12 leg dof addresses, FR, FL, RR, RL
+    x (hip, thigh, calf)."""
     g = np.asarray(contact_geoms)
     a = np.asarray(actuators)
+    d = np.asarray(leg_dofs)
     out = dict(fields)
     out["geom_friction"] = fields["geom_friction"].at[g, 0].set(factors["friction"])
     out["geom_solref"] = fields["geom_solref"].at[g, 1].set(
@@ -93,4 +114,12 @@ def apply(fields: Dict[str, jax.Array], factors: Dict[str, jax.Array], *, trunk:
     out["actuator_gainprm"] = fields["actuator_gainprm"].at[a, 0].multiply(s)
     out["actuator_biasprm"] = (fields["actuator_biasprm"].at[a, 1].multiply(s)
                                .at[a, 2].multiply(s))
+    for name, leaf in (("damping", "dof_damping"), ("frictionloss", "dof_frictionloss"),
+                       ("armature", "dof_armature")):
+        out[leaf] = fields[leaf].at[d].multiply(jnp.tile(factors[name], 4))
     return out
+
+
+def latency_substeps(latency, sim_dt: float):
+    """Physics steps (int32) the previous PD target is held for: round(latency / sim_dt)."""
+    return jnp.round(jnp.asarray(latency, jnp.float32) / sim_dt).astype(jnp.int32)

@@ -16,7 +16,7 @@ policy step. Then: observations (observations.py), reward terms (rewards.py, sca
 ``config.rewards.scales`` x dt), termination, and the auto-reset.
 
 Done and reset. ``done`` = terminated | time-out | physics blow-up:
-* terminated: trunk/thigh (``termination.contact_bodies``) geom lowest point below the floor,
+* terminated: trunk/hip (``termination.contact_bodies``) geom lowest point below the floor,
   tilt above ``termination.max_tilt`` or base height below ``termination.min_base_height``;
 * time-out: ``info['truncation'] = 1`` (separate from terminations, for bootstrapping);
 * blow-up: NaN/inf in qpos/qvel; that step's reward and terms are 0, ``metrics['nan_resets']``
@@ -95,8 +95,10 @@ class JoystickEnv(Env):
             cfg.command.low, cfg.command.high, cfg.command.bins)
 
         # --- models
-        mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions)
-        base = systems.load_system(cfg.robot, collisions=cfg.collisions)
+        mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions,
+                                   frictionloss=cfg.frictionloss)
+        base = systems.load_system(cfg.robot, collisions=cfg.collisions,
+                                   frictionloss=cfg.frictionloss)
         base = base.replace(opt=base.opt.replace(timestep=cfg.sim_dt))
         self.mj_model = mj
         self.base_sys = base
@@ -128,6 +130,7 @@ class JoystickEnv(Env):
             for leg in legs for j in systems.JOINTS)
         if tuple(mj.jnt_qposadr[list(self.joint_ids)]) != tuple(range(7, 19)):
             raise ValueError("leg joints must occupy qpos[7:19] in FR, FL, RR, RL order")
+        self.leg_dofs = tuple(int(i) for i in mj.jnt_dofadr[list(self.joint_ids)])
 
         def body_geoms(kinds):
             gs = []
@@ -219,7 +222,8 @@ class JoystickEnv(Env):
         fac = (faclib.sample(k_fac, self.factor_ranges) if self.cfg.factors.randomize
                else faclib.nominal(self.factor_ranges))
         fields = faclib.apply(fields, fac, trunk=self.trunk_body,
-                              contact_geoms=self.contact_param_geoms, actuators=self.actuators)
+                              contact_geoms=self.contact_param_geoms, actuators=self.actuators,
+                              leg_dofs=self.leg_dofs)
         qpos = systems.edit.home_qpos(self.base_sys, morph).astype(jnp.float32)
         height = qpos[2]
         jn = self.cfg.init.joint_noise
@@ -239,10 +243,14 @@ class JoystickEnv(Env):
         return v_base, w_base, gravity
 
     def _state_obs(self, qpos, qvel, command, last_action, key):
-        v_base, w_base, gravity = self._base_state(qpos, qvel)
+        _, w_base, gravity = self._base_state(qpos, qvel)
         return obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.q_default,
-                                qvel[6:18], last_action, v_base, self.cfg.obs, self.noise_amp,
-                                key)
+                                qvel[6:18], last_action, self.cfg.obs, self.noise_amp, key)
+
+    def _privileged_obs(self, factors, qpos, qvel):
+        v_base, _, _ = self._base_state(qpos, qvel)
+        return obslib.privileged_obs(factors, self.factor_ranges, v_base,
+                                     self.cfg.obs.lin_vel_scale)
 
     def _foot_phases(self, phase):
         return jnp.mod(phase + self.gait_offsets, 1.0)
@@ -283,7 +291,7 @@ class JoystickEnv(Env):
         obs = {
             "state": s,
             "history": obslib.history_init(s, int(self.cfg.history_len)),
-            "privileged": obslib.privileged_obs(fac, self.factor_ranges),
+            "privileged": self._privileged_obs(fac, qpos, qvel),
             "morph": morphology.normalise(morph, self.ranges.morph_low, self.ranges.morph_high),
             "ctrl": morphology.normalise(ctrl, self.ranges.ctrl_low, self.ranges.ctrl_high),
             "robot_id": jax.nn.one_hot(self.robot_index, len(cfglib.ROBOTS), dtype=jnp.float32),
@@ -383,8 +391,14 @@ class JoystickEnv(Env):
         a = jnp.clip(action.astype(jnp.float32), -cfg.clip_actions, cfg.clip_actions)
         scale = ctrl_vec[2] * (1.0 + HIP_MASK * (ctrl_vec[3] - 1.0))
         target = self.q_default + scale * a
-        data = state.pipeline_state.replace(ctrl=target)
-        data = jax.lax.fori_loop(0, cfg.decimation, lambda _, d: mjx.step(sys, d), data)
+        # action latency: the previous target holds for the first `hold` physics steps
+        prev_target = self.q_default + scale * info["last_action"]
+        hold = faclib.latency_substeps(info["factors"]["latency"], cfg.sim_dt)
+
+        def substep(i, d):
+            return mjx.step(sys, d.replace(ctrl=jnp.where(i < hold, prev_target, target)))
+
+        data = jax.lax.fori_loop(0, cfg.decimation, substep, state.pipeline_state)
 
         qpos, qvel = data.qpos, data.qvel
         bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
@@ -460,6 +474,7 @@ class JoystickEnv(Env):
         obs = dict(state.obs)
         obs["state"] = s
         obs["history"] = obslib.history_push(state.obs["history"], s)
+        obs["privileged"] = self._privileged_obs(info["factors"], qpos_s, qvel_s)
         if self.gait_on:
             obs["clock"] = self._clock(next_phase)
         cont_info = dict(info)

@@ -1,6 +1,7 @@
 """Observation parts of the joystick env: layout, scaling, noise and the history buffer.
 
-``obs['state']`` (48) is the robot's own observation, in this order (``STATE_LAYOUT``):
+``obs['state']`` (45) is what a robot measures (IMU, joint encoders, its own last action and the
+operator's command), in this order (``STATE_LAYOUT``):
 
 =========  =====  ===========================================================================
 slice      size   content
@@ -11,16 +12,14 @@ slice      size   content
 9:21       12     joint positions minus the default pose (rad) * dof_pos_scale (1)
 21:33      12     joint velocities (rad/s) * dof_vel_scale (0.05)
 33:45      12     previous action (the action applied in the step that produced this obs)
-45:48      3      base linear velocity, base frame (m/s) * lin_vel_scale (2.0)
 =========  =====  ===========================================================================
 
-The base linear velocity is what legged_gym and mujoco_playground's Go1 joystick observe (a
-real robot gets it from a state estimator). Without it the actor has no feedback on its own
-speed: the actor sees ``state`` and the encoders' latents, not the history (only the adaptation
-module does, and it regresses the 18 env factors, which hold no velocity). Measured: a 3M-step
-CPU quickstart without it learned yaw-rate tracking (r_ang 0.36 -> 0.78) but no linear tracking
-(r_lin flat at ~0.2, forward speed ~0 at every command). ``lin_vel_scale = 0`` gives the
-strictly proprioceptive observation (zeros in 45:48) for experiments that want it.
+No robot measures its body's linear velocity, so it is not in ``state`` (the deployed student
+path reads only ``state``, ``history``, the clock and the morph / ctrl vectors). It is in the
+teacher's ``privileged`` vector (walk-these-ways estimates body velocity from the history the
+same way): the teacher's env-factor encoder puts it into the latent e_t, and the student's
+adaptation module, regressing e_t from the history, learns to estimate it. (With the velocity
+nowhere in the actor's input, a 3M-step CPU quickstart learned no linear tracking.)
 
 Joint order FR, FL, RR, RL x (hip, thigh, calf). Scales and uniform noise amplitudes are the
 legged_gym ones (obs_scales, noise_scales; noise amplitude = noise_scale * noise_level *
@@ -30,8 +29,11 @@ obs_scale, as legged_gym ``_get_noise_scale_vec``); command and action carry no 
 current one); shifted by one on every step, and filled with the current observation at an
 episode start.
 
-``obs['privileged']`` (18): friction, restitution, payload, COM displacement (3), motor strength
-(12), each mapped to [-1, 1] by its configured range (walk-these-ways' get_scale_shift).
+``obs['privileged']`` (31): the env factors (factors.py) friction, restitution, payload, COM
+displacement (3), motor strength (12), joint damping / frictionloss / armature scales (3 each),
+action latency, each mapped to [-1, 1] by its configured range (walk-these-ways'
+get_scale_shift; a factor with an empty range is 0); then the base linear velocity in the base
+frame (m/s) * lin_vel_scale, noiseless (``PRIVILEGED_LAYOUT``).
 """
 from __future__ import annotations
 
@@ -46,9 +48,8 @@ STATE_LAYOUT = {
     "dof_pos": slice(9, 21),
     "dof_vel": slice(21, 33),
     "last_action": slice(33, 45),
-    "lin_vel": slice(45, 48),
 }
-STATE_SIZE = 48
+STATE_SIZE = 45
 
 PRIVILEGED_LAYOUT = {
     "friction": slice(0, 1),
@@ -56,8 +57,14 @@ PRIVILEGED_LAYOUT = {
     "payload": slice(2, 3),
     "com_displacement": slice(3, 6),
     "motor_strength": slice(6, 18),
+    "damping": slice(18, 21),
+    "frictionloss": slice(21, 24),
+    "armature": slice(24, 27),
+    "latency": slice(27, 28),
+    "lin_vel": slice(28, 31),
 }
-PRIVILEGED_SIZE = 18
+PRIVILEGED_SIZE = 31
+FACTOR_NAMES = tuple(k for k in PRIVILEGED_LAYOUT if k != "lin_vel")
 
 
 def normalise(x, low, high):
@@ -68,7 +75,7 @@ def normalise(x, low, high):
 
 
 def noise_amplitudes(obs_cfg) -> np.ndarray:
-    """Per-entry uniform noise half-width of the state observation (48,)."""
+    """Per-entry uniform noise half-width of the state observation (45,)."""
     amp = np.zeros(STATE_SIZE, np.float32)
     if obs_cfg.add_noise:
         lvl = obs_cfg.noise_level
@@ -76,13 +83,11 @@ def noise_amplitudes(obs_cfg) -> np.ndarray:
         amp[STATE_LAYOUT["gravity"]] = obs_cfg.noise_gravity * lvl
         amp[STATE_LAYOUT["dof_pos"]] = obs_cfg.noise_dof_pos * lvl * obs_cfg.dof_pos_scale
         amp[STATE_LAYOUT["dof_vel"]] = obs_cfg.noise_dof_vel * lvl * obs_cfg.dof_vel_scale
-        amp[STATE_LAYOUT["lin_vel"]] = obs_cfg.noise_lin_vel * lvl * obs_cfg.lin_vel_scale
     return amp
 
 
-def state_obs(w_base, gravity, command, q_rel, qdot, last_action, v_base, obs_cfg, noise_amp,
-              key):
-    """The 48-D ``state`` observation (see the module table); ``noise_amp`` from
+def state_obs(w_base, gravity, command, q_rel, qdot, last_action, obs_cfg, noise_amp, key):
+    """The 45-D ``state`` observation (see the module table); ``noise_amp`` from
     ``noise_amplitudes``; ``key`` draws the uniform noise (unused when all amplitudes are 0)."""
     obs = jnp.concatenate([
         w_base * obs_cfg.ang_vel_scale,
@@ -91,7 +96,6 @@ def state_obs(w_base, gravity, command, q_rel, qdot, last_action, v_base, obs_cf
         q_rel * obs_cfg.dof_pos_scale,
         qdot * obs_cfg.dof_vel_scale,
         last_action,
-        v_base * obs_cfg.lin_vel_scale,
     ])
     if np.any(noise_amp > 0):
         obs = obs + noise_amp * jax.random.uniform(key, (STATE_SIZE,), minval=-1.0, maxval=1.0)
@@ -108,14 +112,16 @@ def history_push(history, obs):
     return jnp.concatenate([history[1:], obs[None]], axis=0)
 
 
-def privileged_obs(factors, factor_ranges):
-    """The 18-D privileged observation: every env factor normalised to [-1, 1] by its range.
+def privileged_obs(factors, factor_ranges, v_base, lin_vel_scale):
+    """The 31-D privileged observation: every env factor normalised to [-1, 1] by its range,
+    then the base-frame linear velocity ``v_base`` (3) * ``lin_vel_scale``.
 
-    ``factors``: dict friction (), restitution (), payload (), com_displacement (3),
-    motor_strength (12); ``factor_ranges``: dict name -> (low, high).
+    ``factors``: dict of the env factors (factors.NAMES); ``factor_ranges``: dict name ->
+    (low, high).
     """
     parts = []
-    for name in ("friction", "restitution", "payload", "com_displacement", "motor_strength"):
+    for name in FACTOR_NAMES:
         lo, hi = factor_ranges[name]
         parts.append(jnp.atleast_1d(normalise(factors[name], lo, hi)))
+    parts.append(jnp.asarray(v_base, jnp.float32) * lin_vel_scale)
     return jnp.concatenate(parts)

@@ -1,0 +1,118 @@
+"""The actuator / joint factors (damping, dry friction, armature scales, action latency) against
+MuJoCo C: the env's MJX step with fixed factor values equals ``mj_step`` on the same MJCF whose
+joint arrays were scaled by hand and whose PD target is held for the latency.
+
+Each factor's range is set to a single value (low == high), so sampling returns exactly it.
+"""
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mcarl import systems
+from mcarl.envs import JoystickEnv, default_config
+
+SCALES = {"damping": (0.5, 1.5, 0.25), "frictionloss": (2.0, 0.5, 1.0),
+          "armature": (1.0, 2.5, 0.3)}
+LATENCY = 0.01  # s: 2 of the 4 physics steps of a policy step keep the previous target
+
+
+def _config():
+    c = default_config()
+    c.morph_mode = "fixed"
+    c.robot = "go1"
+    c.obs.add_noise = False
+    c.history_len = 2
+    for name, v in (("friction", 1.0), ("restitution", 0.0), ("payload", 0.0),
+                    ("com_displacement", 0.0), ("motor_strength", 1.0),
+                    ("latency", LATENCY)):
+        c.factors[name] = (v, v)
+    for name in SCALES:  # one range for the three joint types: set per type below
+        c.factors[name] = (0.0, 2.5)
+    return c
+
+
+@pytest.fixture(scope="module")
+def stepped():
+    env = JoystickEnv(_config())
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    # the joint-type scales are drawn per episode; overwrite them with known values the way
+    # the env's reset writes them (factors.apply on the base leaves)
+    from mcarl.envs import factors as faclib
+
+    fac = dict(state.info["factors"])
+    for name, v in SCALES.items():
+        fac[name] = jnp.asarray(v, jnp.float32)
+    fields = faclib.apply(env.sysb.base_fields(), fac, trunk=env.trunk_body,
+                          contact_geoms=env.contact_param_geoms, actuators=env.actuators,
+                          leg_dofs=env.leg_dofs)
+    info = dict(state.info, factors=fac, sys=fields)
+    state = state.replace(info=info)
+    actions = 0.8 * jax.random.normal(jax.random.PRNGKey(4), (6, 12))
+    step = jax.jit(env.step)
+    states = [state]
+    for a in actions:
+        states.append(step(states[-1], a))
+    return env, states, np.asarray(actions)
+
+
+def test_joint_arrays_scaled(stepped):
+    env, states, _ = stepped
+    sys = env.system(states[0])
+    spec = systems.get_spec("go1")
+    d = np.asarray(env.leg_dofs)
+    for name, leaf in (("damping", "dof_damping"), ("frictionloss", "dof_frictionloss"),
+                       ("armature", "dof_armature")):
+        want = np.tile(np.asarray(getattr(spec, name)) * np.asarray(SCALES[name]), 4)
+        np.testing.assert_allclose(np.asarray(getattr(sys, leaf))[d], want, rtol=1e-6)
+
+
+def test_step_matches_mujoco_c_with_latency(stepped):
+    env, states, actions = stepped
+    m = systems.load_mj_model("go1")
+    spec = systems.get_spec("go1")
+    for name, leaf in (("damping", "dof_damping"), ("frictionloss", "dof_frictionloss"),
+                       ("armature", "dof_armature")):
+        getattr(m, leaf)[6:] = np.tile(np.asarray(getattr(spec, name)) * SCALES[name], 4)
+    d = mujoco.MjData(m)
+    s0 = states[0].pipeline_state
+    d.qpos[:] = np.asarray(s0.qpos, np.float64)
+    d.qvel[:] = np.asarray(s0.qvel, np.float64)
+    q0 = np.asarray(env.q_default, np.float64)
+    ctrl = np.asarray(env.true_ctrl, np.float64)
+    scale = ctrl[2] * np.where(np.arange(12) % 3 == 0, ctrl[3], 1.0)
+    hold = int(round(LATENCY / env.cfg.sim_dt))
+    assert hold == 2
+    prev = q0.copy()
+    for t, a in enumerate(actions):
+        target = q0 + scale * a
+        for i in range(env.cfg.decimation):
+            d.ctrl[:] = prev if i < hold else target
+            mujoco.mj_step(m, d)
+        prev = target
+        got = np.asarray(states[t + 1].pipeline_state.qpos)
+        # dry-friction stick / slip switches amplify float32 round-off: 1e-4-1e-3 rad between
+        # MJX and C within a few steps even on an unedited model (measured)
+        np.testing.assert_allclose(got, d.qpos, atol=3e-3, err_msg=f"policy step {t}")
+    # without the latency the trajectory differs (the test can tell the two apart)
+    d2 = mujoco.MjData(m)
+    d2.qpos[:] = np.asarray(s0.qpos, np.float64)
+    d2.qvel[:] = np.asarray(s0.qvel, np.float64)
+    for a in actions:
+        d2.ctrl[:] = q0 + scale * a
+        mujoco.mj_step(m, d2, env.cfg.decimation)
+    assert np.max(np.abs(d2.qpos - d.qpos)) > 3e-2
+
+
+def test_latency_range_validated():
+    from mcarl.envs import config as cfglib
+
+    c = default_config()
+    c.factors.latency = (0.0, 0.03)
+    with pytest.raises(ValueError, match="factors.latency"):
+        cfglib.validate(c)
+    c = default_config()
+    c.factors.damping = (-0.1, 1.0)
+    with pytest.raises(ValueError, match="factors.damping"):
+        cfglib.validate(c)
