@@ -1,17 +1,21 @@
 """Zero-shot transfer evaluation (the paper's Table 3) and the morphology-distance analysis.
 
     python launch/evaluate.py --run=runs/p3_quickstart
-    python launch/evaluate.py --run=runs/p3 --speeds=0.5,1,2,3 --num_envs=32 --seconds=10
+    python launch/evaluate.py --run=runs/p3 --speeds=0,0.5,1,2,3 --num_envs=32 --seconds=10
+    python launch/evaluate.py --run=runs/p3 --collisions=feet     # the training-time contacts
     python launch/evaluate.py --runs=runs/p0,runs/p3,runs/p4 --out=runs/compare    # several runs
     python launch/evaluate.py --runs=runs/p3_go1,runs/p3_go2 --reuse   # reuse <run>/eval/ tables
 
 Each run is evaluated with mcarl/evaluate.py (the deterministic student policy on every robot
-of ``config.eval.robots`` with its true morphology / control vector, a forward-speed sweep,
-factors and observation noise off unless ``--noisy``); the flags override ``config.eval``.
+of ``config.eval.robots`` with its true morphology / control vector, a forward-speed sweep from
+0.0 (standing) up, full-body collisions unless ``--collisions=feet``, factors and observation
+noise off unless ``--noisy``); the flags override ``config.eval``. Per (robot, command) the
+sweep holds forward speed, lateral drift vy, yaw-rate error, heading change and fall rate.
 Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}``.
 
 Then (into ``--out``, default ``<run>/eval`` for one run, ``runs/eval_compare`` for several):
-``table.md`` / ``table.csv`` (one Table 3 line per run), ``distance.md`` / ``distance.png`` (the
+``table.md`` (one Table 3 line per run, then each run's sweep table) / ``table.csv`` (one Table
+3 line per run), ``distance.md`` / ``distance.png`` (the
 D_weighted matrix of the four robots), ``transfer.csv`` and ``transfer_loss.png`` /
 ``transfer_ratio.png`` (train-robot speed minus / over test-robot speed against D(train, test))
 and, when the runs were trained on several robots, ``transfer_heatmap.png`` (train x test
@@ -35,7 +39,11 @@ _NUM_ENVS = flags.DEFINE_integer("num_envs", None, "envs per speed (default conf
 _SECONDS = flags.DEFINE_float("seconds", None, "rollout length (default config.eval)")
 _SETTLE = flags.DEFINE_float("settle_seconds", None, "ignored at the start (default config)")
 _NOISY = flags.DEFINE_bool("noisy", False, "keep env-factor randomisation and obs noise")
-_MAX_FALL = flags.DEFINE_float("max_fall_rate", 0.5, "headline: highest speed below this")
+_MAX_FALL = flags.DEFINE_float("max_fall_rate", 0.5, "Table 3 cell: the highest command "
+                               "before the first one with at least this fall rate")
+_COLLISIONS = flags.DEFINE_enum("collisions", "all", ["all", "feet"],
+                                "evaluation env collisions: all (trunk, hips, thighs, calves "
+                                "and feet touch the floor) or feet (as in training)")
 _REUSE = flags.DEFINE_bool("reuse", False, "reuse an existing <run>/eval/table.csv")
 _PATH = flags.DEFINE_enum("policy_path", "student", ["student", "teacher"],
                           "student: deployable (adaptation module); teacher: privileged "
@@ -51,6 +59,7 @@ def _eval_dir():
 
 
 def _table_of(run):
+    """(Table 3 rows, sweep rows) of a run: evaluated now, or read back with --reuse."""
     from mcarl import evaluate as ev
 
     path = os.path.join(run, _eval_dir(), "table.csv")
@@ -59,15 +68,20 @@ def _table_of(run):
         for r in rows:
             for k in ("variant", "inputs", "curriculum", "train_robot", "robot"):
                 r[k] = "" if r.get(k) is None else str(r[k])
+        sweep_path = os.path.join(run, _eval_dir(), "sweep.csv")
+        sweep = ev.read_csv(sweep_path) if os.path.isfile(sweep_path) else []
+        for r in sweep:
+            r["robot"] = str(r["robot"])
         print(f"{run}: reusing {path}")
-        return rows
+        return rows, sweep
     res = ev.evaluate(
         run, seed=_SEED.value, step=_STEP.value, robots=_ROBOTS.value,
         speeds=None if _SPEEDS.value is None else [float(v) for v in _SPEEDS.value],
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
-        noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value)
+        noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value,
+        collisions=_COLLISIONS.value)
     print(f"{run}: wrote {res.out_dir}")
-    return res.table
+    return res.table, res.sweep
 
 
 def main(argv):
@@ -85,15 +99,17 @@ def main(argv):
         w = [float(v) for v in _WEIGHTS.value]
         weights = w[0] if len(w) == 1 else np.asarray(w)
 
-    tables = [_table_of(r) for r in runs]
+    evaluated = [_table_of(r) for r in runs]
+    tables = [t for t, _ in evaluated]
     robots = list(dict.fromkeys(row["robot"] for t in tables for row in t))
     out = _OUT.value or (os.path.join(runs[0], _eval_dir()) if len(runs) == 1
                          else os.path.join("runs", "eval_compare"))
     os.makedirs(out, exist_ok=True)
 
     md = ev.table3_markdown(tables, robots)
+    sweeps = [(run, sweep) for run, (_, sweep) in zip(runs, evaluated)]
     with open(os.path.join(out, "table.md"), "w") as f:
-        f.write(md + f"\n{ev.DEFINITION}.\n")
+        f.write(ev.report_markdown(md, sweeps))
     with open(os.path.join(out, "table.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, ("run",) + ev.TABLE_FIELDS, extrasaction="ignore")
         w.writeheader()
@@ -102,6 +118,11 @@ def main(argv):
                 w.writerow(dict(row, run=run))
     print("\nTable 3 (mean forward speed, m/s; " + ev.DEFINITION + ")\n")
     print(md)
+    for run, sweep in sweeps:
+        if sweep:
+            print(f"Sweep of {run} (vx, vy: mean ± std over envs; yaw-rate error; heading "
+                  "change: mean ± std)\n")
+            print(ev.sweep_markdown(sweep))
 
     d_robots = list(dict.fromkeys(list(analysis.DEFAULT_ROBOTS) + robots))
     d = analysis.robot_distances(d_robots, weights=weights, reference_robots=d_robots)

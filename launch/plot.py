@@ -10,7 +10,8 @@ Writes
   steps per second, value loss; one thin line per seed and their mean (thick) when there are
   several seeds;
 * ``eval_sweep.png`` (if ``<run>/eval/sweep.csv`` exists, see launch/evaluate.py): achieved vs
-  commanded forward speed per robot (mean +- std over envs) and the fall rate;
+  commanded forward speed per robot (mean +- std over envs), the fall rate and, where the sweep
+  has them, the lateral drift vy and the heading change;
 * ``morph_distance.png``: the D_weighted matrix of the four robots (mcarl/analysis.py).
 """
 import csv
@@ -112,8 +113,14 @@ def plot_sweep(sweep_csv, path):
 
     rows = ev.read_csv(sweep_csv)
     robots = list(dict.fromkeys(r["robot"] for r in rows))
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    fig.suptitle("transfer sweep: forward speed over envs after the settle time", fontsize=10)
+    # lateral drift and heading change: sweep.csv files written before these columns lack them
+    drift = all(r.get("vy_mean") is not None for r in rows)
+    nrow = 2 if drift else 1
+    fig, axes = plt.subplots(nrow, 2, figsize=(10, 4 * nrow), squeeze=False)
+    axes = axes.ravel()
+    a1, a2 = axes[0], axes[1]
+    fig.suptitle("transfer sweep: per env after the settle time, mean ± std over envs",
+                 fontsize=10)
     vmax = max(r["cmd_vx"] for r in rows)
     a1.plot([0, vmax], [0, vmax], "k--", lw=0.8, label="perfect tracking")
     for i, rb in enumerate(robots):
@@ -123,16 +130,25 @@ def plot_sweep(sweep_csv, path):
         a1.errorbar(v, [r["speed_mean"] for r in rs], yerr=[r["speed_std"] for r in rs],
                     marker="o", capsize=3, color=f"C{i}", label=name)
         a2.plot(v, [r["fall_rate"] for r in rs], marker="o", color=f"C{i}", label=name)
-    a1.set_xlabel("commanded forward speed (m/s)")
+        if drift:
+            axes[2].errorbar(v, [r["vy_mean"] for r in rs], yerr=[r["vy_std"] for r in rs],
+                             marker="o", capsize=3, color=f"C{i}", label=name)
+            axes[3].errorbar(v, [r["heading_change_deg"] for r in rs],
+                             yerr=[r["heading_change_std_deg"] or 0.0 for r in rs],
+                             marker="o", capsize=3, color=f"C{i}", label=name)
     a1.set_ylabel("achieved speed (m/s), mean ± std")
-    a1.grid(alpha=0.3)
-    a1.legend(fontsize=8)
     a2.axhline(0.5, color="k", ls=":", lw=0.8)
     a2.set_ylim(-0.05, 1.05)
-    a2.set_xlabel("commanded forward speed (m/s)")
     a2.set_ylabel("fall rate")
-    a2.grid(alpha=0.3)
-    a2.legend(fontsize=8)
+    if drift:
+        axes[2].axhline(0.0, color="k", ls="--", lw=0.8)
+        axes[2].set_ylabel("lateral drift vy (m/s, body frame, + left)")
+        axes[3].axhline(0.0, color="k", ls="--", lw=0.8)
+        axes[3].set_ylabel("heading change (deg, + left)")
+    for ax in axes:
+        ax.set_xlabel("commanded forward speed (m/s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -8,42 +8,59 @@ Protocol
 --------
 The run's deterministic student policy (``mcarl.load_policy``) drives each robot of
 ``config.eval.robots`` (default Go1, Go2, Mini Cheetah, A1) in fixed-robot mode: the robot's own
-MJCF and its true morphology / control vector as the policy's ``morph`` / ``ctrl`` input. For
-every forward speed ``v`` of ``config.eval.speeds`` (a sweep up to the maximum), ``num_envs``
-envs get the command (v, 0, 0) for ``seconds``; all speeds of one robot run in one jitted
-rollout. Env-factor randomisation and observation noise are off (nominal friction, payload,
-motor strength, ...) unless ``noisy=True``; the initial joint-angle noise of the config stays,
-so the envs differ.
+MJCF and its true morphology / control vector as the policy's ``morph`` / ``ctrl`` input. The
+evaluation env has full-body collisions (``collisions="all"``: trunk, hips, thighs and calves
+collide with the floor, not only the feet) whatever the training config had (``collisions=``
+argument; recorded in ``eval.json``). For every forward speed ``v`` of ``config.eval.speeds``
+(default 0.0 -- standing, the drift check at zero command -- then 0.5 to 4.0 m/s in 0.5 m/s
+steps; 6.0 at the paper scale), ``num_envs`` envs get the command (v, 0, 0) for ``seconds``; all
+speeds of one robot run in one jitted rollout. Env-factor randomisation and observation noise
+are off (nominal friction, payload, motor strength, ...) unless ``noisy=True``; the initial
+joint-angle noise of the config stays, so the envs differ.
 
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
-steps = steps ``t >= t0`` before its first episode end:
+steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
 
 * forward speed ``v_env`` = mean over its valid steps of the base's forward velocity in the body
-  frame (``Trajectory.base_lin_vel[..., 0]``, m/s); an env that fell before ``t0`` has no valid
-  step and counts as 0 m/s;
-* tracking error ``e_env`` = mean over its valid steps of ``|v_x - v|`` (``v`` when none);
-* fell = the env terminated (trunk/thigh contact, tilt or low base) at any time in the
-  ``seconds`` (time-outs cannot happen: the episode is made longer than the evaluation).
+  frame (``Trajectory.base_lin_vel[..., 0]``, m/s);
+* tracking error ``e_env`` = mean over its valid steps of ``|v_x - v|``;
+* lateral drift ``vy_env`` = mean over its valid steps of the body-frame lateral velocity
+  (``base_lin_vel[..., 1]``, m/s, + = left);
+* yaw-rate error ``ew_env`` = mean over its valid steps of ``|w_z - cmd_wz|`` (body-frame yaw
+  rate ``base_ang_vel[..., 2]``, rad/s; ``cmd_wz`` = 0 in this sweep);
+* heading change ``dpsi_env`` = world-frame yaw of the base (from the quaternion ``qpos[3:7]``,
+  ``psi = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))``, unwrapped over time) at ``t1`` minus at
+  ``t0``, in degrees (+ = turned left);
+* an env that fell before ``t0`` has no valid step and counts as standing still: 0 m/s, 0 m/s
+  drift, 0 deg, errors ``|v|`` and ``|cmd_wz|``;
+* fell = the env terminated (a ``termination.contact_bodies`` floor contact, tilt or low base)
+  at any time in the ``seconds`` (time-outs cannot happen: the episode is made longer than the
+  evaluation).
 
-Per (robot, speed): mean +- std over envs of ``v_env`` (population std), mean ``e_env``, fall
-rate = fraction of envs that fell.
+Per (robot, speed) (``sweep.csv``): mean +- std over envs of ``v_env`` and ``vy_env``
+(population std), mean ``e_env``, mean ``ew_env``, mean +- std ``dpsi_env``, fall rate =
+fraction of envs that fell.
 
-"Mean forward speed" of Table 3 (the paper does not define it): the mean +- std forward speed
-at the **highest commanded speed whose fall rate is below ``max_fall_rate`` (50 %)**; a robot
-with no such speed gets 0.0 +- 0.0 (the paper's A1 / Mini Cheetah zeros). The full sweep is
-written too (``sweep.csv``).
+"Mean forward speed" of Table 3 (the paper does not define it; ``DEFINITION``): the policy's
+limit. Going through the commanded speeds ``v > 0`` in increasing order (the 0.0 standing command
+never counts), the cell is the mean +- std forward speed at the **highest command before the first
+command whose fall rate is >= ``max_fall_rate``** (50 %); commands above that first failing one do
+not count even if fewer envs fell there. A robot whose lowest command already fails gets
+0.0 +- 0.0 (the paper's A1 / Mini Cheetah zeros).
 
 Files (in ``<run>/eval/`` unless ``out_dir``): ``sweep.csv`` (one row per robot and speed),
-``table.csv`` (one row per robot: the Table 3 entry), ``table.md`` (Table 3 markdown),
-``eval.json`` (settings, definition, every number).
+``table.csv`` (one row per robot: the Table 3 entry), ``table.md`` (the Table 3 markdown, its
+definition, then the sweep table: vx, vy, yaw-rate error, heading change and fall rate per robot
+and command), ``eval.json`` (settings, definition, every number).
 """
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
 import os
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import jax
 import numpy as np
@@ -55,11 +72,15 @@ CURRICULUM_NAMES = {"hacl": "HACL", "grid": "Non-History", "range": "Non-History
                     "uniform": "Uniform"}
 DEFINITION = ("mean forward speed = mean +- std over envs of each env's mean body-frame forward "
               "velocity after settle_seconds and before its first fall, at the highest commanded "
-              "speed whose fall rate is below max_fall_rate (0 +- 0 if none)")
-SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", "fall_rate",
-                "num_envs")
+              "speed v > 0 below the first command (in increasing order; the 0.0 standing "
+              "command excluded) whose fall rate is >= max_fall_rate; commands above that first "
+              "failing one do not count; 0 +- 0 if the lowest command already fails")
+SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", "vy_mean",
+                "vy_std", "yaw_rate_error", "heading_change_deg", "heading_change_std_deg",
+                "fall_rate", "num_envs")
 TABLE_FIELDS = ("variant", "inputs", "curriculum", "train_robot", "robot", "speed_mean",
-                "speed_std", "at_cmd_vx", "fall_rate", "max_speed_mean")
+                "speed_std", "at_cmd_vx", "fall_rate", "first_fail_cmd_vx", "max_speed_mean")
+COLLISIONS = ("feet", "all")  # mcarl.envs.config.COLLISIONS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +92,7 @@ class Settings:
     settle_seconds: float
     noisy: bool = False
     max_fall_rate: float = 0.5
+    collisions: str = "all"  # the evaluation env's collisions (env config ``collisions``)
 
     def validate(self) -> "Settings":
         from mcarl.envs.config import ROBOTS
@@ -92,11 +114,17 @@ class Settings:
                              f"{self.settle_seconds!r}")
         if not 0 < self.max_fall_rate <= 1:
             raise ValueError(f"max_fall_rate: must be in (0, 1], got {self.max_fall_rate!r}")
+        if self.collisions not in COLLISIONS:
+            raise ValueError(f"collisions: {self.collisions!r}; allowed {COLLISIONS}")
         return self
 
 
 def settings_from_config(config, **overrides) -> Settings:
-    """Settings from ``config.eval`` with keyword overrides (None = keep)."""
+    """Settings from ``config.eval`` with keyword overrides (None = keep).
+
+    ``collisions`` is not read from the config (evaluation uses full-body collisions, whatever
+    the training env had): default "all", or the override.
+    """
     e = config.eval
     kw = dict(robots=tuple(e.robots), speeds=tuple(float(v) for v in e.speeds),
               num_envs=int(e.num_envs), seconds=float(e.seconds),
@@ -115,53 +143,114 @@ def settings_from_config(config, **overrides) -> Settings:
 # Statistics (NumPy; the rollout's arrays in, per-env numbers out)
 
 
-def per_env_stats(vx, dones, terminated, cmd_vx, dt: float, settle_seconds: float):
-    """Per-env forward speed, tracking error and fall flag (see the module docstring).
+def yaw_of_quat(quat):
+    """World-frame yaw (rad, in (-pi, pi]) of unit quaternions ``[..., 4]`` = (w, x, y, z): the
+    heading of the body x axis projected on the ground plane."""
+    q = np.asarray(quat, np.float64)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
-    vx, dones, terminated: [T, N]; cmd_vx: [N]. Returns (speed[N], error[N], fell[N] bool,
-    valid_steps[N]).
+
+def valid_steps(dones, dt: float, settle_seconds: float):
+    """[T, N] bool: step t >= round(settle_seconds / dt) and before the env's first episode end
+    (the state of a step with ``dones`` set already belongs to the next episode)."""
+    dones = np.asarray(dones) > 0
+    t0 = int(round(settle_seconds / dt))
+    before_end = np.cumsum(dones, axis=0) == 0
+    return before_end & (np.arange(dones.shape[0])[:, None] >= t0)
+
+
+def per_env_stats(vx, dones, terminated, cmd_vx, dt: float, settle_seconds: float, *,
+                  vy=None, wz=None, cmd_wz=None, quat=None) -> Dict[str, np.ndarray]:
+    """Per-env statistics of one rollout (see the module docstring).
+
+    vx, dones, terminated: [T, N]; cmd_vx: [N]; optional vy, wz (body frame): [T, N]; cmd_wz:
+    [N] (default 0); quat: [T, N, 4] base orientation (w, x, y, z). Returns a dict of [N]
+    arrays: ``speed``, ``error``, ``fell`` (bool), ``valid_steps`` and, for the inputs given,
+    ``vy``, ``yaw_rate_error``, ``heading_change_deg``.
     """
     vx = np.asarray(vx, np.float64)
-    dones = np.asarray(dones) > 0
     terminated = np.asarray(terminated) > 0
     cmd_vx = np.asarray(cmd_vx, np.float64)
-    T = vx.shape[0]
-    t0 = int(round(settle_seconds / dt))
-    before_end = np.cumsum(dones, axis=0) == 0  # state of step t is still the first episode
-    valid = before_end & (np.arange(T)[:, None] >= t0)
+    N = vx.shape[1]
+    valid = valid_steps(dones, dt, settle_seconds)
     n = valid.sum(0)
+    has = n > 0
     safe = np.maximum(n, 1)
-    speed = np.where(n > 0, (vx * valid).sum(0) / safe, 0.0)
-    err = np.where(n > 0, (np.abs(vx - cmd_vx[None]) * valid).sum(0) / safe, np.abs(cmd_vx))
-    fell = terminated.any(0)
-    return speed, err, fell, n
+
+    def mean_valid(x):
+        return (np.where(valid, x, 0.0)).sum(0) / safe
+
+    out = dict(speed=np.where(has, mean_valid(vx), 0.0),
+               error=np.where(has, mean_valid(np.abs(vx - cmd_vx[None])), np.abs(cmd_vx)),
+               fell=terminated.any(0), valid_steps=n)
+    if vy is not None:
+        out["vy"] = np.where(has, mean_valid(np.asarray(vy, np.float64)), 0.0)
+    if wz is not None:
+        cw = np.zeros(N) if cmd_wz is None else np.asarray(cmd_wz, np.float64)
+        out["yaw_rate_error"] = np.where(
+            has, mean_valid(np.abs(np.asarray(wz, np.float64) - cw[None])), np.abs(cw))
+    if quat is not None:
+        # unwrap over the whole time axis: the valid window is contiguous and comes before any
+        # reset, so the jump of a reset never lies inside it (non-finite states, which only
+        # follow an episode end, are zeroed so they cannot spread through the unwrap)
+        yaw = np.unwrap(np.nan_to_num(yaw_of_quat(quat), nan=0.0, posinf=0.0, neginf=0.0),
+                        axis=0)
+        first = np.argmax(valid, axis=0)
+        last = valid.shape[0] - 1 - np.argmax(valid[::-1], axis=0)
+        cols = np.arange(N)
+        dpsi = yaw[last, cols] - yaw[first, cols]
+        out["heading_change_deg"] = np.where(has, np.degrees(dpsi), 0.0)
+    return out
 
 
-def sweep_rows(robot: str, speeds: Sequence[float], speed, err, fell) -> List[Dict[str, Any]]:
-    """One row per commanded speed from per-env arrays laid out speed-major ([S * n])."""
+def sweep_rows(robot: str, speeds: Sequence[float], stats: Dict[str, np.ndarray]
+               ) -> List[Dict[str, Any]]:
+    """One row per commanded speed from ``per_env_stats`` arrays laid out speed-major ([S * n]).
+
+    Columns whose statistic is missing from ``stats`` are None.
+    """
     S = len(speeds)
-    n = len(speed) // S
+    n = len(stats["speed"]) // S
     rows = []
     for i, v in enumerate(speeds):
         sl = slice(i * n, (i + 1) * n)
-        rows.append(dict(robot=robot, cmd_vx=float(v), speed_mean=float(np.mean(speed[sl])),
-                         speed_std=float(np.std(speed[sl])),
-                         tracking_error=float(np.mean(err[sl])),
-                         fall_rate=float(np.mean(fell[sl])), num_envs=n))
+
+        def agg(key, fn):
+            return float(fn(stats[key][sl])) if key in stats else None
+
+        rows.append(dict(robot=robot, cmd_vx=float(v), speed_mean=agg("speed", np.mean),
+                         speed_std=agg("speed", np.std),
+                         tracking_error=agg("error", np.mean),
+                         vy_mean=agg("vy", np.mean), vy_std=agg("vy", np.std),
+                         yaw_rate_error=agg("yaw_rate_error", np.mean),
+                         heading_change_deg=agg("heading_change_deg", np.mean),
+                         heading_change_std_deg=agg("heading_change_deg", np.std),
+                         fall_rate=agg("fell", np.mean), num_envs=n))
     return rows
 
 
 def headline(rows: Sequence[Dict[str, Any]], max_fall_rate: float = 0.5) -> Dict[str, Any]:
-    """The Table 3 entry of one robot's sweep rows (see the module docstring)."""
-    ok = [r for r in rows if r["fall_rate"] < max_fall_rate]
-    max_speed = max((r["speed_mean"] for r in ok), default=0.0)
+    """The Table 3 entry of one robot's sweep rows (see the module docstring): the last command
+    ``v > 0`` (increasing order) before the first one with ``fall_rate >= max_fall_rate``."""
+    fwd = sorted((r for r in rows if r["cmd_vx"] > 0), key=lambda r: r["cmd_vx"])
+    ok: List[Dict[str, Any]] = []
+    fail = None
+    for r in fwd:
+        if r["fall_rate"] >= max_fall_rate:
+            fail = r
+            break
+        ok.append(r)
+    first_fail = None if fail is None else fail["cmd_vx"]
     if not ok:
         return dict(speed_mean=0.0, speed_std=0.0, at_cmd_vx=None,
-                    fall_rate=float(min(r["fall_rate"] for r in rows)), max_speed_mean=0.0)
-    best = max(ok, key=lambda r: r["cmd_vx"])
+                    fall_rate=None if fail is None else float(fail["fall_rate"]),
+                    first_fail_cmd_vx=first_fail, max_speed_mean=0.0)
+    best = ok[-1]
     return dict(speed_mean=best["speed_mean"], speed_std=best["speed_std"],
                 at_cmd_vx=best["cmd_vx"], fall_rate=best["fall_rate"],
-                max_speed_mean=float(max_speed))
+                first_fail_cmd_vx=first_fail,
+                max_speed_mean=float(max(r["speed_mean"] for r in ok)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -181,6 +270,20 @@ class EvalResult:
         return next(r["speed_mean"] for r in self.table if r["robot"] == robot)
 
 
+def eval_env_config(robot: str, base_env, settings: Settings):
+    """The env config of the evaluation rollouts of ``robot``: ``api.env_config_for`` of the
+    base env config (a run's ``config.env``; None = env defaults) with ``settings.collisions``
+    and an episode longer than the evaluation."""
+    from mcarl import api
+    from mcarl.envs import config as ecfg
+
+    base = ecfg.default_config() if base_env is None else copy.deepcopy(base_env)
+    base.collisions = settings.collisions
+    dt = float(base.sim_dt * base.decimation)
+    return api.env_config_for(robot, base, noisy=settings.noisy,
+                              episode_seconds=settings.seconds + 2 * dt)
+
+
 def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None
                     ) -> List[Dict[str, Any]]:
     """Sweep rows of ``policy`` (a ``Policy`` or None = zero actions) on every robot."""
@@ -195,17 +298,18 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None
         policy.config.env if policy is not None else None)
     rows: List[Dict[str, Any]] = []
     for robot in settings.robots:
-        dt = 0.02 if base_env is None else float(base_env.sim_dt * base_env.decimation)
+        env_cfg = eval_env_config(robot, base_env, settings)
+        dt = float(env_cfg.sim_dt * env_cfg.decimation)
         steps = max(1, int(round(settings.seconds / dt)))
-        env_cfg = api.env_config_for(robot, base_env, noisy=settings.noisy,
-                                     episode_seconds=settings.seconds + 2 * dt)
         traj = api.rollout(policy, robot, commands=cmd, num_envs=S * n, steps=steps, key=key,
                            env_config=env_cfg, noisy=settings.noisy, obs_keys=())
-        vx, dones, term = jax.device_get(
-            (traj.base_lin_vel[..., 0], traj.dones, traj.terminated))
-        speed, err, fell, _ = per_env_stats(vx, dones, term, cmd[:, 0], traj.dt,
-                                            settings.settle_seconds)
-        rows += sweep_rows(robot, settings.speeds, speed, err, fell)
+        vel, wz, quat, dones, term = jax.device_get(
+            (traj.base_lin_vel[..., :2], traj.base_ang_vel[..., 2], traj.qpos[..., 3:7],
+             traj.dones, traj.terminated))
+        stats = per_env_stats(vel[..., 0], dones, term, cmd[:, 0], traj.dt,
+                              settings.settle_seconds, vy=vel[..., 1], wz=wz, cmd_wz=cmd[:, 2],
+                              quat=quat)
+        rows += sweep_rows(robot, settings.speeds, stats)
     return rows
 
 
@@ -246,6 +350,50 @@ def table3_markdown(tables: Sequence[Sequence[Dict[str, Any]]], robots: Sequence
     return "\n".join(lines) + "\n"
 
 
+def _num(v, fmt: str) -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _pm(row, mean: str, std: str, fmt: str) -> str:
+    """"mean ± std" of a row ("-" if it lacks the mean)."""
+    if row.get(mean) is None:
+        return "-"
+    return f"{row[mean]:{fmt}} ± {_num(row.get(std), fmt.lstrip('+'))}"
+
+
+def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[str]] = None
+                   ) -> str:
+    """The sweep as markdown: one line per robot and command (vx, vy, yaw-rate error, heading
+    change, fall rate). Cells of statistics a row lacks (older sweep.csv files) are "-"."""
+    robots = list(dict.fromkeys(r["robot"] for r in sweep)) if robots is None else robots
+    heads = ["Robot", "cmd vx (m/s)", "vx (m/s)", "vy (m/s)", "yaw-rate error (rad/s)",
+             "heading change (deg)", "fall rate"]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
+    for rb in robots:
+        for r in sorted((r for r in sweep if r["robot"] == rb), key=lambda r: r["cmd_vx"]):
+            cells = [ROBOT_NAMES.get(rb, rb), f"{r['cmd_vx']:.2f}",
+                     _pm(r, "speed_mean", "speed_std", ".2f"),
+                     _pm(r, "vy_mean", "vy_std", "+.2f"),
+                     _num(r.get("yaw_rate_error"), ".2f"),
+                     _pm(r, "heading_change_deg", "heading_change_std_deg", "+.1f"),
+                     _num(r.get("fall_rate"), ".2f")]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def report_markdown(table3_md: str, sweeps: Sequence[Tuple[str, Sequence[Dict[str, Any]]]]
+                    ) -> str:
+    """table.md: the Table 3 markdown, its definition, then one sweep table per (title, rows)
+    (the title is left out when there is one sweep)."""
+    parts = [table3_md, f"\n{DEFINITION}.\n"]
+    for title, rows in sweeps:
+        if not rows:
+            continue
+        head = "Sweep" if len(sweeps) == 1 else f"Sweep: {title}"
+        parts.append(f"\n### {head}\n\n" + sweep_markdown(rows))
+    return "".join(parts)
+
+
 def _write_csv(path, rows, fields):
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fields, extrasaction="ignore")
@@ -278,19 +426,21 @@ EVAL_DIRS = {"student": "eval", "teacher": "eval_teacher"}
 
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              out_dir: Optional[str] = None, key=None, write: bool = True,
-             policy_path: str = "student", **overrides) -> EvalResult:
+             policy_path: str = "student", collisions: str = "all", **overrides
+             ) -> EvalResult:
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate
-    (None = the run's ``config.eval`` value). ``policy_path="teacher"``: the training-time
-    actor on privileged env factors (a simulation-only diagnostic; written to
-    ``<run>/eval_teacher`` by default).
+    (None = the run's ``config.eval`` value). ``collisions``: the evaluation env's collisions,
+    "all" (full body, default) or "feet", whatever the run trained with.
+    ``policy_path="teacher"``: the training-time actor on privileged env factors (a
+    simulation-only diagnostic; written to ``<run>/eval_teacher`` by default).
     """
     from mcarl import api
 
     policy = api.load_policy(run, seed=seed, step=step, policy_path=policy_path)
     config = policy.config
-    settings = settings_from_config(config, **overrides)
+    settings = settings_from_config(config, collisions=collisions, **overrides)
     sweep = evaluate_policy(policy, settings, key=key)
     table = table_rows(sweep, settings, variant=str(config.variant),
                        inputs=INPUT_NAMES.get(config.network.input_set,
@@ -298,11 +448,12 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
                        curriculum=CURRICULUM_NAMES.get(config.curriculum.kind,
                                                        config.curriculum.kind),
                        train_robot=str(config.env.robot))
-    md = table3_markdown([table], settings.robots)
+    md = report_markdown(table3_markdown([table], settings.robots), [("", sweep)])
     run_dir, _, _ = api.resolve_checkpoint(run)
     meta = dict(run=os.path.abspath(run), checkpoint_step=policy.step, seed=seed,
                 policy_path=policy_path,
                 variant=config.variant, train_robot=config.env.robot,
+                train_collisions=str(config.env.get("collisions", "feet")),
                 settings=dataclasses.asdict(settings), definition=DEFINITION)
     res = EvalResult(sweep=sweep, table=table, settings=settings, markdown=md, meta=meta)
     if write:
@@ -313,7 +464,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
         _write_csv(os.path.join(out_dir, "sweep.csv"), sweep, SWEEP_FIELDS)
         _write_csv(os.path.join(out_dir, "table.csv"), table, TABLE_FIELDS)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
-            f.write(md + f"\n{DEFINITION}.\n")
+            f.write(md)
         with open(os.path.join(out_dir, "eval.json"), "w") as f:
             json.dump(dict(meta, sweep=sweep, table=table), f, indent=1)
         res.out_dir = out_dir

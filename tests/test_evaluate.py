@@ -1,18 +1,24 @@
 """Evaluation (mcarl/evaluate.py), morphology distance (mcarl/analysis.py), plots (launch/).
 
-* ``evaluate()`` on the real 3-iteration run of tests/test_api.py (tiny eval: 2 speeds, 2 envs,
-  1 s) writes the Table 3 markdown / CSV with all four robots, and its go1 numbers equal a
-  NumPy recomputation from a direct ``rollout`` of the loaded policy;
-* the per-env statistics against hand-made trajectories; the headline rule;
+* ``evaluate()`` on the real 3-iteration run of tests/test_api.py (tiny eval: 3 speeds from 0.0,
+  2 envs, 1 s, full-body collisions) writes the Table 3 markdown / CSV with all four robots and
+  the sweep table, and its go1 numbers (vx, vy, yaw-rate error, heading change, falls) equal a
+  NumPy / MuJoCo recomputation from a direct ``rollout`` of the loaded policy;
+* the per-env statistics against synthetic trajectories (constant yaw rate through the +-pi
+  wrap, lateral drift, falls after and before the settle time) with references computed here;
+  the Table 3 cell rule (the last command before the first failing one; 0.0 excluded);
 * D_weighted against a NumPy loop written here; symmetry, zero diagonal, weights;
 * launch/plot.py and launch/evaluate.py --runs write PNGs.
 """
+import copy
 import csv
+import json
 import os
 import subprocess
 import sys
 
 import jax
+import mujoco
 import numpy as np
 import pytest
 
@@ -23,7 +29,9 @@ from mcarl.systems import morphology
 from test_api import tiny_run  # noqa: E402  (shared 3-iteration training run)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = dict(speeds=(0.5, 1.0), num_envs=2, seconds=1.0, settle_seconds=0.2)
+SPEEDS = (0.0, 0.5, 1.0)
+TINY = dict(speeds=SPEEDS, num_envs=2, seconds=1.0, settle_seconds=0.2)
+ROBOTS = ("go1", "go2", "mini_cheetah", "a1")
 
 
 @pytest.fixture(scope="session")
@@ -40,6 +48,7 @@ def test_evaluate_writes_table3(evaluated):
         assert os.path.isfile(os.path.join(out, f)), f
     with open(os.path.join(out, "table.md")) as f:
         md = f.read()
+    assert md == res.markdown
     lines = md.strip().splitlines()
     assert lines[0] == ("| Variant | Inputs | Curriculum | Go1 (Train) | Go2 | Mini Cheetah "
                         "| A1 |")
@@ -48,38 +57,102 @@ def test_evaluate_writes_table3(evaluated):
     for cell in row[3:]:
         mean, std = cell.split(" ± ")
         assert np.isfinite(float(mean)) and float(std) >= 0
+    assert ev.DEFINITION in md
+    # the sweep table: one line per robot and command
+    i = lines.index("### Sweep")
+    assert lines[i + 2].startswith("| Robot | cmd vx (m/s) | vx (m/s) | vy (m/s) | yaw-rate")
+    body = lines[i + 4:]
+    assert len(body) == len(ROBOTS) * len(SPEEDS)
+    assert body[0].startswith("| Go1 | 0.00 | ") and body[-1].startswith("| A1 | 1.00 | ")
     sweep = ev.read_csv(os.path.join(out, "sweep.csv"))
     assert [(r["robot"], r["cmd_vx"]) for r in sweep] == [
-        (rb, v) for rb in ("go1", "go2", "mini_cheetah", "a1") for v in (0.5, 1.0)]
+        (rb, v) for rb in ROBOTS for v in SPEEDS]
     for r in sweep:
+        assert set(ev.SWEEP_FIELDS) <= set(r)
         assert 0 <= r["fall_rate"] <= 1 and r["num_envs"] == 2 and r["tracking_error"] >= 0
+        assert r["yaw_rate_error"] >= 0 and r["vy_std"] >= 0 and r["heading_change_std_deg"] >= 0
+        for k in ("vy_mean", "heading_change_deg"):
+            assert np.isfinite(r[k]), k
     table = ev.read_csv(os.path.join(out, "table.csv"))
-    assert [r["robot"] for r in table] == ["go1", "go2", "mini_cheetah", "a1"]
+    assert [r["robot"] for r in table] == list(ROBOTS)
     assert all(r["train_robot"] == "go1" for r in table)
+    assert all(r["at_cmd_vx"] in (None, 0.5, 1.0) for r in table)  # never the 0.0 command
+    with open(os.path.join(out, "eval.json")) as f:
+        js = json.load(f)
+    assert js["settings"]["collisions"] == "all" and js["train_collisions"] == "feet"
+    assert js["settings"]["speeds"] == list(SPEEDS) and js["definition"] == ev.DEFINITION
+    assert js["sweep"][0]["heading_change_deg"] == pytest.approx(sweep[0]["heading_change_deg"])
+
+
+def _yaw_mujoco(q):
+    """Heading of the body x axis from MuJoCo's quaternion -> matrix (independent of
+    ev.yaw_of_quat)."""
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, np.float64))
+    return np.arctan2(m[3], m[0])
+
+
+def _unwrapped_change(yaws):
+    """Sum of the step-to-step yaw changes, each wrapped to [-pi, pi)."""
+    d = np.diff(np.asarray(yaws, np.float64))
+    return float(np.sum((d + np.pi) % (2 * np.pi) - np.pi))
+
+
+def test_evaluate_uses_full_body_collisions(evaluated):
+    run, res = evaluated
+    pol = api.load_policy(run["workdir"])
+    assert pol.config.env.collisions == "feet"  # trained with feet-only contacts
+    cfg = ev.eval_env_config("go1", pol.config.env, res.settings)
+    assert cfg.collisions == "all"
+    # the env the evaluation rollout ran (memoised by api): trunk, hip, thigh and calf geoms
+    # collide with the floor, not only the 4 feet
+    env_json = json.dumps(api._jsonable(api.env_config_for("go1", cfg).to_dict()),
+                          sort_keys=True)
+    mj = api._env_cached(env_json).mj_model
+    colliding = [mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_GEOM, g)
+                 for g in range(mj.ngeom) if mj.geom_conaffinity[g] > 0]
+    assert len(colliding) > 4
+    body = {mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_BODY, int(mj.geom_bodyid[g]))
+            for g in range(mj.ngeom) if mj.geom_conaffinity[g] > 0}
+    assert "trunk" in body
+    with pytest.raises(ValueError, match="collisions"):
+        ev.Settings(("go1",), (1.0,), 2, 1.0, 0.2, collisions="trunk").validate()
 
 
 def test_evaluate_matches_numpy_recomputation(evaluated):
     run, res = evaluated
     pol = api.load_policy(run["workdir"])
-    cmd = np.zeros((4, 3), np.float32)
-    cmd[:, 0] = [0.5, 0.5, 1.0, 1.0]
-    env_cfg = api.env_config_for("go1", pol.config.env, episode_seconds=1.0 + 0.04)
-    tr = jax.device_get(api.rollout(pol, "go1", commands=cmd, num_envs=4, steps=50,
+    n_env = len(SPEEDS) * 2
+    cmd = np.zeros((n_env, 3), np.float32)
+    cmd[:, 0] = np.repeat(SPEEDS, 2)
+    base = copy.deepcopy(pol.config.env)
+    base.collisions = "all"
+    env_cfg = api.env_config_for("go1", base, episode_seconds=1.0 + 0.04)
+    tr = jax.device_get(api.rollout(pol, "go1", commands=cmd, num_envs=n_env, steps=50,
                                     key=jax.random.PRNGKey(0), env_config=env_cfg, obs_keys=()))
     t0 = 10  # 0.2 s / 0.02 s
-    for k, v in enumerate((0.5, 1.0)):
-        speeds, errs, fells = [], [], []
+    for k, v in enumerate(SPEEDS):
+        speeds, errs, vys, werrs, heads, fells = [], [], [], [], [], []
         for i in (2 * k, 2 * k + 1):
             ends = np.flatnonzero(tr.dones[:, i])
             stop = ends[0] if len(ends) else 50
             vx = tr.base_lin_vel[t0:stop, i, 0]
             speeds.append(vx.mean() if len(vx) else 0.0)
             errs.append(np.abs(vx - v).mean() if len(vx) else v)
+            vys.append(tr.base_lin_vel[t0:stop, i, 1].mean() if len(vx) else 0.0)
+            werrs.append(np.abs(tr.base_ang_vel[t0:stop, i, 2]).mean() if len(vx) else 0.0)
+            yaws = [_yaw_mujoco(q) for q in tr.qpos[t0:stop, i, 3:7]]
+            heads.append(np.degrees(_unwrapped_change(yaws)) if len(vx) else 0.0)
             fells.append(tr.terminated[:, i].any())
         row = [r for r in res.sweep if r["robot"] == "go1" and r["cmd_vx"] == v][0]
         assert row["speed_mean"] == pytest.approx(np.mean(speeds), abs=1e-6)
         assert row["speed_std"] == pytest.approx(np.std(speeds), abs=1e-6)
         assert row["tracking_error"] == pytest.approx(np.mean(errs), abs=1e-6)
+        assert row["vy_mean"] == pytest.approx(np.mean(vys), abs=1e-6)
+        assert row["vy_std"] == pytest.approx(np.std(vys), abs=1e-6)
+        assert row["yaw_rate_error"] == pytest.approx(np.mean(werrs), abs=1e-6)
+        assert row["heading_change_deg"] == pytest.approx(np.mean(heads), abs=1e-4)
+        assert row["heading_change_std_deg"] == pytest.approx(np.std(heads), abs=1e-4)
         assert row["fall_rate"] == pytest.approx(np.mean(fells))
 
 
@@ -90,22 +163,149 @@ def test_per_env_stats_hand_made():
     term = np.zeros((T, 3))
     dones[6, 1] = term[6, 1] = 1  # env 1 falls at step 6 (state 6 is already reset)
     dones[1, 2] = term[1, 2] = 1  # env 2 falls before the settle time (0.3 s = step 3)
-    speed, err, fell, n = ev.per_env_stats(vx, dones, term, np.array([4.0, 4.0, 2.0]), dt, 0.3)
-    np.testing.assert_allclose(speed, [np.mean(np.arange(3, 10)), np.mean([3, 4, 5]), 0.0])
-    np.testing.assert_allclose(err, [np.mean(np.abs(np.arange(3, 10) - 4)), 2 / 3, 2.0])
-    np.testing.assert_array_equal(fell, [False, True, True])
-    np.testing.assert_array_equal(n, [7, 3, 0])
+    st = ev.per_env_stats(vx, dones, term, np.array([4.0, 4.0, 2.0]), dt, 0.3)
+    np.testing.assert_allclose(st["speed"], [np.mean(np.arange(3, 10)), np.mean([3, 4, 5]), 0.0])
+    np.testing.assert_allclose(st["error"], [np.mean(np.abs(np.arange(3, 10) - 4)), 2 / 3, 2.0])
+    np.testing.assert_array_equal(st["fell"], [False, True, True])
+    np.testing.assert_array_equal(st["valid_steps"], [7, 3, 0])
+    assert "vy" not in st and "heading_change_deg" not in st  # only what was given
+
+
+def _qmul(a, b):
+    """Hamilton product of (w, x, y, z) quaternions [..., 4]."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def _axis_quat(axis, angle):
+    angle = np.asarray(angle, np.float64)
+    q = np.zeros(angle.shape + (4,))
+    q[..., 0] = np.cos(angle / 2)
+    q[..., 1 + axis] = np.sin(angle / 2)
+    return q
+
+
+def test_yaw_of_quat_matches_mujoco():
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(200, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose(ev.yaw_of_quat(q), [_yaw_mujoco(x) for x in q], atol=1e-12)
+    np.testing.assert_allclose(ev.yaw_of_quat(-q), ev.yaw_of_quat(q), atol=1e-12)  # q ~ -q
+
+
+def test_heading_and_yaw_rate_error_constant_turn():
+    """Constant yaw rate w through the +-pi wrap (several turns), with roll / pitch wobble and
+    a sign-flipped quaternion half the time: heading change = w * (t1 - t0) * dt."""
+    T, dt, settle = 300, 0.02, 0.4
+    t = np.arange(T) * dt
+    w = np.array([2.5, -1.5, 0.0, 4.0])  # rad/s per env; 2.5 * 5.6 s = 14 rad (> 2 turns)
+    psi0 = np.array([3.0, -3.1, 0.7, 0.0])
+    psi = psi0[None] + w[None] * t[:, None]
+    roll = 0.1 * np.sin(3 * t)[:, None] * np.ones(4)
+    pitch = 0.15 * np.cos(2 * t)[:, None] * np.ones(4)
+    quat = _qmul(_axis_quat(2, psi), _qmul(_axis_quat(1, pitch), _axis_quat(0, roll)))
+    quat[::2] *= -1
+    dones = np.zeros((T, 4))
+    term = np.zeros((T, 4))
+    dones[200, 3] = term[200, 3] = 1  # env 3 falls at step 200 and resets to yaw 0
+    quat[200:, 3] = _axis_quat(2, np.zeros(T - 200))
+    wz = np.tile(w, (T, 1))
+    cmd_wz = np.array([2.0, 0.0, 0.3, 0.0])
+    st = ev.per_env_stats(np.zeros((T, 4)), dones, term, np.zeros(4), dt, settle, wz=wz,
+                          cmd_wz=cmd_wz, quat=quat)
+    t0 = 20
+    t1 = np.array([T - 1, T - 1, T - 1, 199])  # last valid step
+    want = np.degrees(w * (t1 - t0) * dt)
+    np.testing.assert_allclose(st["heading_change_deg"], want, atol=1e-9)
+    assert st["heading_change_deg"][0] > 720  # really unwrapped
+    np.testing.assert_allclose(st["yaw_rate_error"], np.abs(w - cmd_wz), atol=1e-12)
+    np.testing.assert_array_equal(st["fell"], [False, False, False, True])
+
+
+def test_lateral_drift_and_falls():
+    """vy: mean over the valid window only (after settle, before the first fall); an env that
+    falls before the settle time counts as standing (0 drift, 0 deg, |cmd_wz| error)."""
+    rng = np.random.default_rng(1)
+    T, N, dt, settle = 120, 5, 0.02, 0.5
+    t0 = 25
+    vy = 0.3 * np.arange(N)[None] - 0.4 + 0.05 * rng.normal(size=(T, N))
+    vy[:t0] += 5.0  # the settle period must not count
+    wz = 0.2 * rng.normal(size=(T, N))
+    yaw = np.cumsum(wz * dt, axis=0)
+    quat = _axis_quat(2, yaw)
+    dones = np.zeros((T, N))
+    term = np.zeros((T, N))
+    dones[80, 1] = term[80, 1] = 1   # falls mid-window
+    dones[10, 2] = term[10, 2] = 1   # falls during the settle time
+    dones[60, 4] = term[60, 4] = 1   # falls, and again later (only the first end counts)
+    dones[90, 4] = term[90, 4] = 1
+    vy[80:, 1] = 9.0                  # after its reset: must not count
+    quat[85:, 1] = np.nan             # nor a blown-up state after it
+    vy[30, 2] = np.nan
+    cmd_wz = np.full(N, 0.1)
+    st = ev.per_env_stats(np.ones((T, N)), dones, term, np.ones(N), dt, settle, vy=vy, wz=wz,
+                          cmd_wz=cmd_wz, quat=quat)
+    stops = [T, 80, None, T, 60]
+    for i, stop in enumerate(stops):
+        if stop is None:
+            assert st["vy"][i] == 0.0 and st["heading_change_deg"][i] == 0.0
+            assert st["yaw_rate_error"][i] == pytest.approx(0.1)
+            assert st["speed"][i] == 0.0 and st["valid_steps"][i] == 0
+            continue
+        assert st["vy"][i] == pytest.approx(vy[t0:stop, i].mean(), abs=1e-12)
+        assert st["yaw_rate_error"][i] == pytest.approx(np.abs(wz[t0:stop, i] - 0.1).mean())
+        assert st["heading_change_deg"][i] == pytest.approx(
+            np.degrees(yaw[stop - 1, i] - yaw[t0, i]), abs=1e-9)
+        assert st["valid_steps"][i] == stop - t0
+    np.testing.assert_array_equal(st["fell"], [False, True, True, False, True])
+    rows = ev.sweep_rows("go1", (0.0,), st)  # all 5 envs as one command
+    assert rows[0]["vy_mean"] == pytest.approx(np.mean(st["vy"]))
+    assert rows[0]["vy_std"] == pytest.approx(np.std(st["vy"]))
+    assert rows[0]["heading_change_std_deg"] == pytest.approx(np.std(st["heading_change_deg"]))
+    assert rows[0]["fall_rate"] == pytest.approx(0.6) and rows[0]["num_envs"] == 5
+
+
+def _rows(falls, speeds=(0.5, 1.0, 1.5, 2.0, 2.5)):
+    return [dict(robot="go1", cmd_vx=v, speed_mean=0.9 * v, speed_std=0.1, fall_rate=f)
+            for v, f in zip(speeds, falls)]
 
 
 def test_headline_rule():
-    rows = [dict(cmd_vx=v, speed_mean=s, speed_std=0.1, fall_rate=f) for v, s, f in
-            ((1.0, 0.9, 0.0), (2.0, 1.8, 0.25), (3.0, 1.0, 0.5), (4.0, 0.2, 1.0))]
+    # falls at 1.5 but not at 2.0: the cell is 1.0 (speeds above the first failure never count)
+    rows = _rows((0.0, 0.0, 0.5, 0.0, 0.0))
     h = ev.headline(rows)
-    assert h["at_cmd_vx"] == 2.0 and h["speed_mean"] == 1.8 and h["fall_rate"] == 0.25
-    h = ev.headline(rows, max_fall_rate=0.6)
-    assert h["at_cmd_vx"] == 3.0 and h["max_speed_mean"] == 1.8
-    none = ev.headline([dict(r, fall_rate=0.9) for r in rows])
+    assert h["at_cmd_vx"] == 1.0 and h["speed_mean"] == pytest.approx(0.9)
+    assert h["first_fail_cmd_vx"] == 1.5 and h["max_speed_mean"] == pytest.approx(0.9)
+    assert ev.headline(list(reversed(rows)))["at_cmd_vx"] == 1.0  # row order does not matter
+    # a fall rate just below the threshold passes; >= fails
+    h = ev.headline(_rows((0.0, 0.25, 0.49, 0.75, 0.0)))
+    assert h["at_cmd_vx"] == 1.5 and h["fall_rate"] == 0.49 and h["first_fail_cmd_vx"] == 2.0
+    assert ev.headline(_rows((0.0, 0.25, 0.49, 0.75, 0.0)), max_fall_rate=0.8)[
+        "at_cmd_vx"] == 2.5
+    h = ev.headline(_rows((0.0,) * 5))
+    assert h["at_cmd_vx"] == 2.5 and h["first_fail_cmd_vx"] is None
+    # the 0.0 (standing) command never is the cell and never stops the sweep
+    stand = [dict(robot="go1", cmd_vx=0.0, speed_mean=0.0, speed_std=0.0, fall_rate=1.0)]
+    assert ev.headline(stand + _rows((0.0, 0.0, 1.0, 0.0, 0.0)))["at_cmd_vx"] == 1.0
+    none = ev.headline([dict(stand[0], fall_rate=0.0)] + _rows((0.5, 0.0, 0.0, 0.0, 0.0)))
     assert none["speed_mean"] == 0.0 and none["speed_std"] == 0.0 and none["at_cmd_vx"] is None
+    assert none["first_fail_cmd_vx"] == 0.5 and none["fall_rate"] == 0.5
+
+
+def test_sweep_markdown():
+    rows = [dict(robot="go2", cmd_vx=0.5, speed_mean=0.45, speed_std=0.05, vy_mean=-0.031,
+                 vy_std=0.01, yaw_rate_error=0.123, heading_change_deg=-12.34,
+                 heading_change_std_deg=1.0, fall_rate=0.25),
+            dict(robot="go2", cmd_vx=0.0, speed_mean=0.01, speed_std=0.0, fall_rate=0.0)]
+    md = ev.sweep_markdown(rows).splitlines()
+    assert md[0] == ("| Robot | cmd vx (m/s) | vx (m/s) | vy (m/s) | yaw-rate error (rad/s) | "
+                     "heading change (deg) | fall rate |")
+    assert md[2] == "| Go2 | 0.00 | 0.01 ± 0.00 | - | - | - | 0.00 |"  # an older sweep.csv row
+    assert md[3] == "| Go2 | 0.50 | 0.45 ± 0.05 | -0.03 ± 0.01 | 0.12 | -12.3 ± 1.0 | 0.25 |"
 
 
 def test_bad_eval_settings():
@@ -113,6 +313,17 @@ def test_bad_eval_settings():
         ev.Settings(("spot",), (1.0,), 2, 1.0, 0.2).validate()
     with pytest.raises(ValueError, match="settle_seconds"):
         ev.Settings(("go1",), (1.0,), 2, 1.0, 1.0).validate()
+
+
+def test_default_eval_speeds():
+    from mcarl import config as mcfg
+
+    to4 = tuple(0.5 * i for i in range(9))
+    for scale in ("quickstart", "long"):
+        assert tuple(mcfg.make("p3", scale).eval.speeds) == to4, scale
+    assert tuple(mcfg.make("p3", "paper").eval.speeds) == tuple(0.5 * i for i in range(13))
+    s = ev.settings_from_config(mcfg.make("p3", "quickstart"))
+    assert s.collisions == "all" and s.speeds[0] == 0.0
 
 
 def test_table3_markdown_several_runs():
@@ -128,6 +339,9 @@ def test_table3_markdown_several_runs():
     assert md[2] == "| P3 | state + morph | HACL | Go1 | 0.90 ± 0.10 | 0.40 ± 0.20 |"
     md1 = ev.table3_markdown([a], s.robots).splitlines()
     assert md1[0] == "| Variant | Inputs | Curriculum | Go1 (Train) | Go2 |"
+    rep = ev.report_markdown(ev.table3_markdown([a, b], s.robots), [("runs/a", sweep),
+                                                                    ("runs/b", sweep)])
+    assert "### Sweep: runs/a" in rep and "### Sweep: runs/b" in rep and ev.DEFINITION in rep
 
 
 # ------------------------------------------------------------------------ morphology distance
@@ -211,6 +425,10 @@ def test_evaluate_script_compares_runs(evaluated, tmp_path):
     assert "Go1 (Train)" in out.stdout and "D_weighted" in out.stdout
     for f in ("table.md", "table.csv", "transfer.csv", "transfer_loss.png", "distance.png"):
         assert os.path.isfile(tmp_path / f), f
+    assert "| Robot | cmd vx (m/s) |" in out.stdout  # the sweep tables of the reused evals
+    with open(tmp_path / "table.md") as f:
+        md = f.read()
+    assert md.count("### Sweep: ") == 2 and "| Go1 | 0.00 | " in md
     with open(tmp_path / "transfer.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 6 and {r["robot"] for r in rows} == {"go2", "mini_cheetah", "a1"}
