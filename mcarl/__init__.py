@@ -6,15 +6,20 @@ The public API is exported lazily (``import mcarl`` imports nothing heavy)::
     mcarl.rollout(policy, robot="go2", commands=[1.0, 0, 0], num_envs=4, steps=200)
     mcarl.make_env("go2")                # JoystickEnv (fixed robot) / from a config
     mcarl.make_train(ppo_config, env, curriculum)   # mcarl.ppo.make_train
+    mcarl.sim2sim(policy, robot="go2", mjcf=None)   # MuJoCo C sim-to-sim (mcarl/sim2sim.py)
 
 See mcarl/api.py.
 """
-_API = ("load_policy", "rollout", "make_env", "make_train", "Policy", "Trajectory")
+_API = ("load_policy", "rollout", "make_env", "make_train", "Policy", "Trajectory", "sim2sim")
 
 __all__ = list(_API)
 
 
 def __getattr__(name):
+    if name == "sim2sim":  # the module itself: calling it calls mcarl.sim2sim.sim2sim
+        import mcarl.sim2sim as module
+
+        return module
     if name in _API:
         from mcarl import api
 

@@ -1,0 +1,278 @@
+"""Robustness grid (a benchmark, not a test): sim-to-sim in MuJoCo C under model variations.
+
+The run's deployed student policy (mcarl/sim2sim.py: MuJoCo C, float64, PD at every physics
+step, the metrics of mcarl/evaluate.py) drives the project's own model of each robot, changed
+one axis at a time around the nominal model, plus two corners. The policy always observes the
+robot's nominal morphology / control vectors: the cells are model errors it is not told about.
+
+Nominal: ``systems.to_mjcf(robot, collisions="all")`` (full-body contacts, as the evaluation),
+timestep 0.005 s, Euler, Newton 4 / 8 iterations, pyramidal cone, impratio 1, the spec's
+vendor-grade joints (Unitree damping 1 / 2 / 2 or 2, frictionloss 0.2, armature 0.01; Mini
+Cheetah damping 0.01, frictionloss 0.2, armature J N^2).
+
+=====================  ======================================================================
+cell                   change from nominal
+=====================  ======================================================================
+nominal                -
+damping_{0,1,2,3}      joint damping of all 12 leg joints = 0 / 1 / 2 / 3 N m s/rad
+frictionloss_{0,0.4}   joint dry friction = 0 / 0.4 N m (0.2 is nominal)
+armature_x2.5          joint armature x 2.5 (x 1 is nominal)
+timestep_0.002         timestep 0.002 s (10 physics steps per policy step; 0.005 is nominal)
+elliptic_impratio100   elliptic cone, impratio 100, and MuJoCo's default solver iterations
+                       100 / ls 50 (see below)
+feet_only              only the feet collide (nominal: full body)
+foot_radius_+15 / -15  foot sphere radius x 1.15 / x 0.85 (start height recomputed)
+leg_mass_+10           hip, thigh, calf and foot masses and inertias x 1.1
+hardware               damping 2, frictionloss 0.2, armature 0.01, timestep 0.002, elliptic
+                       cone impratio 100 (100 / 50 iterations), full-body collisions: the
+                       public vendor-grade MJCF models' joint and solver settings
+hardest                the harder end of every axis at once: damping 3, frictionloss 0.4,
+                       armature x 2.5, timestep 0.005 (the coarse step; the fine one only
+                       helps), elliptic cone impratio 100 (100 / 50), foot radius -15 %, leg
+                       masses +10 %, full-body collisions
+=====================  ======================================================================
+
+Solver iterations with impratio 100: the model's MJX-tuned 4 / 8 iterations do not converge
+with impratio 100 in MuJoCo C and pump energy into the contacts (measured: a zero-action Go2
+jumps to 0.49 m and 4/4 envs fall within 3 s, pyramidal or elliptic; with 100 / 50 it stands
+like the nominal model), so the impratio-100 cells use MuJoCo's default iterations.
+
+All (cell, robot, command, env) rollouts run in one batch (``sim2sim.evaluate``: the policy is
+applied once per step to the whole batch; physics on ``--threads`` threads). Writes
+``<out>/grid.json`` (settings and every sim2sim result), ``<out>/grid.md`` (rows = cells;
+per robot and command: forward speed / fall rate, and at command 0 the mean |vy| and
+|heading change| over envs) and ``<out>/grid.png`` (speed / command and fall rate heat maps).
+
+    python bench/robustness.py --run=runs/quickstart                    # all cells, 4 robots
+    python bench/robustness.py --run=runs/quickstart --robots=go1 --cells=nominal,damping_0
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Callable, Dict, List, Tuple
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from mcarl.systems.specs import JOINTS, LEGS  # noqa: E402
+
+ROBOTS = ("go1", "go2", "a1", "mini_cheetah")
+COMMANDS = (0.0, 0.5, 1.0, 1.5)
+IMPRATIO100 = {"cone": "elliptic", "impratio": 100.0, "iterations": 100, "ls_iterations": 50}
+
+
+# ------------------------------------------------------------------------------ MjSpec edits
+def _leg_joints(spec):
+    return [spec.joint(f"{leg}_{j}_joint") for leg in LEGS for j in JOINTS]
+
+
+def set_damping(v: float) -> Callable:
+    def edit(spec):
+        for j in _leg_joints(spec):
+            d = np.array(j.damping, np.float64)
+            d[0] = v
+            j.damping = d
+    return edit
+
+
+def set_frictionloss(v: float) -> Callable:
+    def edit(spec):
+        for j in _leg_joints(spec):
+            j.frictionloss = v
+    return edit
+
+
+def scale_armature(k: float = None, value: float = None) -> Callable:
+    def edit(spec):
+        for j in _leg_joints(spec):
+            j.armature = value if value is not None else j.armature * k
+    return edit
+
+
+def scale_foot_radius(k: float) -> Callable:
+    def edit(spec):
+        for leg in LEGS:
+            g = spec.geom(f"{leg}_foot")
+            size = np.array(g.size, np.float64)
+            size[0] *= k
+            g.size = size
+    return edit
+
+
+def scale_leg_masses(k: float) -> Callable:
+    def edit(spec):
+        for leg in LEGS:
+            for part in ("hip", "thigh", "calf", "foot"):
+                b = spec.body(f"{leg}_{part}")
+                b.mass = b.mass * k
+                b.inertia = np.array(b.inertia, np.float64) * k
+    return edit
+
+
+def chain(*edits: Callable) -> Callable:
+    def edit(spec):
+        for e in edits:
+            e(spec)
+    return edit
+
+
+# ------------------------------------------------------------------------------ cells
+def cells() -> Dict[str, Tuple[str, dict]]:
+    """name -> (description, prepare_model keyword arguments)."""
+    out = {"nominal": ("the project's model, full-body collisions", {})}
+    for v in (0, 1, 2, 3):
+        out[f"damping_{v}"] = (f"joint damping {v} N m s/rad", dict(model_edit=set_damping(v)))
+    for v in (0, 0.4):
+        out[f"frictionloss_{v}"] = (f"joint frictionloss {v} N m",
+                                    dict(model_edit=set_frictionloss(v)))
+    out["armature_x2.5"] = ("joint armature x2.5", dict(model_edit=scale_armature(2.5)))
+    out["timestep_0.002"] = ("timestep 0.002 s", dict(options={"timestep": 0.002}))
+    out["elliptic_impratio100"] = ("elliptic cone, impratio 100, 100/50 iterations",
+                                   dict(options=IMPRATIO100))
+    out["feet_only"] = ("only the feet collide", dict(collisions="feet"))
+    out["foot_radius_+15"] = ("foot radius x1.15", dict(model_edit=scale_foot_radius(1.15)))
+    out["foot_radius_-15"] = ("foot radius x0.85", dict(model_edit=scale_foot_radius(0.85)))
+    out["leg_mass_+10"] = ("leg link masses x1.1", dict(model_edit=scale_leg_masses(1.1)))
+    out["hardware"] = (
+        "damping 2, frictionloss 0.2, armature 0.01, timestep 0.002, elliptic impratio 100",
+        dict(options=dict(IMPRATIO100, timestep=0.002),
+             model_edit=chain(set_damping(2.0), set_frictionloss(0.2),
+                              scale_armature(value=0.01))))
+    out["hardest"] = (
+        "damping 3, frictionloss 0.4, armature x2.5, timestep 0.005, elliptic impratio 100, "
+        "foot radius -15 %, leg masses +10 %",
+        dict(options=dict(IMPRATIO100, timestep=0.005),
+             model_edit=chain(set_damping(3.0), set_frictionloss(0.4), scale_armature(2.5),
+                              scale_foot_radius(0.85), scale_leg_masses(1.1))))
+    return out
+
+
+# ------------------------------------------------------------------------------ outputs
+def _drift(c):
+    """mean |vy| (m/s) and mean |heading change| (deg) over the envs of one command."""
+    return (float(np.mean(np.abs(c["per_env"]["vy"]))),
+            float(np.mean(np.abs(c["per_env"]["heading_change_deg"]))))
+
+
+def grid_markdown(grid: dict, robots, commands) -> str:
+    heads = ["cell"]
+    for rb in robots:
+        heads += [f"{rb} {v:g}" for v in commands] + [f"{rb} drift@0"]
+    lines = ["Forward speed (m/s) / fall rate per robot and commanded vx; drift@0 = mean |vy| "
+             "(m/s), mean |heading change| (deg) at command 0.", "",
+             "| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
+    for name, cell in grid["cells"].items():
+        row = [name]
+        for rb in robots:
+            cs = cell["robots"][rb]["commands"]
+            row += [f"{c['speed_mean'] + 0.0:.2f} / {c['fall_rate']:.0%}".replace("-0.00", "0.00")
+                    for c in cs]
+            zero = [c for c in cs if c["command"] == [0.0, 0.0, 0.0]]
+            if zero:
+                vy, hd = _drift(zero[0])
+                row.append(f"{vy:.2f}, {hd:.0f}°")
+            else:
+                row.append("-")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def grid_heatmap(grid: dict, robots, commands, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(grid["cells"])
+    fwd = [i for i, v in enumerate(commands) if v > 0]
+    ratio = np.array([[grid["cells"][n]["robots"][rb]["commands"][i]["speed_mean"] / commands[i]
+                       for rb in robots for i in fwd] for n in names])
+    fall = np.array([[grid["cells"][n]["robots"][rb]["commands"][i]["fall_rate"]
+                      for rb in robots for i in range(len(commands))] for n in names])
+    cols_r = [f"{rb} {commands[i]:g}" for rb in robots for i in fwd]
+    cols_f = [f"{rb} {v:g}" for rb in robots for v in commands]
+    fig, axes = plt.subplots(1, 2, figsize=(0.55 * (len(cols_r) + len(cols_f)) + 4,
+                                            0.38 * len(names) + 2.2))
+    for ax, data, cols, title, cmap, vmax in (
+            (axes[0], ratio, cols_r, "forward speed / command", "RdYlGn", 1.2),
+            (axes[1], fall, cols_f, "fall rate", "Reds", 1.0)):
+        im = ax.imshow(data, cmap=cmap, vmin=0.0, vmax=vmax, aspect="auto")
+        ax.set_xticks(range(len(cols)), cols, rotation=90, fontsize=7)
+        ax.set_yticks(range(len(names)), names, fontsize=7)
+        ax.set_title(title, fontsize=9)
+        for (r, c), v in np.ndenumerate(data):
+            ax.text(c, r, f"{v:.2f}", ha="center", va="center", fontsize=5)
+        fig.colorbar(im, ax=ax, fraction=0.03)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ main
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--run", required=True, help="run dir (or checkpoint step dir)")
+    ap.add_argument("--out", default=None, help="output dir (default <run>/robustness)")
+    ap.add_argument("--num_envs", type=int, default=4, help="envs per cell, robot and command")
+    ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--settle_seconds", type=float, default=2.0)
+    ap.add_argument("--robots", default=",".join(ROBOTS))
+    ap.add_argument("--commands", default=",".join(f"{v:g}" for v in COMMANDS),
+                    help="forward speeds vx (m/s)")
+    ap.add_argument("--cells", default=None, help="subset of cells, comma separated")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    t0 = time.time()
+    import mcarl
+    from mcarl import sim2sim as s2s
+
+    all_cells = cells()
+    names = list(all_cells) if args.cells is None else [c.strip() for c in args.cells.split(",")]
+    unknown = [c for c in names if c not in all_cells]
+    if unknown:
+        ap.error(f"unknown cells {unknown}; available: {list(all_cells)}")
+    robots = [r.strip() for r in args.robots.split(",")]
+    bad = [r for r in robots if r not in ROBOTS]
+    if bad:
+        ap.error(f"unknown robots {bad}; available: {ROBOTS}")
+    commands = [float(v) for v in args.commands.split(",")]
+    out = args.out or os.path.join(args.run, "robustness")
+    os.makedirs(out, exist_ok=True)
+
+    policy = mcarl.load_policy(args.run)
+    keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
+    models = [s2s.prepare_model(r, name=f"{c}/{r}", **all_cells[c][1]) for c, r in keys]
+    t_sim = time.time()
+    results = s2s.evaluate(policy, models, commands, num_envs=args.num_envs,
+                           seconds=args.seconds, settle_seconds=args.settle_seconds,
+                           seed=args.seed, threads=args.threads)
+    sim_s = time.time() - t_sim
+    grid = dict(run=os.path.abspath(args.run), policy_step=policy.step, robots=robots,
+                commands=commands, num_envs=args.num_envs, seconds=args.seconds,
+                settle_seconds=args.settle_seconds, seed=args.seed, threads=args.threads,
+                batch_envs=len(models) * len(commands) * args.num_envs,
+                simulate_s=round(sim_s, 1), cells={})
+    for (c, r), res in zip(keys, results):
+        cell = grid["cells"].setdefault(c, dict(description=all_cells[c][0], robots={}))
+        cell["robots"][r] = res.to_dict()
+    md = grid_markdown(grid, robots, commands)
+    with open(os.path.join(out, "grid.json"), "w") as f:
+        json.dump(grid, f, indent=1, allow_nan=False)
+    with open(os.path.join(out, "grid.md"), "w") as f:
+        f.write(md)
+    grid_heatmap(grid, robots, commands, os.path.join(out, "grid.png"))
+    print(md)
+    print(f"wrote {out}/grid.json, grid.md, grid.png")
+    print(f"{grid['batch_envs']} envs x {args.seconds:g} s: simulate {sim_s:.1f} s, wall time "
+          f"{time.time() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

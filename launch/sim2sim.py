@@ -1,0 +1,107 @@
+"""Sim-to-sim: a trained run's deployed student policy in MuJoCo C (mcarl/sim2sim.py).
+
+    python launch/sim2sim.py --run=runs/quickstart                      # the project's Go1
+    python launch/sim2sim.py --run=runs/quickstart --robot=go2 --commands=0,0.5,1,1.5,2
+    python launch/sim2sim.py --run=runs/quickstart --commands=0.5:0:0,0:0:1   # vx:vy:wz
+    python launch/sim2sim.py --run=runs/quickstart --timestep=0.002 --cone=elliptic \\
+        --impratio=100                                                   # vendor-like solver
+    python launch/sim2sim.py --run=runs/quickstart --robot=go1 \\
+        --mjcf=mujoco_menagerie/unitree_go1/scene.xml                   # any quadruped MJCF
+    python launch/sim2sim.py --run=runs/quickstart --mjcf=my_robot.xml --joint_map=map.json \\
+        --out=runs/quickstart/sim2sim --video=runs/quickstart/sim2sim/go1.mp4
+
+``--robot`` is the policy's robot convention (default pose, torque limits, gains and the
+morphology / control vectors the policy observes); without ``--mjcf`` it is also the model
+simulated (the project's MJCF, full-body collisions unless ``--collisions=feet``). A user MJCF
+keeps its own options unless ``--timestep`` / ``--cone`` / ``--impratio`` / ``--iterations``
+are given. ``--joint_map``: a JSON or YAML file mapping the policy's joint names
+(``FR_hip_joint``, ..., ``RL_calf_joint``) to the model's: ``"fr_knee"``, ``"-fr_knee"`` (sign
+flipped) or ``{"name": "fr_knee", "sign": -1, "offset": 0.0}``.
+
+Prints the per-command table (forward speed, lateral drift, yaw-rate error, heading change,
+fall rate, time to fall); ``--out=DIR`` also writes ``DIR/sim2sim.json`` (settings and every
+number) and ``DIR/sim2sim.md``.
+"""
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import app, flags  # noqa: E402
+
+_RUN = flags.DEFINE_string("run", None, "run dir (or checkpoint step dir) of the policy")
+_SEED = flags.DEFINE_integer("seed", 0, "seed of a num_seeds > 1 run")
+_STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the newest)")
+_ROBOT = flags.DEFINE_enum("robot", "go1", ["go1", "go2", "a1", "mini_cheetah"],
+                           "policy robot convention (and the model without --mjcf)")
+_MJCF = flags.DEFINE_string("mjcf", None, "a quadruped MJCF file to run instead of the "
+                            "project's model of --robot")
+_JOINT_MAP = flags.DEFINE_string("joint_map", None, "JSON / YAML joint map (policy joint -> "
+                                 "model joint)")
+_COMMANDS = flags.DEFINE_list("commands", ["0", "0.5", "1.0", "1.5"],
+                              "commands: vx, or vx:vy:wz, comma separated")
+_NUM_ENVS = flags.DEFINE_integer("num_envs", 4, "envs per command (initial joint noise)")
+_SECONDS = flags.DEFINE_float("seconds", 8.0, "rollout length (s)")
+_SETTLE = flags.DEFINE_float("settle_seconds", 2.0, "ignored at the start (s)")
+_JOINT_NOISE = flags.DEFINE_float("joint_noise", None, "initial joint-angle noise (rad; "
+                                  "default: the training config's init.joint_noise)")
+_TIMESTEP = flags.DEFINE_float("timestep", None, "physics timestep (s; the policy step 0.02 s "
+                               "must be an integer multiple)")
+_CONE = flags.DEFINE_enum("cone", None, ["pyramidal", "elliptic"], "friction cone")
+_IMPRATIO = flags.DEFINE_float("impratio", None, "frictional-to-normal impedance ratio")
+_ITERATIONS = flags.DEFINE_integer("iterations", None, "solver iterations")
+_COLLISIONS = flags.DEFINE_enum("collisions", "all", ["all", "feet"],
+                                "the project's model: full-body or feet-only contacts")
+_THREADS = flags.DEFINE_integer("threads", 2, "physics worker threads")
+_VIDEO = flags.DEFINE_string("video", None, "MP4 of env 0 of --video_command")
+_VIDEO_CMD = flags.DEFINE_integer("video_command", -1, "index into --commands for the video")
+_OUT = flags.DEFINE_string("out", None, "output dir for sim2sim.json / sim2sim.md")
+
+
+def parse_command(text: str):
+    """"1.0" -> (1.0, 0, 0); "0.5:0:0.3" -> (0.5, 0, 0.3)."""
+    parts = [float(p) for p in text.split(":")]
+    if len(parts) == 1:
+        return (parts[0], 0.0, 0.0)
+    if len(parts) != 3:
+        raise ValueError(f"--commands: {text!r} is neither vx nor vx:vy:wz")
+    return tuple(parts)
+
+
+def main(argv):
+    del argv
+    import mcarl
+    from mcarl import sim2sim as s2s
+
+    if not _RUN.value:
+        raise app.UsageError("--run is required")
+    commands = [parse_command(c) for c in _COMMANDS.value]
+    options = {k: v for k, v in (("timestep", _TIMESTEP.value), ("cone", _CONE.value),
+                                 ("impratio", _IMPRATIO.value),
+                                 ("iterations", _ITERATIONS.value)) if v is not None}
+    # the model first: a bad MJCF / joint map fails before the policy is loaded
+    model = s2s.prepare_model(_ROBOT.value, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
+                              options=options or None, collisions=_COLLISIONS.value)
+    policy = mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
+    (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
+                          seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
+                          threads=_THREADS.value, joint_noise=_JOINT_NOISE.value,
+                          video=_VIDEO.value, video_command=_VIDEO_CMD.value)
+    md = res.markdown()
+    print(md)
+    print(f"wall time {res.settings['wall_s']:.1f} s")
+    if res.video:
+        print(f"video: {res.video}")
+    if _OUT.value:
+        os.makedirs(_OUT.value, exist_ok=True)
+        d = dict(res.to_dict(), run=os.path.abspath(_RUN.value))
+        with open(os.path.join(_OUT.value, "sim2sim.json"), "w") as f:
+            json.dump(d, f, indent=1, allow_nan=False)
+        with open(os.path.join(_OUT.value, "sim2sim.md"), "w") as f:
+            f.write(md)
+        print(f"wrote {_OUT.value}/sim2sim.json, sim2sim.md")
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,1010 @@
+"""Sim-to-sim: the deployed student policy in MuJoCo C (float64) on the project's or any MJCF.
+
+    import mcarl
+    policy = mcarl.load_policy("runs/quickstart")
+    res = mcarl.sim2sim(policy, "go2")                  # the project's own Go2 model
+    res = mcarl.sim2sim(policy, "go1", mjcf="mujoco_menagerie/unitree_go1/scene.xml")
+    print(res.markdown())                               # one line per command
+    res.to_dict()                                       # every number (JSON-ready)
+
+The training env steps MJX in float32; this module replays the policy exactly as deployed (the
+deterministic student path, ``Policy.apply``) in MuJoCo C, float64, with the model's own
+timestep, integrator and solver, so that a policy that only works because of MJX's numerics
+(or of the project's simplified model) shows it. ``launch/sim2sim.py`` is the CLI,
+``bench/robustness.py`` the grid of model variations.
+
+Model
+-----
+* Default: the project's MJCF of ``robot`` (``systems.to_mjcf(robot, morph, ctrl,
+  collisions=..., options=...)``; full-body collisions by default, as mcarl/evaluate.py).
+* ``mjcf=``: a path (loaded with ``MjSpec.from_file``, so mesh assets resolve) or an XML string
+  of any quadruped with one free joint (the base: its body frame is taken as x forward, y left,
+  z up) and 12 leg hinge joints. ``options`` (a ``SimOptions`` or a dict of ``OPTION_FIELDS``)
+  overrides the model's ``<option>`` values; unset ones stay the model's own. (The project's
+  model has MJX-tuned 4 / 8 solver iterations: with impratio 100 they do not converge in
+  MuJoCo C and pump energy into the contacts -- a zero-action Go2 hops and falls within 3 s --
+  so raise ``iterations`` / ``ls_iterations``, e.g. to MuJoCo's defaults 100 / 50.)
+* The model's actuators (and sensors reading them, and keyframes) are deleted and 12
+  ``general`` PD position actuators are added, in FR, FL, RR, RL x (hip, thigh, calf) order, on
+  the mapped joints: gain ``Kp*ms``, bias ``(0, -Kp*ms, -Kd*ms)``, force-limited to the torque
+  limits (Kp, Kd, ms = motor strength and the limits from the control vector: ``ctrl`` or the
+  spec's). MuJoCo evaluates the PD law at every physics step, as the MJX env does (the
+  project's MJCF has exactly these actuators already; they are rebuilt the same way).
+* ``model_edit(spec)`` may change the ``MjSpec`` after that (joint damping, geom sizes, masses,
+  options, ...); the model is compiled once afterwards, so derived quantities are consistent.
+
+Joint map
+---------
+The policy's joints are ``LEG_JOINTS`` = ``{LEG}_{hip,thigh,calf}_joint`` (also the names of
+menagerie's Unitree models), Unitree conventions (abduction +x; thigh and knee +y, knee negative
+in stance). ``joint_map`` maps any of them to the model's joint (the rest keep their name):
+``{"FR_thigh_joint": "fr_pitch"}``; a leading ``-`` flips the sign (``"-fr_pitch"``: model angle
+= -policy angle); the dict form ``{"name": "fr_knee", "sign": -1, "offset": 0.3}`` also shifts
+the zero (model angle = sign * policy angle + offset). A path to a JSON / YAML file of that dict
+is accepted too (``load_joint_map``).
+
+Bad input raises a ValueError before any rollout: joints that cannot be mapped (named, with the
+model's hinge joints listed), not exactly 12 distinct mapped hinge joints, other joints besides
+them and the free joint, no free joint, no floor (no collidable geom at world level that can
+touch the robot).
+
+Control and observation (as mcarl/envs/joystick.py, from the policy's env config)
+---------------------------------------------------------------------------------
+One policy step = ``substeps = policy_dt / timestep`` physics steps (ValueError unless an
+integer within 1e-6), policy_dt = ``sim_dt * decimation`` of the training config (0.02 s).
+Action ``a`` -> ``clip(a, +-clip_actions)``; PD target = ``q_default + action_scale *
+(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step (no action
+latency: the env factors' nominal value). Observations are built with the env's own functions
+(``observations.state_obs`` / ``history_init`` / ``history_push``): ``state`` from the base
+quaternion and velocities of the free joint (angular velocity in the base frame, gravity
+projected into it) and the mapped joints, no observation noise; ``history`` filled with copies
+of the first observation; ``clock`` (gait frequency > 0) sin(2 pi (phase + offset_i)) with the
+phase starting at 0 and advancing by ``frequency * dt`` per step; ``morph`` / ``ctrl`` the
+vectors (the spec's true ones or the user's) normalised with the training preset's ranges;
+``robot_id`` the one-hot of ``robot``. The policy is jitted once and applied once per step to
+the whole batch (every env of every command and model).
+
+Initial state
+-------------
+Base level at the model's xy start, the default pose (``q_default``), plus a uniform joint-angle
+noise of +-``joint_noise`` (default: the training config's ``init.joint_noise``) drawn per env
+index from ``seed`` (the same draws for every command and model: paired comparisons); the base
+height is computed from the model itself: default pose, ``mj_kinematics``, then the base is
+moved so that the lowest collidable robot point (``mj_geomDistance`` to the floor geoms) is 1 mm
+above the floor; zero velocities. ``init_qpos`` / ``init_qvel`` replace the standing qpos /
+the zero qvel: [nq] for every env, [num_envs, nq] per env index or [commands, num_envs, nq]
+per env (the joint noise is added on top: pass ``joint_noise=0`` to start exactly there).
+
+Metrics (per command; the definitions of mcarl/evaluate.py, ``evaluate.per_env_stats``)
+----------------------------------------------------------------------------------------
+Fall = base height above the floor below ``min_height`` (0.15 m), tilt of the base z axis above
+``max_tilt_deg`` (60 deg), or divergence (non-finite qpos / qvel / action, or a MuJoCo warning
+BADQACC / BADQPOS / BADQVEL / BADCTRL: MuJoCo resets such data by itself, so the state after it
+is not used). A fallen env is no longer stepped. Valid steps = steps t >= round(settle_seconds /
+dt) before the fall. Per env: forward speed = mean body-frame vx over the valid steps (0 if it
+fell before: it counts as standing), lateral drift = mean body-frame vy, yaw-rate error = mean
+|w_z - cmd_wz|, heading change = unwrapped world yaw at the last valid step minus at the first
+(deg, + = left). Per command: mean +- std (population) over envs, fall rate, mean time to fall
+(s, of the envs that fell; None if none fell).
+
+Speed: every env has its own MjData; ``threads`` workers step chunks of envs in a
+``ThreadPoolExecutor`` (``mj_step`` releases the GIL). Optional MP4 of one env (``video=``) via
+mcarl/render.py (needs EGL or OSMesa; skipped with a message otherwise).
+
+Measured (2 shared CPU cores): 1024 envs x 8 s (bench/robustness.py, 16 cells x 4 robots x 4
+commands x 4 envs) in 36-44 s. MJX vs MuJoCo C on the same Go1 model, options and initial
+state (tests/test_sim2sim.py): joints within 4e-3 rad and the base within 0.7 mm over 2 s;
+without the joints' dry friction (frictionloss) the two agree to 1e-7 rad, with it they part by
+~1e-4 rad at each stick-slip transition. The 489-iteration CPU quickstart policy on Go1
+(feet-only and full-body contacts, 4 envs at 0 / 0.5 / 1 / 1.5 m/s) fell at the same commands
+in both (all envs at 1.5 m/s, about 2 s in) and walked at the same speeds (within 0.02 m/s)
+where it did not fall.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import functools
+import json
+import math
+import os
+import sys
+import time
+import types
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import mujoco
+import numpy as np
+
+from mcarl.systems.specs import JOINTS, LEGS
+
+__all__ = ["sim2sim", "evaluate", "prepare_model", "Sim2SimModel", "Sim2SimResult",
+           "CommandStats", "JointRef", "parse_joint_map", "load_joint_map", "initial_obs",
+           "parse_commands", "LEG_JOINTS", "DEFAULT_COMMANDS", "OPTION_FIELDS"]
+
+LEG_JOINTS: Tuple[str, ...] = tuple(f"{leg}_{j}_joint" for leg in LEGS for j in JOINTS)
+DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.5, 0.0, 0.0))
+MIN_HEIGHT = 0.15      # m, base height above the floor below which an env has fallen
+MAX_TILT_DEG = 60.0    # deg between the base z axis and the world z axis
+CLEARANCE = 1e-3       # m, lowest robot point above the floor at the start
+OPTION_FIELDS = ("timestep", "iterations", "ls_iterations", "impratio", "cone")
+PD_PREFIX = "mcarl_pd_"
+_HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
+_BAD_WARNINGS = tuple(int(w) for w in (
+    mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL))
+_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+
+# --------------------------------------------------------------------------------------------
+# Joint map
+
+
+@dataclasses.dataclass(frozen=True)
+class JointRef:
+    """One policy joint in the model: model angle = ``sign`` * policy angle + ``offset``."""
+
+    name: str
+    sign: float = 1.0
+    offset: float = 0.0
+
+
+def load_joint_map(path: str) -> Dict[str, Any]:
+    """A joint map from a JSON or YAML file (``.json``, ``.yaml``, ``.yml``)."""
+    with open(path) as f:
+        text = f.read()
+    if path.lower().endswith((".yaml", ".yml")):
+        import yaml
+
+        data = yaml.safe_load(text)
+    else:
+        data = json.loads(text)
+    if not isinstance(data, dict):
+        raise ValueError(f"joint map {path!r}: expected a mapping of joint names, got "
+                         f"{type(data).__name__}")
+    return data
+
+
+def _joint_ref(ours: str, v) -> JointRef:
+    if isinstance(v, str):
+        v = v.strip()
+        if v.startswith("-"):
+            return JointRef(v[1:].strip(), -1.0)
+        return JointRef(v.lstrip("+").strip())
+    if isinstance(v, Mapping):
+        unknown = set(v) - {"name", "sign", "offset"}
+        if "name" not in v or unknown:
+            raise ValueError(f"joint_map[{ours!r}]: a dict needs 'name' (and optionally 'sign', "
+                             f"'offset'); got keys {sorted(v)}")
+        sign = float(v.get("sign", 1.0))
+        if sign not in (1.0, -1.0):
+            raise ValueError(f"joint_map[{ours!r}]: sign must be +1 or -1, got {sign}")
+        offset = float(v.get("offset", 0.0))
+        if not math.isfinite(offset):
+            raise ValueError(f"joint_map[{ours!r}]: offset must be finite, got {offset}")
+        return JointRef(str(v["name"]), sign, offset)
+    if isinstance(v, JointRef):
+        return v
+    raise ValueError(f"joint_map[{ours!r}]: expected a joint name, '-name' or a dict "
+                     f"{{name, sign, offset}}; got {v!r}")
+
+
+def parse_joint_map(joint_map=None) -> Tuple[JointRef, ...]:
+    """The 12 ``JointRef`` of the policy's joints (``LEG_JOINTS`` order) from a joint map: None
+    (the default names), a dict (see the module docstring) or a JSON / YAML file path."""
+    if joint_map is None:
+        joint_map = {}
+    elif isinstance(joint_map, (str, os.PathLike)):
+        joint_map = load_joint_map(os.fspath(joint_map))
+    if not isinstance(joint_map, Mapping):
+        raise ValueError(f"joint_map must be None, a dict or a file path; got "
+                         f"{type(joint_map).__name__}")
+    unknown = sorted(set(joint_map) - set(LEG_JOINTS))
+    if unknown:
+        raise ValueError(f"joint_map: unknown policy joints {unknown}; the keys must be among "
+                         f"{LEG_JOINTS}")
+    return tuple(_joint_ref(j, joint_map[j]) if j in joint_map else JointRef(j)
+                 for j in LEG_JOINTS)
+
+
+# --------------------------------------------------------------------------------------------
+# Model
+
+
+@dataclasses.dataclass(eq=False)
+class Sim2SimModel:
+    """A compiled model with the policy's PD actuators and everything needed to drive it."""
+
+    name: str
+    robot: str                 # the policy convention (default pose, robot_id, vectors)
+    source: str                # "mcarl:<robot> (collisions=...)" or the MJCF path / "<string>"
+    spec: Any                  # the edited mujoco.MjSpec (for rendering)
+    model: mujoco.MjModel
+    joints: Tuple[JointRef, ...]
+    qpos_adr: np.ndarray       # [12] model qpos address of each policy joint
+    dof_adr: np.ndarray        # [12]
+    signs: np.ndarray          # [12]
+    offsets: np.ndarray        # [12]
+    actuators: np.ndarray      # [12] actuator ids (policy joint order)
+    base_body: int
+    free_qpos: int             # qpos address of the free joint (pos 3, quat 4)
+    free_dof: int              # dof address (linear velocity 3 world, angular 3 local)
+    morph: np.ndarray          # [14] what the policy observes (raw)
+    ctrl: np.ndarray           # [8] gains / scales / limits used and observed (raw)
+    q_default: np.ndarray      # [12] default pose, policy convention
+    standing_qpos: np.ndarray  # [nq]
+    floor_z: float             # floor height under the standing robot
+
+    def substeps(self, policy_dt: float) -> int:
+        """Physics steps per policy step (ValueError unless an integer within 1e-6)."""
+        ts = float(self.model.opt.timestep)
+        n = policy_dt / ts
+        if abs(n - round(n)) > 1e-6 or round(n) < 1:
+            raise ValueError(f"{self.name}: the policy step {policy_dt} s is not an integer "
+                             f"multiple of the model timestep {ts} s ({n:.6g} steps)")
+        return int(round(n))
+
+    def joint_qpos(self, q12) -> np.ndarray:
+        """Model joint angles of policy-convention angles ``q12`` [..., 12]."""
+        return self.signs * np.asarray(q12, np.float64) + self.offsets
+
+    def options(self) -> Dict[str, Any]:
+        o = self.model.opt
+        def enum(kind, v):  # mjtCone.mjCONE_ELLIPTIC -> "elliptic"
+            return kind(int(v)).name.split("_", 1)[1].lower()
+
+        return dict(timestep=float(o.timestep), integrator=enum(mujoco.mjtIntegrator, o.integrator),
+                    solver=enum(mujoco.mjtSolver, o.solver), iterations=int(o.iterations),
+                    ls_iterations=int(o.ls_iterations), cone=enum(mujoco.mjtCone, o.cone),
+                    impratio=float(o.impratio))
+
+
+def _option_overrides(options) -> Dict[str, Any]:
+    if options is None:
+        return {}
+    from mcarl.systems.mjcf import SimOptions
+
+    if isinstance(options, SimOptions):
+        d = dataclasses.asdict(options)
+        d.pop("floor_friction")
+        return d
+    if not isinstance(options, Mapping):
+        raise ValueError(f"options must be None, a SimOptions or a dict of {OPTION_FIELDS}; got "
+                         f"{type(options).__name__}")
+    unknown = sorted(set(options) - set(OPTION_FIELDS))
+    if unknown:
+        raise ValueError(f"options: unknown fields {unknown}; allowed {OPTION_FIELDS}")
+    d = dict(options)
+    if "cone" in d and d["cone"] not in _CONES:
+        raise ValueError(f"options.cone must be one of {tuple(_CONES)}, got {d['cone']!r}")
+    if "timestep" in d and not float(d["timestep"]) > 0:
+        raise ValueError(f"options.timestep must be > 0, got {d['timestep']!r}")
+    return d
+
+
+def _set_options(spec, opts: Mapping[str, Any]) -> None:
+    o = spec.option
+    for k, v in opts.items():
+        if k == "cone":
+            o.cone = int(_CONES[v])
+        elif k in ("iterations", "ls_iterations"):
+            setattr(o, k, int(v))
+        else:
+            setattr(o, k, float(v))
+
+
+def _load_spec(mjcf) -> Tuple[Any, str]:
+    if isinstance(mjcf, mujoco.MjSpec):
+        return mjcf.copy(), "<MjSpec>"
+    if isinstance(mjcf, os.PathLike) or (isinstance(mjcf, str) and "<" not in mjcf):
+        path = os.fspath(mjcf)
+        if not os.path.isfile(path):
+            raise ValueError(f"mjcf: no such file {path!r}")
+        return mujoco.MjSpec.from_file(path), path
+    if isinstance(mjcf, str):
+        return mujoco.MjSpec.from_string(mjcf), "<string>"
+    raise ValueError(f"mjcf must be a path, an MJCF string or a mujoco.MjSpec; got "
+                     f"{type(mjcf).__name__}")
+
+
+def _strip_actuators(spec) -> None:
+    """Delete the model's actuators, the sensors that read actuators and the keyframes (the
+    start state is computed here; a keyframe's ctrl would not fit the new actuators)."""
+    for s in list(spec.sensors):
+        if int(s.objtype) == int(mujoco.mjtObj.mjOBJ_ACTUATOR):
+            spec.delete(s)
+    for a in list(spec.actuators):
+        spec.delete(a)
+    for k in list(spec.keys):
+        spec.delete(k)
+
+
+def _joint_names(m, types_) -> List[str]:
+    return [m.joint(i).name for i in range(m.njnt) if int(m.jnt_type[i]) in types_]
+
+
+def _check_joints(m, refs: Sequence[JointRef], label: str) -> Tuple[int, np.ndarray]:
+    """(free joint id, [12] model joint ids) or a ValueError naming what is wrong."""
+    HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
+    FREE = int(mujoco.mjtJoint.mjJNT_FREE)
+    hinges = _joint_names(m, (HINGE,))
+    free = [i for i in range(m.njnt) if int(m.jnt_type[i]) == FREE]
+    if len(free) != 1:
+        raise ValueError(f"{label}: needs exactly one free joint (the floating base); found "
+                         f"{len(free)}")
+    ids, missing, not_hinge = [], [], []
+    for ours, ref in zip(LEG_JOINTS, refs):
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ref.name)
+        if i < 0:
+            missing.append(ours if ref.name == ours else f"{ours} -> {ref.name}")
+        elif int(m.jnt_type[i]) != HINGE:
+            not_hinge.append(f"{ours} -> {ref.name}")
+        ids.append(i)
+    if missing:
+        raise ValueError(
+            f"{label}: cannot map the policy joints {missing} (no such joint in the model). "
+            f"The model has {len(hinges)} hinge joints (the policy drives 12): {hinges}. Pass "
+            f"joint_map={{policy joint: model joint}} (see mcarl.sim2sim.LEG_JOINTS)")
+    if not_hinge:
+        raise ValueError(f"{label}: mapped joints are not hinge joints: {not_hinge}")
+    if len(set(ids)) != 12:
+        dup = sorted({refs[k].name for k, i in enumerate(ids) if ids.count(i) > 1})
+        raise ValueError(f"{label}: 12 distinct hinge joints needed, the joint map gives "
+                         f"{len(set(ids))} (several policy joints on {dup})")
+    others = [m.joint(i).name for i in range(m.njnt) if i not in ids and i != free[0]]
+    if others:
+        raise ValueError(f"{label}: joints besides the free joint and the 12 mapped leg joints "
+                         f"are not supported: {others}; the model has {len(hinges)} hinge "
+                         f"joints: {hinges}")
+    return free[0], np.asarray(ids)
+
+
+def _contact_geoms(m, base_body: int):
+    """(floor geoms, robot geoms that can touch one of them) of a compiled model."""
+    root = int(m.body_rootid[base_body])
+    world = [g for g in range(m.ngeom) if int(m.body_weldid[m.geom_bodyid[g]]) == 0
+             and (m.geom_contype[g] or m.geom_conaffinity[g])]
+    robot = [g for g in range(m.ngeom) if int(m.body_rootid[m.geom_bodyid[g]]) == root]
+    pairs = {(int(a), int(b)) for a, b in zip(m.pair_geom1, m.pair_geom2)}
+
+    def touch(f, r):
+        filt = (m.geom_contype[f] & m.geom_conaffinity[r]) | (m.geom_contype[r] &
+                                                              m.geom_conaffinity[f])
+        return bool(filt) or (f, r) in pairs or (r, f) in pairs
+
+    floors = [f for f in world if any(touch(f, r) for r in robot)]
+    feet = [r for r in robot if any(touch(f, r) for f in floors)]
+    return floors, feet
+
+
+def _standing_qpos(m, free_qpos: int, qadr, q_joint, floors, feet, label):
+    """Level base at the model's xy start, joints ``q_joint``, lowest robot point 1 mm above
+    the floor (``mj_geomDistance``; plane floors only where the model has any)."""
+    d = mujoco.MjData(m)
+    qpos = m.qpos0.copy()
+    qpos[free_qpos + 3:free_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
+    qpos[qadr] = q_joint
+    planes = [f for f in floors if int(m.geom_type[f]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
+    floors = planes or floors
+    fromto = np.zeros(6)
+    floor_z = 0.0
+    qpos[free_qpos + 2] += float(m.stat.extent)  # start clear of the floor
+    for _ in range(2):  # exact for planes in one pass; a second pass refines other floors
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        best = math.inf
+        for f in floors:
+            for g in feet:
+                dist = mujoco.mj_geomDistance(m, d, f, g, 10.0 * float(m.stat.extent) + 10.0,
+                                              fromto)
+                if dist < best:
+                    best, floor_z = dist, float(fromto[2])
+        if not math.isfinite(best):
+            raise ValueError(f"{label}: cannot compute the standing height (no distance between "
+                             "the robot's collision geoms and the floor)")
+        qpos[free_qpos + 2] += CLEARANCE - best
+    return qpos, floor_z
+
+
+def prepare_model(robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, ctrl=None,
+                  options=None, collisions: str = "all", frictionloss: bool = True,
+                  model_edit: Optional[Callable[[Any], Any]] = None,
+                  name: Optional[str] = None) -> Sim2SimModel:
+    """Build the MuJoCo C model the policy runs on (see the module docstring).
+
+    Args:
+      robot: the policy's robot convention (go1 | go2 | a1 | mini_cheetah): default pose,
+        robot_id and the true morph / ctrl vectors; with ``mjcf=None`` also the model.
+      mjcf: None (the project's model of ``robot``), a path, an MJCF string or an MjSpec.
+      joint_map: see ``parse_joint_map`` (ignored names keep the policy's names).
+      morph, ctrl: vectors (14 / 8, SI) observed by the policy; ``ctrl`` also sets the PD gains,
+        motor strength and torque limits; ``morph`` edits the project's model (not a user MJCF).
+      options: a ``SimOptions`` or a dict of ``OPTION_FIELDS`` (timestep, iterations,
+        ls_iterations, impratio, cone).
+      collisions: "all" or "feet" (the project's model only).
+      frictionloss: the project's model only: write the spec's joint dry friction (default:
+        the vendor-grade joint model, whatever the training env had).
+      model_edit: ``f(spec)`` applied to the ``MjSpec`` after the PD actuators are added and
+        before the compile (may return a replacement spec).
+    """
+    from mcarl import systems
+    from mcarl.systems import morphology
+
+    spec_r = systems.get_spec(robot)
+    m_true, c_true = morphology.robot_vectors(spec_r)
+    mv = m_true if morph is None else morphology.check_vector(morph, "morph")
+    cv = c_true if ctrl is None else morphology.check_vector(ctrl, "ctrl")
+    opts = _option_overrides(options)
+    if mjcf is None:
+        from mcarl.systems.mjcf import SimOptions
+
+        sim_opt = SimOptions(**opts) if opts else None
+        spec = mujoco.MjSpec.from_string(systems.to_mjcf(spec_r, morph, ctrl, collisions,
+                                                         frictionloss=frictionloss,
+                                                         options=sim_opt))
+        source = f"mcarl:{spec_r.name} (collisions={collisions}" + (
+            ")" if frictionloss else ", no joint frictionloss)")
+    else:
+        spec, source = _load_spec(mjcf)
+        _set_options(spec, opts)
+    label = name or (spec_r.name if mjcf is None else source)
+    refs = parse_joint_map(joint_map)
+    _strip_actuators(spec)
+
+    # validate on the model without actuators, before anything else is built
+    probe = spec.compile()
+    free, jids = _check_joints(probe, refs, label)
+    floors, feet = _contact_geoms(probe, int(probe.jnt_bodyid[free]))
+    if not floors or not feet:
+        raise ValueError(f"{label}: no floor: no collidable geom at world level (e.g. a plane "
+                         "with contype/conaffinity matching the robot's geoms) that the robot "
+                         "can touch")
+
+    gain = cv[0] * cv[4]
+    bias_q, bias_qd = -cv[0] * cv[4], -cv[1] * cv[4]
+    for k, (leg_joint, ref) in enumerate(zip(LEG_JOINTS, refs)):
+        tau = float(cv[5 + k % 3])
+        spec.add_actuator(
+            name=PD_PREFIX + leg_joint[:-len("_joint")], target=ref.name,
+            trntype=mujoco.mjtTrn.mjTRN_JOINT, dyntype=mujoco.mjtDyn.mjDYN_NONE,
+            gaintype=mujoco.mjtGain.mjGAIN_FIXED, biastype=mujoco.mjtBias.mjBIAS_AFFINE,
+            gainprm=[gain] + [0.0] * 9, biasprm=[0.0, bias_q, bias_qd] + [0.0] * 7,
+            gear=[1.0, 0, 0, 0, 0, 0], ctrllimited=mujoco.mjtLimited.mjLIMITED_FALSE,
+            actlimited=mujoco.mjtLimited.mjLIMITED_FALSE,
+            forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE, forcerange=[-tau, tau])
+    if model_edit is not None:
+        out = model_edit(spec)
+        spec = spec if out is None else out
+    m = spec.compile()
+    free, jids = _check_joints(m, refs, label)  # a model_edit may have broken it
+    base = int(m.jnt_bodyid[free])
+    floors, feet = _contact_geoms(m, base)
+    if not floors or not feet:
+        raise ValueError(f"{label}: no floor after model_edit")
+    acts = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR,
+                                       PD_PREFIX + j[:-len("_joint")]) for j in LEG_JOINTS])
+    signs = np.array([r.sign for r in refs])
+    offsets = np.array([r.offset for r in refs])
+    q_default = np.asarray(spec_r.default_qpos(), np.float64)
+    qadr = m.jnt_qposadr[jids].astype(int)
+    fq = int(m.jnt_qposadr[free])
+    qpos, floor_z = _standing_qpos(m, fq, qadr, signs * q_default + offsets, floors, feet, label)
+    return Sim2SimModel(
+        name=label, robot=spec_r.name, source=source, spec=spec, model=m, joints=refs,
+        qpos_adr=qadr, dof_adr=m.jnt_dofadr[jids].astype(int), signs=signs, offsets=offsets,
+        actuators=acts, base_body=base, free_qpos=fq, free_dof=int(m.jnt_dofadr[free]),
+        morph=np.asarray(mv, np.float64), ctrl=np.asarray(cv, np.float64), q_default=q_default,
+        standing_qpos=qpos, floor_z=floor_z)
+
+
+# --------------------------------------------------------------------------------------------
+# Policy side: observations and actions (the env's functions, jitted once)
+
+
+@functools.lru_cache(maxsize=8)
+def _policy_step_fn(obs_json: str, history_len: int, gait_offsets: Optional[Tuple[float, ...]]):
+    """jit(fn(policy, raw, history, first, phase, fixed) -> (obs, action)) for a batch [N]."""
+    import jax
+    import jax.numpy as jnp
+
+    from mcarl.api import config_from_dict
+    from mcarl.envs import observations as obslib
+
+    obs_cfg = config_from_dict(json.loads(obs_json))
+    no_noise = np.zeros(obslib.STATE_SIZE, np.float32)
+
+    def state(w, g, c, q, qd, a):
+        return obslib.state_obs(w, g, c, q, qd, a, obs_cfg, no_noise, None)
+
+    def fn(policy, raw, history, first, phase, fixed):
+        s = jax.vmap(state)(raw["w_base"], raw["gravity"], raw["command"], raw["q_rel"],
+                            raw["qdot"], raw["last_action"])
+        init = jax.vmap(lambda x: obslib.history_init(x, history_len))(s)
+        hist = jnp.where(first, init, jax.vmap(obslib.history_push)(history, s))
+        obs = dict(fixed, state=s, history=hist)
+        if gait_offsets is not None:
+            ph = jnp.mod(phase[:, None] + jnp.asarray(gait_offsets, jnp.float32), 1.0)
+            obs["clock"] = jnp.sin(2.0 * jnp.pi * ph)
+        return obs, policy.apply(obs)
+
+    return jax.jit(fn)
+
+
+class _PolicyIO:
+    """The training env config's view of the policy: dt, history, clock, scaling, vectors."""
+
+    def __init__(self, policy):
+        from mcarl.api import _jsonable
+        from mcarl.envs import observations as obslib
+
+        if not (hasattr(policy, "apply") and hasattr(policy, "spec")
+                and hasattr(policy, "config")):
+            raise ValueError(f"policy must be a mcarl Policy (mcarl.load_policy); got "
+                             f"{type(policy).__name__}")
+        if "privileged" in policy.spec.used_keys:
+            raise ValueError("sim2sim runs the deployed student path; this policy reads the "
+                             "privileged env factors (load it with policy_path='student')")
+        self.policy = policy
+        cfg = policy.config.env
+        self.cfg = cfg
+        self.dt = float(cfg.sim_dt) * int(cfg.decimation)
+        self.history_len = int(cfg.history_len)
+        self.state_size = obslib.STATE_SIZE
+        want = dict(policy.spec.obs_shapes).get("history")
+        if want is not None and want[0] != self.history_len:
+            raise ValueError(f"policy: config history_len {self.history_len} != the network's "
+                             f"{want[0]}")
+        self.clip_actions = float(cfg.clip_actions)
+        self.gait_frequency = float(cfg.gait.frequency)
+        offsets = (tuple(float(o) for o in cfg.gait.offsets) if self.gait_frequency > 0
+                   else None)
+        self.fn = _policy_step_fn(json.dumps(_jsonable(cfg.obs.to_dict()), sort_keys=True),
+                                  self.history_len, offsets)
+
+    def fixed_obs(self, morphs, ctrls, robots) -> Dict[str, np.ndarray]:
+        """morph / ctrl (normalised with the training preset) and robot_id of each env."""
+        from mcarl.envs.config import ROBOTS
+        from mcarl.systems import morphology
+
+        r = morphology.ranges(self.cfg.morph_preset)
+        ids = np.zeros((len(robots), len(ROBOTS)), np.float32)
+        ids[np.arange(len(robots)), [ROBOTS.index(rb) for rb in robots]] = 1.0
+        return dict(
+            morph=np.asarray(morphology.normalise(np.asarray(morphs, np.float32), r.morph_low,
+                                                  r.morph_high), np.float32),
+            ctrl=np.asarray(morphology.normalise(np.asarray(ctrls, np.float32), r.ctrl_low,
+                                                 r.ctrl_high), np.float32),
+            robot_id=ids)
+
+
+def _quat_to_mat(q):
+    """[N, 4] unit quaternions (w, x, y, z) -> [N, 3, 3] rotation matrices (body -> world)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+# layout of one env's raw state row (filled by the physics workers)
+_POS, _QUAT, _LIN, _ANG, _Q, _QD = (slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13),
+                                    slice(13, 25), slice(25, 37))
+_RAW = 37
+
+
+def _read(mm: Sim2SimModel, d, out) -> bool:
+    """Write one env's raw state into ``out`` [37]; False (nothing written) if not finite."""
+    qpos, qvel = d.qpos, d.qvel
+    if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+        return False
+    fq, fd = mm.free_qpos, mm.free_dof
+    out[_POS] = qpos[fq:fq + 3]
+    out[_QUAT] = qpos[fq + 3:fq + 7]
+    out[_LIN] = qvel[fd:fd + 3]
+    out[_ANG] = qvel[fd + 3:fd + 6]
+    out[_Q] = mm.signs * (qpos[mm.qpos_adr] - mm.offsets)
+    out[_QD] = mm.signs * qvel[mm.dof_adr]
+    return True
+
+
+def _kinematics(raw):
+    """(body-frame linear velocity, body-frame angular velocity, gravity in the body frame,
+    unit quaternion) of raw state rows [N, 37]."""
+    quat = raw[:, _QUAT] / np.linalg.norm(raw[:, _QUAT], axis=1, keepdims=True)
+    R = _quat_to_mat(quat)
+    v_base = np.einsum("nji,nj->ni", R, raw[:, _LIN])  # R^T v
+    gravity = -R[:, 2, :]                              # R^T (0, 0, -1)
+    return v_base, raw[:, _ANG], gravity, quat
+
+
+class _Batch:
+    """Every env of every (model, command): MjData, commands, vectors, the raw state rows."""
+
+    def __init__(self, io: _PolicyIO, models: Sequence[Sim2SimModel], commands, num_envs: int,
+                 seed: int, joint_noise: float, init_qpos=None, init_qvel=None):
+        self.io, self.models = io, list(models)
+        C, n = len(commands), num_envs
+        self.C, self.n = C, n
+        self.model_of = np.repeat(np.arange(len(models)), C * n)
+        self.N = len(self.model_of)
+        self.commands = np.tile(np.repeat(np.asarray(commands, np.float32), n, axis=0),
+                                (len(models), 1))
+        self.substeps = [mm.substeps(io.dt) for mm in models]
+        rng = np.random.default_rng(seed)
+        noise = (rng.uniform(-joint_noise, joint_noise, (n, 12)) if joint_noise > 0
+                 else np.zeros((n, 12)))
+        self.datas, self.raw = [], np.zeros((self.N, _RAW))
+        for i in range(self.N):
+            mm = self.models[self.model_of[i]]
+            c, e = (i // n) % C, i % n
+            d = mujoco.MjData(mm.model)
+            d.qpos[:] = _per_env(init_qpos, "init_qpos", mm.model.nq, c, e, C, n,
+                                 mm.standing_qpos)
+            d.qvel[:] = _per_env(init_qvel, "init_qvel", mm.model.nv, c, e, C, n,
+                                 np.zeros(mm.model.nv))
+            d.qpos[mm.qpos_adr] += mm.signs * noise[e]
+            d.ctrl[mm.actuators] = mm.joint_qpos(mm.q_default)
+            mujoco.mj_forward(mm.model, d)
+            if not _read(mm, d, self.raw[i]):
+                raise ValueError(f"{mm.name}: the initial state is not finite")
+            self.datas.append(d)
+        self.q_default = np.stack([self.models[k].q_default for k in self.model_of]
+                                  ).astype(np.float32)
+        ctrl = np.stack([self.models[k].ctrl for k in self.model_of]).astype(np.float32)
+        self.scale = ctrl[:, 2:3] * (1.0 + _HIP_MASK * (ctrl[:, 3:4] - 1.0))
+        self.signs = np.stack([self.models[k].signs for k in self.model_of])
+        self.offsets = np.stack([self.models[k].offsets for k in self.model_of])
+        self.fixed = io.fixed_obs([self.models[k].morph for k in self.model_of], ctrl,
+                                  [self.models[k].robot for k in self.model_of])
+
+    def raw_obs(self, last_action) -> Dict[str, np.ndarray]:
+        """The policy's state inputs of every env (float32) from the raw rows."""
+        v_base, w_base, gravity, _ = _kinematics(self.raw)
+        return dict(w_base=w_base.astype(np.float32), gravity=gravity.astype(np.float32),
+                    command=self.commands,
+                    q_rel=self.raw[:, _Q].astype(np.float32) - self.q_default,
+                    qdot=self.raw[:, _QD].astype(np.float32),
+                    last_action=np.asarray(last_action, np.float32))
+
+    def step_envs(self, idx, ctrl, bad) -> None:
+        """Advance envs ``idx`` one policy step with model controls ``ctrl`` [N, 12]; marks
+        divergence in ``bad`` (runs in worker threads: mj_step releases the GIL)."""
+        for i in idx:
+            mm = self.models[self.model_of[i]]
+            d = self.datas[i]
+            d.ctrl[mm.actuators] = ctrl[i]
+            mujoco.mj_step(mm.model, d, nstep=self.substeps[self.model_of[i]])
+            if any(d.warning[w].number for w in _BAD_WARNINGS) or not _read(mm, d, self.raw[i]):
+                bad[i] = True
+
+
+def _per_env(x, name, size, c, e, C, n, default):
+    """Env (command c, env e)'s row of an initial-state argument: None (``default``), [size],
+    [num_envs, size] or [commands, num_envs, size]."""
+    if x is None:
+        return default
+    a = np.asarray(x, np.float64)
+    shapes = {(size,): lambda: a, (n, size): lambda: a[e], (C, n, size): lambda: a[c, e]}
+    if a.shape not in shapes:
+        raise ValueError(f"{name}: need shape ({size},), (num_envs={n}, {size}) or (commands={C}, "
+                         f"num_envs={n}, {size}); got {a.shape}")
+    row = shapes[a.shape]()
+    if not np.all(np.isfinite(row)):
+        raise ValueError(f"{name}: must be finite")
+    return row
+
+
+def _chunks(idx: np.ndarray, k: int) -> List[np.ndarray]:
+    return [c for c in np.array_split(idx, k) if len(c)]
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclasses.dataclass
+class CommandStats:
+    """Metrics of one command over ``num_envs`` envs (see the module docstring)."""
+
+    command: Tuple[float, float, float]
+    speed_mean: float
+    speed_std: float
+    vy_mean: float
+    vy_std: float
+    yaw_rate_error: float
+    heading_change_deg: float
+    heading_change_std_deg: float
+    fall_rate: float
+    time_to_fall_s: Optional[float]  # mean over the envs that fell; None if none fell
+    num_envs: int
+    per_env: Dict[str, List[Any]]    # speed, vy, yaw_rate_error, heading_change_deg, fell,
+    #                                  fall_time_s (None: did not fall), diverged
+
+
+@dataclasses.dataclass
+class Sim2SimResult:
+    """Per-command metrics of one model; ``to_dict()`` (JSON-ready), ``markdown()``."""
+
+    name: str
+    robot: str
+    source: str
+    commands: List[CommandStats]
+    settings: Dict[str, Any]
+    video: Optional[str] = None
+    qpos: Optional[np.ndarray] = None  # evaluate(record=True): [T + 1, commands, envs, nq]
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Everything but the recorded qpos, JSON-ready (NaN / inf -> None)."""
+        return _clean({f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                       if f.name != "qpos"})
+
+    def markdown(self, title: bool = True) -> str:
+        heads = ["cmd (vx, vy, wz)", "vx (m/s)", "vy (m/s)", "yaw-rate err (rad/s)",
+                 "heading change (deg)", "fall rate", "time to fall (s)"]
+        lines = []
+        if title:
+            s = self.settings
+            lines += [f"**{self.name}** ({self.source}; MuJoCo C, timestep {s['timestep']} s x "
+                      f"{s['substeps']}, {s['cone']} cone, impratio {s['impratio']:g}; "
+                      f"{s['num_envs']} envs, {s['seconds']:g} s, settle "
+                      f"{s['settle_seconds']:g} s)", ""]
+        lines += ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
+        for c in self.commands:
+            cmd = ", ".join(f"{v:g}" for v in c.command)
+            ttf = "-" if c.time_to_fall_s is None else f"{c.time_to_fall_s:.2f}"
+            lines.append(
+                f"| ({cmd}) | {c.speed_mean:.2f} ± {c.speed_std:.2f} | {c.vy_mean:+.2f} ± "
+                f"{c.vy_std:.2f} | {c.yaw_rate_error:.2f} | {c.heading_change_deg:+.1f} ± "
+                f"{c.heading_change_std_deg:.1f} | {c.fall_rate:.2f} | {ttf} |")
+        return "\n".join(lines) + "\n"
+
+    __str__ = markdown
+
+
+def _clean(x):
+    """JSON-ready: NumPy scalars / arrays -> Python, NaN / inf -> None, tuples -> lists."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return _clean({f.name: getattr(x, f.name) for f in dataclasses.fields(x)})
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _clean(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+def _command_stats(cmd, stats, fall_time, diverged) -> CommandStats:
+    fell = np.asarray(stats["fell"], bool)
+    ft = [float(t) if f else None for f, t in zip(fell, fall_time)]
+    return CommandStats(
+        command=tuple(float(v) for v in cmd),
+        speed_mean=float(np.mean(stats["speed"])), speed_std=float(np.std(stats["speed"])),
+        vy_mean=float(np.mean(stats["vy"])), vy_std=float(np.std(stats["vy"])),
+        yaw_rate_error=float(np.mean(stats["yaw_rate_error"])),
+        heading_change_deg=float(np.mean(stats["heading_change_deg"])),
+        heading_change_std_deg=float(np.std(stats["heading_change_deg"])),
+        fall_rate=float(np.mean(fell)),
+        time_to_fall_s=float(np.mean(fall_time[fell])) if fell.any() else None,
+        num_envs=int(len(fell)),
+        per_env=dict(speed=stats["speed"].tolist(), vy=stats["vy"].tolist(),
+                     yaw_rate_error=stats["yaw_rate_error"].tolist(),
+                     heading_change_deg=stats["heading_change_deg"].tolist(),
+                     fell=fell.tolist(), fall_time_s=ft, diverged=list(map(bool, diverged))))
+
+
+# --------------------------------------------------------------------------------------------
+# Rollout
+
+
+def parse_commands(commands) -> np.ndarray:
+    """[C, 3] commands from (vx, vy, wz) triples and / or bare vx numbers."""
+    out = []
+    for c in commands:
+        c = np.atleast_1d(np.asarray(c, np.float64))
+        if c.shape == (1,):
+            c = np.array([c[0], 0.0, 0.0])
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"commands: each must be vx or (vx, vy, wz), finite; got {c!r}")
+        out.append(c)
+    if not out:
+        raise ValueError("commands: need at least one command")
+    return np.stack(out)
+
+
+def _check_count(name, v, low=1):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+        raise ValueError(f"{name} must be an int >= {low}; got {v!r}")
+
+
+def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, *,
+             num_envs: int = 4, seconds: float = 8.0, settle_seconds: float = 2.0,
+             seed: int = 0, threads: int = 2, joint_noise: Optional[float] = None,
+             init_qpos=None, init_qvel=None, min_height: float = MIN_HEIGHT,
+             max_tilt_deg: float = MAX_TILT_DEG, video: Optional[str] = None,
+             video_model: int = 0, video_command: int = -1,
+             record: bool = False) -> List[Sim2SimResult]:
+    """Run ``policy`` on every model x command x env in one batch; one result per model.
+
+    The policy is applied once per policy step to all ``len(models) * len(commands) *
+    num_envs`` envs; physics runs in ``threads`` worker threads. ``video``: MP4 path of env 0
+    of ``models[video_model]`` under ``commands[video_command]``. ``record``: keep the model
+    qpos of every env after every step in ``Sim2SimResult.qpos`` ([T + 1, commands, num_envs,
+    nq], row 0 the initial state; a fallen env's last state repeats).
+    """
+    from mcarl import evaluate as ev
+
+    _check_count("num_envs", num_envs)
+    _check_count("threads", threads)
+    if not models:
+        raise ValueError("evaluate: need at least one model")
+    cmds = parse_commands(commands)
+    if not (math.isfinite(seconds) and math.isfinite(settle_seconds)
+            and 0 <= settle_seconds < seconds):
+        raise ValueError(f"need 0 <= settle_seconds < seconds; got {settle_seconds}, {seconds}")
+    io = _PolicyIO(policy)
+    jn = float(io.cfg.init.joint_noise) if joint_noise is None else float(joint_noise)
+    if jn < 0:
+        raise ValueError(f"joint_noise must be >= 0, got {jn}")
+    t_start = time.time()
+    B = _Batch(io, models, cmds, num_envs, seed, jn, init_qpos, init_qvel)
+    N, dt = B.N, io.dt
+    T = int(round(seconds / dt))
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    floor_z = np.array([models[k].floor_z for k in B.model_of])
+    vid = None
+    if video is not None:
+        vid = (video_model * B.C + (video_command % B.C)) * B.n
+        vid_q = [B.datas[vid].qpos.copy()]
+    qpos_rec = [[d.qpos.copy() for d in B.datas]] if record else None
+
+    rec = {k: np.zeros((T, N)) for k in ("vx", "vy", "wz")}
+    rec["quat"] = np.zeros((T, N, 4))
+    fell_at = np.full(N, -1)
+    diverged = np.zeros(N, bool)
+    alive = np.ones(N, bool)
+    phase = np.zeros(N, np.float32)
+    dphase = np.float32(io.gait_frequency * dt)
+    last_a = np.zeros((N, 12), np.float32)
+    history = np.zeros((N, io.history_len, io.state_size), np.float32)
+    pool = concurrent.futures.ThreadPoolExecutor(threads) if threads > 1 else None
+    try:
+        obs, act = io.fn(policy, B.raw_obs(last_a), history, True, phase, B.fixed)
+        for t in range(T):
+            a = np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions)
+            bad = alive & ~np.all(np.isfinite(a), axis=1)
+            a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
+            target = B.q_default + B.scale * a
+            ctrl = B.signs * target.astype(np.float64) + B.offsets
+            run = np.flatnonzero(alive & ~bad)
+            if pool is None:
+                B.step_envs(run, ctrl, bad)
+            else:
+                list(pool.map(lambda c: B.step_envs(c, ctrl, bad), _chunks(run, 2 * threads)))
+            v_base, w_base, gravity, quat = _kinematics(B.raw)
+            low = B.raw[:, _POS][:, 2] - floor_z < min_height
+            tilted = gravity[:, 2] > -cos_tilt
+            fall = alive & (bad | low | tilted)
+            diverged |= alive & bad
+            fell_at[fall] = t
+            alive &= ~fall
+            rec["vx"][t], rec["vy"][t], rec["wz"][t] = v_base[:, 0], v_base[:, 1], w_base[:, 2]
+            rec["quat"][t] = quat
+            if vid is not None:
+                vid_q.append(B.datas[vid].qpos.copy() if alive[vid] else vid_q[-1])
+            if record:
+                qpos_rec.append([d.qpos.copy() if alive[i] else qpos_rec[-1][i]
+                                 for i, d in enumerate(B.datas)])
+            if t == T - 1:
+                break
+            if not alive.any():  # everything fell: the rest of the record repeats
+                for k in rec:
+                    rec[k][t + 1:] = rec[k][t]
+                if vid is not None:
+                    vid_q += [vid_q[-1]] * (T - 1 - t)
+                if record:
+                    qpos_rec += [qpos_rec[-1]] * (T - 1 - t)
+                break
+            last_a = a
+            phase = np.mod(phase + dphase, np.float32(1.0)).astype(np.float32)
+            obs, act = io.fn(policy, B.raw_obs(last_a), obs["history"], False, phase, B.fixed)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    wall = time.time() - t_start
+
+    dones = np.zeros((T, N))
+    dones[fell_at[fell_at >= 0], np.flatnonzero(fell_at >= 0)] = 1.0
+    fall_time = (fell_at + 1) * dt
+    results = []
+    for k, mm in enumerate(models):
+        per_cmd = []
+        for c in range(B.C):
+            sl = slice((k * B.C + c) * B.n, (k * B.C + c + 1) * B.n)
+            stats = ev.per_env_stats(
+                rec["vx"][:, sl], dones[:, sl], dones[:, sl], np.full(B.n, cmds[c, 0]), dt,
+                settle_seconds, vy=rec["vy"][:, sl], wz=rec["wz"][:, sl],
+                cmd_wz=np.full(B.n, cmds[c, 2]), quat=rec["quat"][:, sl])
+            per_cmd.append(_command_stats(cmds[c], stats, fall_time[sl], diverged[sl]))
+        settings = dict(mm.options(), substeps=B.substeps[k], policy_dt=dt, num_envs=num_envs,
+                        seconds=float(seconds), settle_seconds=float(settle_seconds),
+                        seed=int(seed), joint_noise=jn, min_height=float(min_height),
+                        max_tilt_deg=float(max_tilt_deg), policy_step=int(policy.step),
+                        batch_envs=N, threads=int(threads), wall_s=round(wall, 2))
+        qpos = None
+        if record:
+            rows = slice(k * B.C * B.n, (k + 1) * B.C * B.n)
+            qpos = np.array([[q for q in step[rows]] for step in qpos_rec]).reshape(
+                len(qpos_rec), B.C, B.n, mm.model.nq)
+        results.append(Sim2SimResult(name=mm.name, robot=mm.robot, source=mm.source,
+                                     commands=per_cmd, settings=settings, qpos=qpos))
+    if vid is not None:
+        results[video_model].video = _write_video(models[video_model], np.stack(vid_q), dt,
+                                                  video)
+    return results
+
+
+def _write_video(mm: Sim2SimModel, qpos, dt, path) -> Optional[str]:
+    """MP4 of a qpos trajectory (mcarl/render.py); None with a message if there is no GL."""
+    from mcarl import render
+
+    try:
+        render.ensure_gl_backend()
+        scene = render.scene_model(mm.spec, width=480, height=360)
+        frames = render.iter_frames(scene, qpos, width=480, height=360, fps=25, dt=dt,
+                                    camera=dict(body=mm.base_body))
+        return str(render.write_video(frames, path, fps=25))
+    except Exception as err:  # no GL, no ffmpeg, a model the scene cannot decorate, ...
+        print(f"mcarl.sim2sim: no video written ({type(err).__name__}: {err})", file=sys.stderr)
+        return None
+
+
+def initial_obs(policy, model: Sim2SimModel, qpos=None, qvel=None,
+                command=(0.0, 0.0, 0.0)) -> Dict[str, np.ndarray]:
+    """The observation dict (one env, no batch axis) the policy gets at step 0 in sim2sim for
+    the state (``qpos`` [nq], ``qvel`` [nv]; default: standing, at rest) and ``command``."""
+    io = _PolicyIO(policy)
+    B = _Batch(io, [model], parse_commands([command]), 1, 0, 0.0, qpos, qvel)
+    obs, _ = io.fn(policy, B.raw_obs(np.zeros((1, 12))),
+                   np.zeros((1, io.history_len, io.state_size), np.float32), True,
+                   np.zeros(1, np.float32), B.fixed)
+    return {k: np.asarray(v)[0] for k, v in obs.items()}
+
+
+def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, ctrl=None,
+            commands=DEFAULT_COMMANDS, num_envs: int = 4, seconds: float = 8.0,
+            settle_seconds: float = 2.0, seed: int = 0, options=None,
+            collisions: str = "all", frictionloss: bool = True, model_edit=None, video: Optional[str] = None,
+            video_command: int = -1, threads: int = 2, init_qpos=None, init_qvel=None,
+            joint_noise: Optional[float] = None, min_height: float = MIN_HEIGHT,
+            max_tilt_deg: float = MAX_TILT_DEG, record: bool = False) -> Sim2SimResult:
+    """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
+
+    ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
+    frictionloss, model_edit) build the model, ``evaluate`` arguments the rollout; see the module docstring.
+    """
+    mm = prepare_model(robot, mjcf=mjcf, joint_map=joint_map, morph=morph, ctrl=ctrl,
+                       options=options, collisions=collisions, frictionloss=frictionloss,
+                       model_edit=model_edit)
+    return evaluate(policy, [mm], commands, num_envs=num_envs, seconds=seconds,
+                    settle_seconds=settle_seconds, seed=seed, threads=threads,
+                    joint_noise=joint_noise, init_qpos=init_qpos, init_qvel=init_qvel,
+                    min_height=min_height,
+                    max_tilt_deg=max_tilt_deg, video=video, video_command=video_command,
+                    record=record)[0]
+
+
+class _CallableModule(types.ModuleType):
+    """``mcarl.sim2sim`` is this module once imported; calling it calls ``sim2sim``."""
+
+    def __call__(self, *args, **kwargs):
+        return sim2sim(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,206 @@
+"""Sim-to-sim in MuJoCo C (mcarl/sim2sim.py) against the MJX env, on a real tiny trained policy.
+
+* MuJoCo C and the MJX env (``api.rollout``) agree for the same robot, commands and initial
+  state (joint-angle and base-velocity noise drawn by the env, passed to sim2sim as
+  ``init_qpos`` / ``init_qvel``): forward speed within 0.05 m/s, the same fall flags, and the
+  qpos trajectories within 0.02 rad (joints) / 5 mm (base) over 2 s.
+* The observation sim2sim builds at step 0 equals the env's at reset (state, history, clock,
+  morph, ctrl, robot_id) for those states.
+* Bad input fails before any rollout, naming what is wrong: unmappable joints, no floor, 11
+  joints, unknown joint-map keys, a timestep the policy step is no multiple of.
+* A user MJCF with other joint names, flipped knee axes and motor actuators runs through a
+  joint map and reproduces the project's model.
+* Divergence (exploding PD gains, NaN actions) is a fall, not a crash.
+
+One MJX rollout and batches of 4 envs (one jitted policy step) are shared by all tests.
+"""
+import copy
+import json
+import re
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+import mcarl
+from mcarl import api, systems
+from mcarl import evaluate as ev
+from mcarl import sim2sim as s2s
+
+from test_api import tiny_run  # noqa: E402  (shared 3-iteration training run)
+
+COMMANDS = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.3, 0.0], [0.0, 0.0, 1.0]],
+                    np.float32)
+SECONDS, SETTLE, DT = 2.0, 0.5, 0.02
+OBS_KEYS = ("state", "history", "clock", "morph", "ctrl", "robot_id", "privileged")
+
+
+@pytest.fixture(scope="session")
+def policy():
+    run = tiny_run()
+    config = api.read_config(run["workdir"])
+    return api.policy_from_train_state(run["state"], run["trainer"], run["env"], config)
+
+
+@pytest.fixture(scope="session")
+def mjx(policy):
+    """MJX rollout of Go1 (feet-only collisions, the env's options), one env per command, with
+    the env's initial joint noise and a base-velocity noise (a non-trivial first state)."""
+    cfg = copy.deepcopy(policy.config.env)
+    cfg.init.base_vel_noise = 0.3
+    steps = int(round(SECONDS / DT))
+    tr = jax.device_get(api.rollout(policy, robot="go1", commands=COMMANDS, num_envs=4,
+                                    steps=steps, env_config=cfg, obs_keys=OBS_KEYS,
+                                    key=jax.random.PRNGKey(3)))
+    # the reset's velocities: level base, so world = body frame; obs noise is off
+    obs_cfg = cfg.obs
+    qvel0 = np.zeros((4, 18))
+    qvel0[:, 0:3] = tr.obs["privileged"][0, :, 28:31] / obs_cfg.lin_vel_scale
+    qvel0[:, 3:6] = tr.obs["state"][0, :, 0:3] / obs_cfg.ang_vel_scale
+    assert np.abs(qvel0[:, :6]).max() > 0.05 and np.abs(tr.qpos0[:, 7:19] - tr.qpos0[0, 7:19]
+                                                        ).max() > 1e-3
+    return tr, np.asarray(tr.qpos0, np.float64), qvel0
+
+
+def test_matches_mjx_env(policy, mjx):
+    tr, qpos0, qvel0 = mjx
+    fl = bool(policy.config.env.get("frictionloss", True))  # the env's joint model
+    res = s2s.sim2sim(policy, "go1", collisions="feet", frictionloss=fl, commands=COMMANDS,
+                      num_envs=1, seconds=SECONDS, settle_seconds=SETTLE, joint_noise=0.0,
+                      init_qpos=qpos0[:, None], init_qvel=qvel0[:, None], record=True)
+    want = ev.per_env_stats(tr.base_lin_vel[..., 0], tr.dones, tr.terminated, COMMANDS[:, 0],
+                            DT, SETTLE, vy=tr.base_lin_vel[..., 1], wz=tr.base_ang_vel[..., 2],
+                            cmd_wz=COMMANDS[:, 2], quat=tr.qpos[..., 3:7])
+    got = {k: np.array([c.per_env[k][0] for c in res.commands])
+           for k in ("speed", "vy", "heading_change_deg", "fell")}
+    np.testing.assert_allclose(got["speed"], want["speed"], atol=0.05)
+    np.testing.assert_allclose(got["vy"], want["vy"], atol=0.05)
+    np.testing.assert_allclose(got["heading_change_deg"], want["heading_change_deg"], atol=2.0)
+    np.testing.assert_array_equal(got["fell"], want["fell"])
+    # the whole trajectory: float32 MJX vs float64 C depart mostly at the joints' dry-friction
+    # (frictionloss) stick-slip transitions, ~1e-4 rad each (measured: <= 4e-3 rad, 0.7 mm)
+    q = res.qpos[1:, :, 0]
+    assert q.shape == tr.qpos.shape
+    assert np.abs(q[..., 7:] - tr.qpos[..., 7:]).max() < 0.02
+    assert np.abs(q[..., :3] - tr.qpos[..., :3]).max() < 0.005
+    assert res.settings["substeps"] == 4 and res.settings["cone"] == "pyramidal"
+    d = res.to_dict()
+    json.dumps(d, allow_nan=False)
+    assert [c["command"] for c in d["commands"]] == COMMANDS.tolist()
+    assert res.markdown().count("\n| (") == 4
+
+
+def test_initial_obs_equals_env_reset(policy, mjx):
+    tr, qpos0, qvel0 = mjx
+    model = s2s.prepare_model("go1", collisions="feet")  # obs do not depend on frictionloss
+    for e in range(4):
+        got = s2s.initial_obs(policy, model, qpos0[e], qvel0[e], COMMANDS[e])
+        assert set(got) >= {"state", "history", "clock", "morph", "ctrl", "robot_id"}
+        for k in ("state", "history", "clock", "morph", "ctrl", "robot_id"):
+            np.testing.assert_allclose(got[k], tr.obs[k][0, e], atol=2e-6, err_msg=k)
+    assert np.abs(got["state"][:3]).max() > 0  # a moving first state was compared
+
+
+def test_standing_height_from_the_model():
+    for robot in ("go1", "mini_cheetah"):
+        m = s2s.prepare_model(robot)
+        home = systems.load_mj_model(robot).key_qpos[0]
+        assert m.standing_qpos[2] == pytest.approx(home[2] + s2s.CLEARANCE, abs=1e-9)
+        np.testing.assert_allclose(m.standing_qpos[7:], home[7:], atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ user MJCFs
+def _renamed_go2(flip_calf=True, motors=True):
+    """systems' Go2 with joints renamed "fr_hip", ..., optionally knee axes flipped (-y, range
+    negated) and position actuators replaced by motors."""
+    xml = systems.to_mjcf("go2")
+
+    def joint(mt):
+        leg, j, rest = mt.group(1), mt.group(2), mt.group(3)
+        if flip_calf and j == "calf":
+            lo, hi = map(float, re.search(r'range="(\S+) (\S+)"', rest).groups())
+            rest = re.sub(r'range="[^"]*"', f'range="{-hi!r} {-lo!r}"', rest)
+            rest = rest.replace('axis="0 1 0"', 'axis="0 -1 0"')
+        return f'<joint name="{leg.lower()}_{j}"{rest}'
+
+    xml = re.sub(r'<joint name="(FR|FL|RR|RL)_(hip|thigh|calf)_joint"([^>]*)', joint, xml)
+    if motors:
+        xml = re.sub(r"<actuator>.*</actuator>", "<actuator>" + "".join(
+            f'<motor name="m_{leg}_{j}" joint="{leg.lower()}_{j}" gear="1"/>'
+            for leg in systems.LEGS for j in systems.JOINTS) + "</actuator>", xml, flags=re.S)
+    else:
+        xml = re.sub(r"<actuator>.*</actuator>", "", xml, flags=re.S)
+    return xml
+
+
+def _map(flip_calf=True):
+    return {f"{leg}_{j}_joint": ("-" if flip_calf and j == "calf" else "") + f"{leg.lower()}_{j}"
+            for leg in systems.LEGS for j in systems.JOINTS}
+
+
+def test_user_mjcf_with_joint_map_matches_own_model(policy, tmp_path):
+    path = tmp_path / "go2_renamed.xml"
+    path.write_text(_renamed_go2())
+    jmap = tmp_path / "map.json"
+    jmap.write_text(json.dumps(_map()))
+    user = s2s.prepare_model("go2", mjcf=str(path), joint_map=str(jmap))
+    own = s2s.prepare_model("go2")
+    assert user.model.nu == 12 and user.model.actuator(0).name == "mcarl_pd_FR_hip"
+    np.testing.assert_array_equal(user.signs, [1, 1, -1] * 4)
+    want = own.standing_qpos.copy()
+    want[7:] *= np.tile([1, 1, -1], 4)  # the model's knee angles are the policy's negated
+    np.testing.assert_allclose(user.standing_qpos, want, atol=1e-9)
+    own_r, user_r = s2s.evaluate(policy, [own, user], COMMANDS[:2], num_envs=1, seconds=SECONDS,
+                                 settle_seconds=SETTLE)
+    for a, b in zip(own_r.commands, user_r.commands):
+        assert b.speed_mean == pytest.approx(a.speed_mean, abs=1e-4)
+        assert b.heading_change_deg == pytest.approx(a.heading_change_deg, abs=1e-2)
+        assert b.fall_rate == a.fall_rate
+    assert user_r.source == str(path)
+
+
+def test_bad_models_raise_before_any_rollout():
+    renamed = _renamed_go2(flip_calf=False, motors=False)
+    with pytest.raises(ValueError, match=r"FR_hip_joint.*fr_hip") as err:
+        s2s.prepare_model("go2", mjcf=renamed)
+    assert "12 hinge joints" in str(err.value)
+    with pytest.raises(ValueError, match=r"FR_calf_joint -> fr_knee"):
+        s2s.prepare_model("go2", mjcf=renamed, joint_map=dict(_map(False), FR_calf_joint="fr_knee"))
+    with pytest.raises(ValueError, match="unknown policy joints"):
+        s2s.prepare_model("go2", joint_map={"FR_knee_joint": "x"})
+    no_floor = re.sub(r'<geom name="floor"[^>]*/>', "", systems.to_mjcf("go2"))
+    with pytest.raises(ValueError, match="no floor"):
+        s2s.prepare_model("go2", mjcf=no_floor)
+    eleven = re.sub(r'<joint name="RL_calf_joint"[^>]*/>', "", systems.to_mjcf("go2"))
+    with pytest.raises(ValueError, match=r"RL_calf_joint.*11 hinge joints"):
+        s2s.prepare_model("go2", mjcf=eleven)
+
+
+def test_timestep_must_divide_the_policy_step(policy):
+    m = s2s.prepare_model("go1", options={"timestep": 0.003})
+    with pytest.raises(ValueError, match="not an integer multiple"):
+        s2s.evaluate(policy, [m], num_envs=1, seconds=1.0, settle_seconds=0.5)
+    assert s2s.prepare_model("go1", options={"timestep": 0.002}).substeps(DT) == 10
+
+
+# ------------------------------------------------------------------------------ divergence
+def _explode(spec):
+    for a in spec.actuators:
+        a.gainprm[0] = 1e9
+        a.biasprm[1] = -1e9
+        a.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+
+
+def test_divergence_is_a_fall(policy):
+    res = mcarl.sim2sim(policy, "go1", model_edit=_explode, commands=COMMANDS, num_envs=1,
+                        seconds=1.0, settle_seconds=0.5)
+    assert all(c.fall_rate == 1.0 and all(c.per_env["diverged"]) for c in res.commands)
+    assert all(c.time_to_fall_s <= 0.2 for c in res.commands)
+    nan_policy = policy.replace(params=jax.tree.map(lambda x: x * np.nan, policy.params))
+    res = s2s.sim2sim(nan_policy, "go1", commands=COMMANDS, num_envs=1, seconds=1.0,
+                      settle_seconds=0.5)
+    for c in res.commands:
+        assert c.fall_rate == 1.0 and c.time_to_fall_s == pytest.approx(DT)
+        assert c.speed_mean == 0.0 and c.per_env["diverged"] == [True]
+    json.dumps(res.to_dict(), allow_nan=False)
