@@ -142,8 +142,31 @@ def _tuples(x):
     return x
 
 
+def _fill_missing(d: Dict[str, Any], default: Dict[str, Any]) -> Dict[str, Any]:
+    """``d`` with the keys it lacks taken from ``default`` (recursively); present keys stay."""
+    out = dict(d)
+    for k, v in default.items():
+        if k not in out:
+            out[k] = v
+        elif isinstance(v, dict) and isinstance(out[k], dict):
+            out[k] = _fill_missing(out[k], v)
+    return out
+
+
 def config_from_dict(d: Dict[str, Any]) -> ml_collections.ConfigDict:
-    """A top-level config from its ``to_dict()`` / ``config.json`` form."""
+    """A top-level config from its ``to_dict()`` / ``config.json`` form.
+
+    Fields added to the config after the run was written (e.g. ``env.frictionloss``) take the
+    current defaults of the run's variant and scale, so older runs still load; a run whose
+    networks no longer fit the env's observation layout fails at restore with orbax's shape
+    error.
+    """
+    if "variant" in d and "scale" in d and "env" in d:
+        from mcarl import config as mcfg
+
+        if d["variant"] in mcfg.VARIANTS and d["scale"] in mcfg.SCALES:
+            default = mcfg.make(d["variant"], d["scale"]).to_dict()
+            d = _fill_missing(d, _jsonable(default))
     return ml_collections.ConfigDict(_tuples(d))
 
 

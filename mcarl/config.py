@@ -128,18 +128,20 @@ def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
 def _cpu_curriculum(c: ml_collections.ConfigDict) -> None:
     """Command space of the CPU scales: forward first, no lateral commands.
 
-    * vx: max box [-1, 6] (the paper's forward maximum), initial box [0, 1]; backward bins open
-      only as the frontier reaches them. With the paper's symmetric [-1, 1] start, HACL's
-      rich-get-richer weights (w += 0.2 (r_lin + r_ang) / 2) amplified whichever direction was
-      learned first: two 1.8M-step runs learned to walk backward only (mean commanded vx
-      -0.27 and -0.45 m/s at the end, standing still at +0.4 m/s), while the Table 3
-      evaluation commands forward speed.
+    * vx: max box [0, 6] (forward only, up to the paper's forward maximum), initial box [0, 1].
+      With the paper's symmetric [-1, 1] start, HACL's rich-get-richer weights
+      (w += 0.2 (r_lin + r_ang) / 2) amplified whichever direction was learned first: two
+      1.8M-step runs learned to walk backward only (mean commanded vx -0.27 and -0.45 m/s at
+      the end, standing still at +0.4 m/s), while the Table 3 evaluation commands forward
+      speed. With a [-1, 6] box and the damped vendor-grade joints (issue 10) the frontier
+      opened only the easy near-zero and backward bins: the mean commanded vx fell from 0.6 to
+      0.02 m/s over a 3M-step run, and the policy practised standing.
     * vy: one bin in [-0.1, 0.1] (the paper gives no vy range; with legged_gym's [-1, 1] from
       the start a 3M-step random-morphology run learned no linear tracking at all).
     """
     cur = c.curriculum
     if "vx_max" in cur:
-        cur.vx_max = (-1.0, 6.0)
+        cur.vx_max = (0.0, 6.0)
         cur.vx_init = (0.0, 1.0)
         cur.vy_max = (-0.1, 0.1)
         cur.vy_init = (-0.1, 0.1)
@@ -158,6 +160,7 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.total_env_steps = 400_000_000
         c.run.checkpoint_every = 100
         c.run.log_every = 10
+        c.eval.speeds = tuple(0.5 * i for i in range(13))  # 0.0 .. 6.0 m/s
     elif scale == "long":
         c.ppo.num_envs = 512
         c.total_env_steps = 16_000_000   # ~1.5 h alone on 2 cores (8M: 41 min measured)
@@ -165,7 +168,7 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.network.critic_hidden = (256, 128, 64)
         c.run.checkpoint_every = 50
         c.run.log_every = 5
-        c.eval.speeds = (0.5, 1.0, 1.5, 2.0, 3.0)
+        c.eval.speeds = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
     elif scale == "quickstart":
         c.ppo.num_envs = 256
         c.total_env_steps = 3_000_000
@@ -174,8 +177,8 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.network.critic_hidden = (256, 128, 64)
         c.run.checkpoint_every = 25
         c.run.log_every = 2
-        # the sweep a 4M-step policy can reach (the default goes to 6 m/s): ~1.5 min on CPU
-        c.eval.speeds = (0.5, 1.0, 1.5, 2.0)
+        # 0.0 (standing: drift at zero command) to 4 m/s in 0.5 m/s steps, as the default
+        c.eval.speeds = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
         c.eval.seconds = 8.0
     elif scale == "test":  # tiny: for the test suite only
         c.ppo.num_envs = 8
@@ -226,11 +229,14 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
     ))
     c.eval = ml_collections.ConfigDict(dict(
         robots=("go1", "go2", "mini_cheetah", "a1"),
-        speeds=(0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0),  # forward speed sweep (m/s), up to max
+        # forward speed sweep (m/s): 0.0 (standing: the drift check at zero command), then
+        # 0.5 .. 4.0 in 0.5 m/s steps (the paper scale goes on to 6.0); one jitted rollout per
+        # robot; the Table 3 cell is the last command before the first failing one
+        speeds=(0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0),
         num_envs=16,                     # envs per (robot, speed)
         seconds=10.0,
         settle_seconds=2.0,              # ignored at the start of the speed average
-        max_fall_rate=0.5,               # Table 3 speed: highest command tracked with fewer falls
+        max_fall_rate=0.5,               # Table 3 cell: below the first cmd with >= this fall rate
         distance_weights=None,           # per-component w_k of the morphology distance (None: 1)
     ))
     _apply_scale(c, scale)

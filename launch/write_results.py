@@ -1,0 +1,234 @@
+"""Write docs/results.md from measured runs (nothing in it is typed by hand).
+
+    python launch/write_results.py --quickstart=runs/quickstart [--long=runs/long] \
+        [--bench=runs/bench_env.md] [--out=docs/results.md]
+
+Reads, for each run given: ``metrics.csv`` (training curve), ``eval/`` (``launch/evaluate.py``:
+Table 3 and the vx / vy / yaw sweep in the project's MJX env, full-body collisions),
+``robustness/grid.json`` (``bench/robustness.py``: MuJoCo C sim-to-sim over model variations)
+and ``timings.json`` when present (wall times of the README steps in seconds, e.g.
+``{"train_s": 1100, "evaluate_s": 200}``, measured by whoever ran them).
+Copies the figures it links (training curve, sweep, grid heat map) into ``docs/results/``.
+Checks the issue-10 targets on the grid and the evaluation and prints PASS / FAIL per target
+in the document, so a stale or failing claim cannot survive a re-run.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import os
+import shutil
+import subprocess
+from typing import Dict, List, Optional
+
+TARGET_SPEEDS = (0.5, 1.0, 1.5)
+MIN_SPEED_RATIO = 0.85
+MAX_FALL = 0.05
+MAX_VY0 = 0.05       # m/s at zero command
+MAX_HEADING0 = 10.0  # deg over the evaluation at zero command
+CURVE_COLUMNS = (
+    ("env_steps", "env steps", "{:,.0f}"), ("wall_s", "wall (s)", "{:.0f}"),
+    ("episode_return", "episode return", "{:.1f}"), ("episode_length", "episode length", "{:.0f}"),
+    ("r_lin", "r_lin", "{:.2f}"), ("r_ang", "r_ang", "{:.2f}"),
+    ("env/forward_speed", "forward speed (m/s)", "{:.2f}"),
+    ("env/cmd_vx", "mean cmd vx (m/s)", "{:.2f}"),
+    ("env/lin_vel_error", "lin. error (m/s)", "{:.2f}"),
+    ("curriculum/vx_max", "HACL vx max", "{:.2f}"),
+    ("action_std", "std", "{:.2f}"), ("kl", "KL", "{:.3f}"),
+)
+
+
+def _git(*args) -> str:
+    try:
+        return subprocess.check_output(("git",) + args, text=True,
+                                       stderr=subprocess.DEVNULL).strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
+
+
+def _read_csv(path: str) -> List[Dict[str, str]]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _num(row, key) -> Optional[float]:
+    v = row.get(key, "")
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def curve_table(metrics: List[Dict[str, str]], points: int = 5) -> str:
+    rows = [r for r in metrics if _num(r, "episode_return") is not None]
+    if not rows:
+        return "(no metrics)\n"
+    idx = sorted({round(i * (len(rows) - 1) / (points - 1)) for i in range(points)})
+    cols = [c for c in CURVE_COLUMNS if c[0] in rows[0]]
+    out = ["| iteration | " + " | ".join(c[1] for c in cols) + " |",
+           "|---|" + "---|" * len(cols)]
+    for i in idx:
+        r = rows[i]
+        cells = []
+        for key, _, fmt in cols:
+            v = _num(r, key)
+            cells.append("-" if v is None else fmt.format(v))
+        out.append(f"| {r['iteration']} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def _read(path: str) -> Optional[str]:
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return f.read()
+
+
+def eval_targets(sweep: List[Dict[str, str]]) -> List[str]:
+    """Target lines for the MJX evaluation's sweep.csv rows."""
+    lines = []
+    by_robot: Dict[str, Dict[float, Dict[str, str]]] = {}
+    for r in sweep:
+        by_robot.setdefault(r["robot"], {})[float(r["cmd_vx"])] = r
+    for robot, rows in by_robot.items():
+        bad = []
+        for v in TARGET_SPEEDS:
+            r = rows.get(v)
+            if r is None:
+                bad.append(f"{v:g} m/s not evaluated")
+                continue
+            sp, fr = float(r["speed_mean"]), float(r["fall_rate"])
+            if sp < MIN_SPEED_RATIO * v or fr > MAX_FALL:
+                bad.append(f"{v:g} m/s: {sp:.2f} m/s, {fr:.0%} falls")
+        r0 = rows.get(0.0)
+        if r0 is not None and "vy_mean" in r0:
+            vy, hd = abs(float(r0["vy_mean"])), abs(float(r0["heading_change_deg"]))
+            if vy >= MAX_VY0 or hd >= MAX_HEADING0:
+                bad.append(f"at 0 m/s |vy| {vy:.3f} m/s, heading change {hd:.1f} deg")
+        lines.append(f"- {robot}: " + ("PASS" if not bad else "FAIL (" + "; ".join(bad) + ")"))
+    return lines
+
+
+def grid_targets(grid: dict) -> List[str]:
+    """Target lines for the MuJoCo C robustness grid: every cell, per robot."""
+    lines = []
+    for robot in grid["robots"]:
+        worst_ratio, worst_fall, fails, drift = 1e9, 0.0, [], []
+        for name, cell in grid["cells"].items():
+            for c in cell["robots"][robot]["commands"]:
+                v = float(c["command"][0])
+                if v in TARGET_SPEEDS:
+                    ratio = c["speed_mean"] / v
+                    worst_ratio = min(worst_ratio, ratio)
+                    worst_fall = max(worst_fall, c["fall_rate"])
+                    if ratio < MIN_SPEED_RATIO or c["fall_rate"] > MAX_FALL:
+                        fails.append(f"{name}@{v:g}")
+                elif v == 0.0:
+                    pe = c["per_env"]
+                    vy = max(abs(x) for x in pe["vy"])
+                    hd = max(abs(x) for x in pe["heading_change_deg"])
+                    if vy >= MAX_VY0 or hd >= MAX_HEADING0:
+                        drift.append(f"{name} (|vy| {vy:.2f}, {hd:.0f} deg)")
+        n_cells = len(grid["cells"])
+        status = "PASS" if not fails and not drift else "FAIL"
+        txt = (f"- {robot}: {status}; worst speed/command {worst_ratio:.2f}, worst fall rate "
+               f"{worst_fall:.0%} over {n_cells} cells x {len(TARGET_SPEEDS)} speeds")
+        if fails:
+            txt += f"; {len(fails)} failing (cell@speed): " + ", ".join(fails[:12])
+            txt += " ..." if len(fails) > 12 else ""
+        if drift:
+            txt += "; zero-command drift over target in: " + ", ".join(drift[:6])
+        lines.append(txt)
+    return lines
+
+
+def _copy(src: str, dst_dir: str, name: str) -> Optional[str]:
+    if not os.path.isfile(src):
+        return None
+    os.makedirs(dst_dir, exist_ok=True)
+    shutil.copyfile(src, os.path.join(dst_dir, name))
+    return f"results/{name}"
+
+
+def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
+    out = [f"## {title}", ""]
+    cfg = json.load(open(os.path.join(run, "config.json")))
+    timings = json.loads(_read(os.path.join(run, "timings.json")) or "{}")
+    out.append(f"Run `{run}`: variant {cfg['variant']}, scale {cfg['scale']}, "
+               f"{cfg['ppo']['num_envs']} envs, {cfg['total_env_steps']:,} env steps, "
+               f"base robot {cfg['env']['robot']}, morph preset {cfg['env']['morph_preset']}.")
+    if timings:
+        out.append("Wall times (2 cores): " + ", ".join(f"{k} {v:.0f} s"
+                                                      for k, v in timings.items()) + ".")
+    out.append("")
+    metrics_path = os.path.join(run, "metrics.csv")
+    if os.path.isfile(metrics_path):
+        out += ["Training curve (rollout means; `metrics.csv`):", "",
+                curve_table(_read_csv(metrics_path))]
+        shutil.copyfile(metrics_path, os.path.join(docs_dir, "results", f"{tag}_metrics.csv"))
+    fig = _copy(os.path.join(run, "plots", "training.png"), os.path.join(docs_dir, "results"),
+                f"{tag}_training.png")
+    if fig:
+        out += [f"![training]({fig})", ""]
+    ev = os.path.join(run, "eval")
+    table = _read(os.path.join(ev, "table.md"))
+    if table:
+        out += ["### MJX evaluation (deterministic student, full-body collisions)", "",
+                "`python launch/evaluate.py --run=" + run + "`", "", table.strip(), ""]
+        sweep_csv = os.path.join(ev, "sweep.csv")
+        if os.path.isfile(sweep_csv):
+            shutil.copyfile(sweep_csv, os.path.join(docs_dir, "results", f"{tag}_sweep.csv"))
+            out += ["Targets (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % falls; at 0 "
+                    "m/s |vy| < 0.05 m/s, heading change < 10 deg):", ""]
+            out += eval_targets(_read_csv(sweep_csv)) + [""]
+    grid_json = os.path.join(run, "robustness", "grid.json")
+    if os.path.isfile(grid_json):
+        grid = json.load(open(grid_json))
+        out += ["### MuJoCo C robustness grid (sim-to-sim, deterministic student)", "",
+                f"`python bench/robustness.py --run={run}` ({grid['num_envs']} envs per cell, "
+                f"robot and command, {grid['seconds']:g} s; simulate {grid['simulate_s']} s for "
+                f"{grid['batch_envs']} envs on {grid['threads']} threads)", "",
+                (_read(os.path.join(run, "robustness", "grid.md")) or "").strip(), "",
+                "Targets in every cell (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % "
+                "falls; at 0 m/s |vy| < 0.05 m/s and heading change < 10 deg in every env):", ""]
+        out += grid_targets(grid) + [""]
+        fig = _copy(os.path.join(run, "robustness", "grid.png"),
+                    os.path.join(docs_dir, "results"), f"{tag}_grid.png")
+        if fig:
+            out += [f"![grid]({fig})", ""]
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quickstart", required=True)
+    ap.add_argument("--long", default=None)
+    ap.add_argument("--bench", default=None, help="markdown printed by bench/env_throughput.py")
+    ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
+    ap.add_argument("--out", default="docs/results.md")
+    args = ap.parse_args(argv)
+    docs_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(os.path.join(docs_dir, "results"), exist_ok=True)
+    lines = ["# Results (measured on this project's 2-core CPU machine)", "",
+             f"Written by `launch/write_results.py` on "
+             f"{datetime.date.today().isoformat()} from the runs below, code at commit "
+             f"`{_git('rev-parse', '--short', 'HEAD')}`. Re-run it after re-running them; "
+             "nothing here is typed by hand.", ""]
+    lines += run_section("Quickstart (README main command)", args.quickstart, "quickstart",
+                         docs_dir)
+    if args.long:
+        lines += run_section("Long CPU run", args.long, "long", docs_dir)
+    if args.bench and os.path.isfile(args.bench):
+        lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024`",
+                  "", _read(args.bench).strip(), ""]
+    if args.notes and os.path.isfile(args.notes):
+        lines += [_read(args.notes).strip(), ""]
+    with open(args.out, "w") as f:
+        f.write("\n".join(lines))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
