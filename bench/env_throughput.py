@@ -15,8 +15,8 @@ generated Go1, feet-only collisions) and the same 4 substeps of 0.005 s per env 
 * ``C``        : ``mujoco.rollout`` on the MjModel of the same MJCF, same controls, over
                  ``--threads`` threads (one MjData per thread).
 
-Actions are N(0, ``--action-std``) per step (PD target = default + 0.25 a, hip x 0.5 for the
-bare loops, as the env does for Go1's true control vector), so the solver does comparable work
+Actions are N(0, ``--action-std``) per step (PD target = default + action_scale a, x hip_scale
+on hips, for the bare loops, as the env does for Go1's true control vector), so the solver does comparable work
 in all loops (MJX's Newton solver stops early when the robot is at rest). Repeats are
 interleaved and the median is reported (the machine is shared). Overhead = env time / mjx
 time - 1 (everything above physics, including the per-env Systems).
@@ -59,7 +59,8 @@ def main():
     base = env.base_sys
     mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions)
     q_default = np.asarray(mj.key_qpos[0, 7:19])
-    scale = 0.25 * np.array([0.5, 1.0, 1.0] * 4)
+    c_true = np.asarray(env.true_ctrl)  # action_scale, hip_scale of the robot's control vector
+    scale = c_true[2] * np.array([c_true[3], 1.0, 1.0] * 4)
     T, rows = args.steps, []
     print(f"device: {jax.devices()[0].platform}, jax {jax.__version__}, mujoco "
           f"{mujoco.__version__}, robot {cfg.robot}, morph {args.morph_mode}, T {T}")

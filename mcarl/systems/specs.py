@@ -177,6 +177,13 @@ _ROTOR_INERTIA = (5.9647e-5, 1.11842e-4, 5.9647e-5)
 # upper end of the paper's Table 1 stiffness range [20, 30] (mujoco_playground and mjlab use 35
 # on Go1 with damped MJCF joints, PG / MJLAB); Kd 0.5 as everywhere.
 _KP = 30.0
+# Action scale (rad of PD target per unit action). With the vendor damping a leg needs ~20 N m
+# to swing at 8 rad/s, i.e. a 0.67 rad target error at Kp 30: 2.7 units of action at
+# walk-these-ways' 0.25, 1.3 at mujoco_playground's Go1 joystick 0.5 (PG, deployed on a real
+# Go1). Measured: a 3M-step quickstart at 0.25 walked only where the sampled damping was low
+# (grid: 0.85 m/s at a 1.0 m/s command with damping 0, 0.31 at the vendor damping 2) and its
+# legs stood still (joint-angle std 0.006 rad) at 0.5 m/s on the nominal Go1.
+_ACTION_SCALE = 0.5
 
 GO1 = RobotSpec(
     name="go1",
@@ -196,7 +203,7 @@ GO1 = RobotSpec(
         "armature": "MEN_GO1 0.01 (J*N^2 from the UR_GO1 rotor: 0.004-0.010, N unverified)",
         "damping": "MEN_GO1 1 (abduction), 2 (thigh, knee)",
         "frictionloss": "MEN_GO1 0.2",
-        "control": "Kp 30 (paper Table 1 upper; PG / MJLAB 35), Kd 0.5, action_scale 0.25, "
+        "control": "Kp 30 (paper Table 1 upper; PG / MJLAB 35), Kd 0.5, action_scale 0.5 (PG), "
                    "hip_scale_reduction 0.5 (WTW_CFG)",
         "default_pose": "WTW_CFG (legged_gym convention)",
         "imu": "UR_GO1 imu joint (= PG)",
@@ -232,7 +239,7 @@ GO1 = RobotSpec(
     frictionloss=(0.2, 0.2, 0.2),
     kp=_KP,
     kd=0.5,
-    action_scale=0.25,
+    action_scale=_ACTION_SCALE,
     hip_scale=0.5,
     motor_strength=1.0,
     default_pose=(0.1, 0.8, 1.0, -1.5),
@@ -255,7 +262,7 @@ GO2 = RobotSpec(
         "damping": "MEN_GO2 2 (every joint)",
         "frictionloss": "MEN_GO2 0.2",
         "rotors": "UR_GO2 rotor links (0.089 kg) merged into hip and thigh (with_rotor)",
-        "control": "Kp 30 (paper Table 1 upper; URLGYM_GO2 20), Kd 0.5, action_scale 0.25; "
+        "control": "Kp 30 (paper Table 1 upper; URLGYM_GO2 20), Kd 0.5, action_scale 0.5 (PG); "
                    "hip_scale 0.5 follows WTW_CFG (unitree_rl_gym has none, i.e. 1.0)",
         "default_pose": "URLGYM_GO2",
         "imu": "UR_GO2 (= MEN_GO2)",
@@ -287,7 +294,7 @@ GO2 = RobotSpec(
     frictionloss=(0.2, 0.2, 0.2),
     kp=_KP,
     kd=0.5,
-    action_scale=0.25,
+    action_scale=_ACTION_SCALE,
     hip_scale=0.5,
     motor_strength=1.0,
     default_pose=(0.1, 0.8, 1.0, -1.5),
@@ -311,7 +318,7 @@ A1 = RobotSpec(
                     "LG link masses)",
         "damping": "MEN_A1 1 (abduction), 2 (thigh, knee)",
         "frictionloss": "MEN_A1 0.2",
-        "control": "Kp 30 (paper Table 1 upper; LG_A1_CFG 20), Kd 0.5, action_scale 0.25; "
+        "control": "Kp 30 (paper Table 1 upper; LG_A1_CFG 20), Kd 0.5, action_scale 0.5 (PG); "
                    "hip_scale 0.5 follows WTW_CFG",
         "default_pose": "LG_A1_CFG",
         "imu": "MEN_A1 imu site at the trunk origin",
@@ -341,7 +348,7 @@ A1 = RobotSpec(
     frictionloss=(0.2, 0.2, 0.2),
     kp=_KP,
     kd=0.5,
-    action_scale=0.25,
+    action_scale=_ACTION_SCALE,
     hip_scale=0.5,
     motor_strength=1.0,
     default_pose=(0.1, 0.8, 1.0, -1.5),
@@ -366,7 +373,7 @@ MINI_CHEETAH = RobotSpec(
         "armature": "derived J*N^2, CS rotor J 63e-6, N 6/6/9.33",
         "damping": "CS joint damping 0.01",
         "frictionloss": "CS joint dry friction 0.2",
-        "control": "Kp 30 (paper Table 1 upper; RLR_MC_CFG 20), Kd 0.5, action_scale 0.25, "
+        "control": "Kp 30 (paper Table 1 upper; RLR_MC_CFG 20), Kd 0.5, action_scale 0.5 (PG), "
                    "hip_scale_reduction 0.5 (RLR_MC_CFG)",
         "default_pose": "RLR_MC_CFG (0.1, -0.8, 1.62) converted to (0.1, 0.8, -1.62)",
         "imu": "trunk origin (no IMU offset in any source)",
@@ -397,7 +404,7 @@ MINI_CHEETAH = RobotSpec(
     frictionloss=(0.2, 0.2, 0.2),
     kp=_KP,
     kd=0.5,
-    action_scale=0.25,
+    action_scale=_ACTION_SCALE,
     hip_scale=0.5,
     motor_strength=1.0,
     default_pose=(0.1, 0.8, 0.8, -1.62),
