@@ -1,7 +1,8 @@
 """Write docs/results.md from measured runs (nothing in it is typed by hand).
 
     python launch/write_results.py --quickstart=runs/quickstart [--long=runs/long] \
-        [--bench=runs/bench_env.md] [--out=docs/results.md]
+        [--also=TAG=TITLE=RUN_DIR ...] [--bench=runs/bench_env.md] [--notes=NOTES.md] \
+        [--out=docs/results.md]
 
 Reads, for each run given: ``metrics.csv`` (training curve), ``eval/`` (``launch/evaluate.py``:
 Table 3 and the vx / vy / yaw sweep in the project's MJX env, full-body collisions),
@@ -205,6 +206,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quickstart", required=True)
     ap.add_argument("--long", default=None)
+    ap.add_argument("--also", action="append", default=[],
+                    help="TAG=TITLE=RUN_DIR: another run's section (e.g. an earlier recipe)")
     ap.add_argument("--bench", default=None, help="markdown printed by bench/env_throughput.py")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
@@ -220,6 +223,12 @@ def main(argv=None):
                          docs_dir)
     if args.long:
         lines += run_section("Long CPU run", args.long, "long", docs_dir)
+    for spec in args.also:
+        try:
+            tag, title, run = spec.split("=", 2)
+        except ValueError:
+            ap.error(f"--also: need TAG=TITLE=RUN_DIR, got {spec!r}")
+        lines += run_section(title, run, tag, docs_dir)
     if args.bench and os.path.isfile(args.bench):
         lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024`",
                   "", _read(args.bench).strip(), ""]
