@@ -23,9 +23,12 @@ elliptic_impratio100   elliptic cone, impratio 100, and MuJoCo's default solver 
 feet_only              only the feet collide (nominal: full body)
 foot_radius_+15 / -15  foot sphere radius x 1.15 / x 0.85 (start height recomputed)
 leg_mass_+10           hip, thigh, calf and foot masses and inertias x 1.1
+vendor_feet            menagerie's Unitree foot contact: solimp (0.015, 1, 0.031), friction
+                       (0.8, 0.02, 0.01), condim 6, the feet's parameters win (priority)
 hardware               damping 2, frictionloss 0.2, armature 0.01, timestep 0.002, elliptic
-                       cone impratio 100 (100 / 50 iterations), full-body collisions: the
-                       public vendor-grade MJCF models' joint and solver settings
+                       cone impratio 100 (100 / 50 iterations), full-body collisions and
+                       menagerie's foot contact: the public vendor-grade MJCF models' joint,
+                       contact and solver settings
 hardest                the harder end of every axis at once: damping 3, frictionloss 0.4,
                        armature x 2.5, timestep 0.005 (the coarse step; the fine one only
                        helps), elliptic cone impratio 100 (100 / 50), foot radius -15 %, leg
@@ -114,6 +117,19 @@ def scale_leg_masses(k: float) -> Callable:
     return edit
 
 
+def vendor_feet(spec) -> None:
+    """The foot contact of menagerie's Unitree models (MEN_GO1 / MEN_GO2 / MEN_A1 foot class):
+    soft solimp (0.015, 1, 0.031), friction (0.8, 0.02, 0.01), condim 6, and foot priority
+    (the feet's parameters win over the floor's)."""
+    floor_priority = spec.geom("floor").priority
+    for leg in LEGS:
+        g = spec.geom(f"{leg}_foot")
+        g.solimp = np.array([0.015, 1.0, 0.031, 0.5, 2.0])
+        g.friction = np.array([0.8, 0.02, 0.01])
+        g.condim = 6
+        g.priority = floor_priority + 1
+
+
 def chain(*edits: Callable) -> Callable:
     def edit(spec):
         for e in edits:
@@ -138,11 +154,14 @@ def cells() -> Dict[str, Tuple[str, dict]]:
     out["foot_radius_+15"] = ("foot radius x1.15", dict(model_edit=scale_foot_radius(1.15)))
     out["foot_radius_-15"] = ("foot radius x0.85", dict(model_edit=scale_foot_radius(0.85)))
     out["leg_mass_+10"] = ("leg link masses x1.1", dict(model_edit=scale_leg_masses(1.1)))
+    out["vendor_feet"] = ("menagerie's foot contact: solimp (0.015, 1, 0.031), friction 0.8, "
+                          "condim 6", dict(model_edit=vendor_feet))
     out["hardware"] = (
-        "damping 2, frictionloss 0.2, armature 0.01, timestep 0.002, elliptic impratio 100",
+        "damping 2, frictionloss 0.2, armature 0.01, timestep 0.002, elliptic impratio 100, "
+        "menagerie foot contact",
         dict(options=dict(IMPRATIO100, timestep=0.002),
              model_edit=chain(set_damping(2.0), set_frictionloss(0.2),
-                              scale_armature(value=0.01))))
+                              scale_armature(value=0.01), vendor_feet)))
     out["hardest"] = (
         "damping 3, frictionloss 0.4, armature x2.5, timestep 0.005, elliptic impratio 100, "
         "foot radius -15 %, leg masses +10 %",

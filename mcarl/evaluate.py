@@ -80,7 +80,7 @@ SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", 
                 "fall_rate", "num_envs")
 TABLE_FIELDS = ("variant", "inputs", "curriculum", "train_robot", "robot", "speed_mean",
                 "speed_std", "at_cmd_vx", "fall_rate", "first_fail_cmd_vx", "max_speed_mean")
-COLLISIONS = ("feet", "all")  # mcarl.envs.config.COLLISIONS
+from mcarl.envs.config import COLLISIONS  # noqa: E402  (one list: the env config's)
 
 
 @dataclasses.dataclass(frozen=True)

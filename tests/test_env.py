@@ -46,7 +46,7 @@ def test_observation_sizes(rand):
     for k, shape in env.observation_size.items():
         assert s.obs[k].shape == (N,) + tuple(shape), k
     assert env.observation_size["state"] == (45,)
-    assert env.observation_size["privileged"] == (31,)
+    assert env.observation_size["privileged"] == (32,)
     assert env.observation_size["morph"] == (14,) and env.observation_size["ctrl"] == (8,)
     assert JoystickEnv.observation_size.fget  # property
     assert env.action_size == 12
@@ -104,6 +104,10 @@ def _mj_model_of(env, info_i):
     mj.actuator_gainprm[list(env.actuators), 0] *= f["motor_strength"]
     mj.actuator_biasprm[list(env.actuators), 1] *= f["motor_strength"]
     mj.actuator_biasprm[list(env.actuators), 2] *= f["motor_strength"]
+    s = float(f["contact_softness"])  # solimp (dmin, dmax, width): default -> menagerie's foot
+    for g in env.contact_param_geoms:
+        mj.geom_solimp[g, :3] = (1 - s) * np.array([0.9, 0.95, 0.001]) + s * np.array(
+            [0.015, 1.0, 0.031])
     spec = systems.get_spec("go1")
     for name in ("damping", "frictionloss", "armature"):  # per joint type, the same on 4 legs
         getattr(mj, f"dof_{name}")[6:] = np.tile(np.asarray(getattr(spec, name)) * f[name], 4)
@@ -122,7 +126,7 @@ def test_per_env_system_matches_mujoco_c(rand):
         for name in ("body_pos", "body_mass", "body_ipos", "body_inertia", "jnt_range",
                      "geom_size", "geom_pos", "geom_friction", "actuator_gainprm",
                      "actuator_biasprm", "actuator_forcerange", "dof_damping",
-                     "dof_frictionloss", "dof_armature"):
+                     "dof_frictionloss", "dof_armature", "geom_solimp"):
             a, b = np.asarray(getattr(sys_i, name)), getattr(mj, name)
             if name == "jnt_range":  # brax writes (-inf, inf) for the free joint
                 a, b = a[1:], b[1:]
@@ -297,7 +301,7 @@ def test_fixed_mode_keeps_system():
     # the per-env leaves are only the factor fields in fixed mode
     assert set(env.sysb.names) == {"geom_friction", "geom_solref", "body_mass", "body_ipos",
                                    "actuator_gainprm", "actuator_biasprm", "dof_damping",
-                                   "dof_frictionloss", "dof_armature"}
+                                   "dof_frictionloss", "dof_armature", "geom_solimp"}
 
 
 def test_batch_step_equals_vmapped_step(rand):

@@ -26,7 +26,7 @@ def _config():
     c.history_len = 2
     for name, v in (("friction", 1.0), ("restitution", 0.0), ("payload", 0.0),
                     ("com_displacement", 0.0), ("motor_strength", 1.0),
-                    ("latency", LATENCY)):
+                    ("latency", LATENCY), ("contact_softness", 0.0)):
         c.factors[name] = (v, v)
     for name in SCALES:  # one range for the three joint types: set per type below
         c.factors[name] = (0.0, 2.5)

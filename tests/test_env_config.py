@@ -100,11 +100,11 @@ def test_privileged_normalisation():
          "payload": jnp.float32(1.0), "com_displacement": jnp.array([0.0, 0.1, -0.1]),
          "motor_strength": jnp.full(12, 1.0), "damping": jnp.array([0.0, 1.0, 2.0]),
          "frictionloss": jnp.array([2.0, 0.0, 1.0]), "armature": jnp.array([0.3, 2.5, 1.4]),
-         "latency": jnp.float32(0.01)}
+         "latency": jnp.float32(0.01), "contact_softness": jnp.float32(1.0)}
     v = jnp.array([0.5, -0.25, 0.1])
     p = np.asarray(obs.privileged_obs(f, r, v, 2.0))
     L = obs.PRIVILEGED_LAYOUT
-    assert p.shape == (31,) and obs.PRIVILEGED_SIZE == 31
+    assert p.shape == (32,) and obs.PRIVILEGED_SIZE == 32
     np.testing.assert_allclose(p[:3], [1.0, -1.0, 0.0], atol=1e-6)  # payload 1 in [-1, 3] -> 0
     np.testing.assert_allclose(p[3:6], [0.0, 1.0, -1.0], atol=1e-6)
     np.testing.assert_allclose(p[L["motor_strength"]], 0.0, atol=1e-6)
@@ -113,6 +113,7 @@ def test_privileged_normalisation():
     np.testing.assert_allclose(p[L["frictionloss"]], [1.0, -1.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(p[L["armature"]], [-1.0, 1.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(p[L["latency"]], [0.0], atol=1e-6)  # 10 ms in [0, 20] ms
+    np.testing.assert_allclose(p[L["contact_softness"]], [1.0], atol=1e-6)
     np.testing.assert_allclose(p[L["lin_vel"]], [1.0, -0.5, 0.2], atol=1e-6)
 
 

@@ -56,7 +56,8 @@ def mjx(policy):
     # the reset's velocities: level base, so world = body frame; obs noise is off
     obs_cfg = cfg.obs
     qvel0 = np.zeros((4, 18))
-    qvel0[:, 0:3] = tr.obs["privileged"][0, :, 28:31] / obs_cfg.lin_vel_scale
+    from mcarl.envs.observations import PRIVILEGED_LAYOUT
+    qvel0[:, 0:3] = tr.obs["privileged"][0, :, PRIVILEGED_LAYOUT["lin_vel"]] / obs_cfg.lin_vel_scale
     qvel0[:, 3:6] = tr.obs["state"][0, :, 0:3] / obs_cfg.ang_vel_scale
     assert np.abs(qvel0[:, :6]).max() > 0.05 and np.abs(tr.qpos0[:, 7:19] - tr.qpos0[0, 7:19]
                                                         ).max() > 1e-3

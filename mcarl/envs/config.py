@@ -111,6 +111,9 @@ def default_config() -> ml_collections.ConfigDict:
     # steps of each policy step; 0-20 ms (one policy step; walk-these-ways lag_timesteps 6 x
     # 5 ms at most in its actuator-net setup, WTW_CFG).
     c.factors.latency = (0.0, 0.02)
+    # foot-contact softness: 0 = MuJoCo's default solimp (the generated models), 1 = the soft
+    # vendor-grade foot of menagerie's Unitree models (factors.py); the whole range
+    c.factors.contact_softness = (0.0, 1.0)
     # Initial state.
     c.init = ml_collections.ConfigDict()
     c.init.joint_noise = 0.05        # rad, uniform +- around the default pose
@@ -215,6 +218,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
     for f in ("damping", "frictionloss", "armature"):
         if c.factors[f][0] < 0:
             raise ValueError(f"factors.{f}: scales must be >= 0, got {c.factors[f]!r}")
+    if c.factors.contact_softness[0] < 0 or c.factors.contact_softness[1] > 1:
+        raise ValueError(f"factors.contact_softness: must lie in [0, 1], got "
+                         f"{c.factors.contact_softness!r}")
     max_lat = c.decimation * c.sim_dt
     if c.factors.latency[0] < 0 or c.factors.latency[1] > max_lat + 1e-9:
         raise ValueError(f"factors.latency: must lie in [0, decimation * sim_dt = {max_lat}] s "

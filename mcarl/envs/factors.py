@@ -5,7 +5,7 @@ Factors (walk-these-ways go1_config ``domain_rand``, its priv_observe_* set; NOT
 friction (1), restitution (1), payload (1, kg), COM displacement (3, m), motor strength (12);
 and the actuator / joint model (issue 10): joint damping, dry friction and armature scales
 (3 each: hip, thigh, calf joints, multiplying the model's vendor-grade values, specs.py) and
-the action latency (1, seconds).
+the action latency (1, seconds); the foot-contact softness (1, in [0, 1]).
 
 How each enters the System (``apply``):
 
@@ -36,6 +36,12 @@ How each enters the System (``apply``):
   Euler integrator, so large damping is stable at dt 0.005. The armature's effect on the qpos0
   derived constant ``dof_invweight0`` (constraint regularisation only) is not recomputed, as
   mujoco_playground's armature randomiser does not.
+* contact softness s in [0, 1] -> the floor's and feet's ``geom_solimp[:, :3]`` (dmin, dmax,
+  width) interpolated linearly from MuJoCo's default (0.9, 0.95, 0.001) at s = 0 (a stiff
+  contact: the generated models) to the vendor-grade foot of menagerie's Unitree models
+  (MEN_GO1 / MEN_GO2 / MEN_A1 foot class: 0.015, 1, 0.031) at s = 1 (an impedance that starts
+  near 0 and reaches 1 over 3 cm of penetration: soft, sinking feet). The floor has priority
+  1, so its solimp is the contact's.
 * latency -> not a System leaf: the env holds the previous PD target for the first
   ``round(latency / sim_dt)`` physics steps of each policy step (joystick.py).
 """
@@ -48,17 +54,19 @@ import jax.numpy as jnp
 import numpy as np
 
 NAMES = ("friction", "restitution", "payload", "com_displacement", "motor_strength",
-         "damping", "frictionloss", "armature", "latency")
+         "damping", "frictionloss", "armature", "latency", "contact_softness")
 SHAPES = {"friction": (), "restitution": (), "payload": (), "com_displacement": (3,),
           "motor_strength": (12,), "damping": (3,), "frictionloss": (3,), "armature": (3,),
-          "latency": ()}
+          "latency": (), "contact_softness": ()}
 # nominal value of each factor (no randomisation): the MJCF's own model
 NOMINAL = {"friction": 1.0, "restitution": 0.0, "payload": 0.0, "com_displacement": 0.0,
            "motor_strength": 1.0, "damping": 1.0, "frictionloss": 1.0, "armature": 1.0,
-           "latency": 0.0}
+           "latency": 0.0, "contact_softness": 0.0}
 # System leaves the factors write (names as sysbatch.leaf_names gives them).
 FIELDS = ("geom_friction", "geom_solref", "body_mass", "body_ipos", "actuator_gainprm",
-          "actuator_biasprm", "dof_damping", "dof_frictionloss", "dof_armature")
+          "actuator_biasprm", "dof_damping", "dof_frictionloss", "dof_armature", "geom_solimp")
+SOLIMP_STIFF = (0.9, 0.95, 0.001)   # MuJoCo's default (dmin, dmax, width)
+SOLIMP_SOFT = (0.015, 1.0, 0.031)   # menagerie's Unitree foot class (MEN_GO1, MEN_GO2, MEN_A1)
 
 
 def ranges_from_config(fcfg) -> Dict[str, tuple]:
@@ -117,7 +125,16 @@ def apply(fields: Dict[str, jax.Array], factors: Dict[str, jax.Array], *, trunk:
     for name, leaf in (("damping", "dof_damping"), ("frictionloss", "dof_frictionloss"),
                        ("armature", "dof_armature")):
         out[leaf] = fields[leaf].at[d].multiply(jnp.tile(factors[name], 4))
+    out["geom_solimp"] = fields["geom_solimp"].at[g, :3].set(
+        solimp_of_softness(factors["contact_softness"]))
     return out
+
+
+def solimp_of_softness(s):
+    """(dmin, dmax, width) of a contact softness s in [0, 1] (module doc)."""
+    s = jnp.asarray(s, jnp.float32)
+    return (1.0 - s) * jnp.asarray(SOLIMP_STIFF, jnp.float32) + s * jnp.asarray(
+        SOLIMP_SOFT, jnp.float32)
 
 
 def latency_substeps(latency, sim_dt: float):

@@ -29,9 +29,9 @@ obs_scale, as legged_gym ``_get_noise_scale_vec``); command and action carry no 
 current one); shifted by one on every step, and filled with the current observation at an
 episode start.
 
-``obs['privileged']`` (31): the env factors (factors.py) friction, restitution, payload, COM
+``obs['privileged']`` (32): the env factors (factors.py) friction, restitution, payload, COM
 displacement (3), motor strength (12), joint damping / frictionloss / armature scales (3 each),
-action latency, each mapped to [-1, 1] by its configured range (walk-these-ways'
+action latency, foot-contact softness, each mapped to [-1, 1] by its configured range (walk-these-ways'
 get_scale_shift; a factor with an empty range is 0); then the base linear velocity in the base
 frame (m/s) * lin_vel_scale, noiseless (``PRIVILEGED_LAYOUT``).
 """
@@ -61,9 +61,10 @@ PRIVILEGED_LAYOUT = {
     "frictionloss": slice(21, 24),
     "armature": slice(24, 27),
     "latency": slice(27, 28),
-    "lin_vel": slice(28, 31),
+    "contact_softness": slice(28, 29),
+    "lin_vel": slice(29, 32),
 }
-PRIVILEGED_SIZE = 31
+PRIVILEGED_SIZE = 32
 FACTOR_NAMES = tuple(k for k in PRIVILEGED_LAYOUT if k != "lin_vel")
 
 
@@ -113,7 +114,7 @@ def history_push(history, obs):
 
 
 def privileged_obs(factors, factor_ranges, v_base, lin_vel_scale):
-    """The 31-D privileged observation: every env factor normalised to [-1, 1] by its range,
+    """The 32-D privileged observation: every env factor normalised to [-1, 1] by its range,
     then the base-frame linear velocity ``v_base`` (3) * ``lin_vel_scale``.
 
     ``factors``: dict of the env factors (factors.NAMES); ``factor_ranges``: dict name ->
