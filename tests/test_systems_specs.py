@@ -207,7 +207,10 @@ def test_presets_and_outside():
     assert "hip_to_thigh_length" in out["go2"] and out["go2"]["hip_to_thigh_length"][0] == 0.0955
     assert {"thigh_lower", "thigh_upper", "calf_lower"} <= set(out["go1"])
     assert "hip_lower" in out["a1"]  # -0.80285 > -0.803: a rounding artefact of Table 1
-    assert out["mini_cheetah"] == {}
+    # the action scale 0.5 (mujoco_playground; specs.py) is above Table 1's [0.2, 0.45] for all
+    for robot in S.ROBOTS:
+        assert out[robot]["action_scale"] == pytest.approx((0.5, 0.2, 0.45))
+    assert set(out["mini_cheetah"]) == {"action_scale"}
     assert np.all(np.asarray(span.morph_low) <= np.asarray(span.morph_high))
 
 
