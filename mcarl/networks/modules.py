@@ -16,7 +16,8 @@ Math
   "state+ctrl"       ctrl (P5)                        8
   ================== ================================ =========
 
-* Teacher env-factor encoder (paper eq. teacher):  e_t = f_e(o_priv), 18 -> [256, 128] -> 18.
+* Teacher env-factor encoder (paper eq. teacher):  e_t = f_e(o_priv), 32 -> [256, 128] -> 18
+  (o_priv: the env factors and the base velocity, envs/observations.py).
 * Student adaptation module (paper eq. student):  l_t = g_alpha(h_t), h_t the flattened
   observation history (H x state_dim, H = 30 by default) -> [256, 32] -> 18.
   The paper writes both as sigma(W x) without naming sigma; we read them as in walk-these-ways
@@ -128,7 +129,8 @@ class MorphEncoder(nn.Module):
 
 
 class EnvFactorEncoder(nn.Module):
-    """Teacher: privileged env factors (18) -> [256, 128] -> latent e_t (18), linear output."""
+    """Teacher: privileged input (32: env factors + base velocity) -> [256, 128] -> latent e_t
+    (18), linear output."""
 
     hidden: Sequence[int] = (256, 128)
     latent_dim: int = 18
