@@ -211,13 +211,16 @@ def main(argv=None):
     ap.add_argument("--bench", default=None, help="markdown printed by bench/env_throughput.py")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
+    ap.add_argument("--code_commit", default=None,
+                    help="commit the runs were trained with (default: HEAD)")
     args = ap.parse_args(argv)
     docs_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(os.path.join(docs_dir, "results"), exist_ok=True)
     lines = ["# Results (measured on this project's 2-core CPU machine)", "",
              f"Written by `launch/write_results.py` on "
              f"{datetime.date.today().isoformat()} from the runs below, code at commit "
-             f"`{_git('rev-parse', '--short', 'HEAD')}`. Re-run it after re-running them; "
+             f"`{args.code_commit or _git('rev-parse', '--short', 'HEAD')}`. Re-run it after "
+             "re-running them; "
              "nothing here is typed by hand.", ""]
     lines += run_section("Quickstart (README main command)", args.quickstart, "quickstart",
                          docs_dir)
