@@ -13,7 +13,7 @@
 ``--robot`` is the policy's robot convention (default pose, torque limits, gains and the
 morphology / control vectors the policy observes); without ``--mjcf`` it is also the model
 simulated (the project's MJCF, full-body collisions unless ``--collisions=feet``). A user MJCF
-keeps its own options unless ``--timestep`` / ``--cone`` / ``--impratio`` / ``--iterations``
+keeps its own options unless ``--timestep`` / ``--cone`` / ``--impratio`` / ``--iterations`` / ``--ls_iterations``
 are given. ``--joint_map``: a JSON or YAML file mapping the policy's joint names
 (``FR_hip_joint``, ..., ``RL_calf_joint``) to the model's: ``"fr_knee"``, ``"-fr_knee"`` (sign
 flipped) or ``{"name": "fr_knee", "sign": -1, "offset": 0.0}``.
@@ -51,6 +51,7 @@ _TIMESTEP = flags.DEFINE_float("timestep", None, "physics timestep (s; the polic
 _CONE = flags.DEFINE_enum("cone", None, ["pyramidal", "elliptic"], "friction cone")
 _IMPRATIO = flags.DEFINE_float("impratio", None, "frictional-to-normal impedance ratio")
 _ITERATIONS = flags.DEFINE_integer("iterations", None, "solver iterations")
+_LS_ITERATIONS = flags.DEFINE_integer("ls_iterations", None, "solver line-search iterations")
 _COLLISIONS = flags.DEFINE_enum("collisions", "all", ["all", "feet"],
                                 "the project's model: full-body or feet-only contacts")
 _THREADS = flags.DEFINE_integer("threads", 2, "physics worker threads")
@@ -79,7 +80,8 @@ def main(argv):
     commands = [parse_command(c) for c in _COMMANDS.value]
     options = {k: v for k, v in (("timestep", _TIMESTEP.value), ("cone", _CONE.value),
                                  ("impratio", _IMPRATIO.value),
-                                 ("iterations", _ITERATIONS.value)) if v is not None}
+                                 ("iterations", _ITERATIONS.value),
+                                 ("ls_iterations", _LS_ITERATIONS.value)) if v is not None}
     # the model first: a bad MJCF / joint map fails before the policy is loaded
     model = s2s.prepare_model(_ROBOT.value, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
                               options=options or None, collisions=_COLLISIONS.value)
