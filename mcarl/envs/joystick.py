@@ -242,15 +242,15 @@ class JoystickEnv(Env):
         gravity = -R[2, :]  # R^T (0, 0, -1)
         return v_base, w_base, gravity
 
-    def _state_obs(self, qpos, qvel, command, last_action, key):
-        _, w_base, gravity = self._base_state(qpos, qvel)
-        return obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.q_default,
-                                qvel[6:18], last_action, self.cfg.obs, self.noise_amp, key)
-
-    def _privileged_obs(self, factors, qpos, qvel):
-        v_base, _, _ = self._base_state(qpos, qvel)
-        return obslib.privileged_obs(factors, self.factor_ranges, v_base,
+    def _obs(self, qpos, qvel, base_state, command, last_action, factors, key):
+        """(``state``, ``privileged``) observations; ``base_state`` = ``_base_state(qpos,
+        qvel)``, computed once by the caller (the step's rewards read it too)."""
+        v_base, w_base, gravity = base_state
+        state = obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.q_default,
+                                 qvel[6:18], last_action, self.cfg.obs, self.noise_amp, key)
+        priv = obslib.privileged_obs(factors, self.factor_ranges, v_base,
                                      self.cfg.obs.lin_vel_scale)
+        return state, priv
 
     def _foot_phases(self, phase):
         return jnp.mod(phase + self.gait_offsets, 1.0)
@@ -287,11 +287,12 @@ class JoystickEnv(Env):
                        qacc_warmstart=jnp.zeros(d0.qacc_warmstart.shape, d0.qacc_warmstart.dtype),
                        time=jnp.zeros(d0.time.shape, d0.time.dtype))
         zeros12 = jnp.zeros(12, jnp.float32)
-        s = self._state_obs(qpos, qvel, command, zeros12, k_obs)
+        s, priv = self._obs(qpos, qvel, self._base_state(qpos, qvel), command, zeros12, fac,
+                            k_obs)
         obs = {
             "state": s,
             "history": obslib.history_init(s, int(self.cfg.history_len)),
-            "privileged": self._privileged_obs(fac, qpos, qvel),
+            "privileged": priv,
             "morph": morphology.normalise(morph, self.ranges.morph_low, self.ranges.morph_high),
             "ctrl": morphology.normalise(ctrl, self.ranges.ctrl_low, self.ranges.ctrl_high),
             "robot_id": jax.nn.one_hot(self.robot_index, len(cfglib.ROBOTS), dtype=jnp.float32),
@@ -470,11 +471,12 @@ class JoystickEnv(Env):
             do = (step_i % self.resample_steps) == 0
             command = jnp.where(do, jnp.asarray(new_cmd, jnp.float32), command)
             bin_id = jnp.where(do, jnp.asarray(new_bin, jnp.int32), bin_id)
-        s = self._state_obs(qpos_s, qvel_s, command, a, k_obs)
+        s, priv = self._obs(qpos_s, qvel_s, (v_base, w_base, gravity), command, a,
+                            info["factors"], k_obs)
         obs = dict(state.obs)
         obs["state"] = s
         obs["history"] = obslib.history_push(state.obs["history"], s)
-        obs["privileged"] = self._privileged_obs(info["factors"], qpos_s, qvel_s)
+        obs["privileged"] = priv
         if self.gait_on:
             obs["clock"] = self._clock(next_phase)
         cont_info = dict(info)
