@@ -103,13 +103,25 @@ def _cpu_env(c: ml_collections.ConfigDict) -> None:
 
 
 def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
-    """PPO settings of the CPU scales: a fixed lr of 3e-4 (mujoco_playground's Go1 joystick PPO
-    lr) instead of the paper's adaptive-KL schedule. With 256 envs a minibatch holds only 1536
-    samples; the adaptive rule (20 lr updates per iteration, x or / 1.5 each) then oscillated
-    and sat at its 1e-5 floor for most of a 3M-step run (measured: lr 1e-5 to 7.6e-5 at KL
-    ~0.01 from iteration 2 on), while a fixed 3e-4 keeps KL at 0.01-0.025."""
-    c.ppo.lr_schedule = "fixed"
+    """PPO settings of the CPU scales.
+
+    * lr: starts at 3e-4 (mujoco_playground's Go1 joystick PPO lr) and follows the KL once per
+      iteration (``lr_schedule="adaptive_iteration"``, target 0.01) instead of the paper's
+      per-minibatch adaptive rule. With 256 envs a minibatch holds only 1536 samples; the
+      per-minibatch rule (20 lr updates per iteration, x or / 1.5 each) oscillated and sat at
+      its 1e-5 floor for most of a 3M-step run (measured: lr 1e-5 to 7.6e-5 at KL ~0.01 from
+      iteration 2 on). A fixed 3e-4 kept KL at 0.01-0.025 early, but as the std cap below
+      shrinks the same step moves the policy more: KL rose to 0.09-0.12 per iteration late in
+      the quickstart (runs/qs4).
+    * critic: reads stop_gradient of the encoder outputs (``network.critic_encoder_grad=False``;
+      walk-these-ways back-propagates the value loss into its encoder, the paper scale keeps
+      that). With shared gradients the value loss (coef 1.0) dominated the encoders and moved
+      the policy (measured: KL ~0.01 per iteration even at lr 1e-5).
+    """
+    c.ppo.lr_schedule = "adaptive_iteration"
     c.ppo.hparams.learning_rate = 3e-4
+    c.ppo.hparams.desired_kl = 0.01
+    c.network.critic_encoder_grad = False
     # Teacher-student gap: with the paper's plain teacher-student training the actor only ever
     # sees the teacher latent e_t; a fixed-Go1 run that tracked 0.18 m/s in training fell in
     # 100 % of evaluation episodes on the student latent l_t. ROA (Fu et al. 2022): half the
@@ -122,6 +134,7 @@ def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
     # (training speed tracked the command) while the deterministic policy stood still at every
     # command in evaluation. A lower fixed start (0.5, entropy 0.003) found no gait at all in
     # 1.8M steps. Capped, the mean action learns the gait: 0.97 m/s on Go1 at a 1.0 m/s command.
+    # The std is cap * sigmoid(raw) below the cap (ppo/train.py), so entropy_coef still acts.
     c.ppo.max_std = (1.0, 0.2)
 
 
@@ -263,6 +276,15 @@ def validate(c: ml_collections.ConfigDict) -> None:
         _require(isinstance(v, int) and v >= 1, f"run.{name}", f"must be an int >= 1, got {v!r}")
     env_validate(c.env)
     make_curriculum(c.curriculum)  # resolves + checks the grid; builds no XLA program
+    # Mid-episode resampling draws from the env's own uniform sampler, whose bin ids (all 0)
+    # would reach the curriculum as the episode's bin: only a curriculum that ignores its
+    # events may be combined with it.
+    _require(not (c.env.command.resample_s > 0 and c.curriculum.kind != "uniform"),
+             "env.command.resample_s",
+             f"{c.env.command.resample_s!r} > 0 (mid-episode resampling from the env's own "
+             f"uniform sampler) cannot be combined with curriculum.kind="
+             f"{c.curriculum.kind!r}: the curriculum would be fed the sampler's bin ids; set "
+             f"env.command.resample_s=0 or curriculum.kind='uniform'")
     ppo_config(c)  # PPOConfig.validate / NetworkConfig.validate name their fields
     hparams(c)
     for r in c.eval.robots:

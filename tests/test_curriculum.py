@@ -258,7 +258,8 @@ def test_hacl_first_loss_is_the_per_event_mse(curricula):
 def test_hacl_weight_rule_and_frontier_hand_case():
     """Tiny grid, centre bin open, prior 0.95 >= thresholds. Events in the centre bin make it
     mastered -> its 8 (vx, wz) neighbours open with an equal share; unvisited bins (prior only)
-    never open others; the weights follow w + 0.2 (r_lin_hat + r_ang_hat) / 2, renormalised."""
+    never open others; the raw scores follow W + 0.2 (r_lin_hat + r_ang_hat) / 2 and the weights
+    are W normalised over the open bins."""
     cur = make_curriculum(tiny_config("hacl", pred_init=0.95, hidden=16))
     update = jax.jit(cur.update)
     st = jax.jit(cur.init)(jax.random.key(0))
@@ -283,8 +284,39 @@ def test_hacl_weight_rule_and_frontier_hand_case():
         st1 = update(st1, *ev)
         np.testing.assert_array_equal(np.asarray(st1.open), np.asarray(prev.open))
         p = np.asarray(hacl.predictions(st1))
-        w_ref = np.where(np.asarray(prev.open), np.asarray(prev.weights) + 0.2 * p.mean(-1), 0)
+        w_ref = np.where(np.asarray(prev.open), np.asarray(prev.model.score) + 0.2 * p.mean(-1), 0)
+        np.testing.assert_allclose(np.asarray(st1.model.score), w_ref, rtol=1e-5)
         np.testing.assert_allclose(np.asarray(st1.weights), w_ref / w_ref.sum(), rtol=1e-5)
+
+
+def test_hacl_weights_keep_the_history():
+    """After k updates the HACL weights are proportional to W_0 + 0.2 * (sum of the k scores),
+    not to the last score: of two open bins, the one tracked well for 14 updates and badly in
+    the 10 after them keeps the larger weight. (The earlier rule, renormalising the already normalised
+    weights, follows the latest prediction: this test fails on it.)"""
+    cfg = tiny_config("hacl", pred_init=0.5, hidden=16, min_visits=10**6,  # frontier closed
+                      lr=0.03)  # a fast learner, so the predictions follow the rewards
+    cfg.vx_init = (-1.0, 0.0)  # two open cells: vx centres -1 and 0, wz 0
+    cur = make_curriculum(cfg)
+    update = jax.jit(cur.update)
+    st = jax.jit(cur.init)(jax.random.key(0))
+    open_ids = np.flatnonzero(np.asarray(st.open))
+    assert len(open_ids) == 2, open_ids
+    a, b = open_ids
+    scores = []
+    n = 64
+    for k in range(24):
+        good, bad = (a, b) if k < 14 else (b, a)  # a tracked well 14 times, then b 10 times
+        ids = jnp.concatenate([jnp.full((n,), good), jnp.full((n,), bad)])
+        r = jnp.concatenate([jnp.full((n,), 1.0), jnp.full((n,), 0.0)])
+        st = update(st, ids, r, r, jnp.ones((2 * n,), bool))
+        scores.append(0.5 * np.asarray(hacl.predictions(st)).sum(-1))
+    total = 1.0 + 0.2 * np.sum(scores, axis=0)
+    w = np.asarray(st.weights)
+    np.testing.assert_allclose(w[[a, b]], total[[a, b]] / total[[a, b]].sum(), rtol=1e-4)
+    last = scores[-1]
+    assert last[b] > last[a]      # the latest prediction favours b ...
+    assert w[a] > w[b]            # ... the history still favours a
 
 
 # ------------------------------------------------------------------------------- baselines

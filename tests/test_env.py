@@ -188,7 +188,11 @@ def test_episode_end_resamples_and_reports(rand):
             assert trunc + term == 1.0  # a failure on the last step is a termination
             if n < EP_STEPS:
                 assert term == 1.0
-            np.testing.assert_allclose(float(s.metrics["r_lin"][i]), lin_sum[i] / n, rtol=1e-4)
+            # fall-aware: divided by the full episode length, so an early fall scores low
+            np.testing.assert_allclose(float(s.metrics["r_lin"][i]), lin_sum[i] / EP_STEPS,
+                                       rtol=1e-4)
+            if n < EP_STEPS:
+                assert float(s.metrics["r_lin"][i]) <= n / EP_STEPS + 1e-6
             assert 0.0 <= float(s.metrics["r_ang"][i]) <= 1.0
             np.testing.assert_array_equal(np.asarray(s.obs["history"][i]),
                                           np.tile(np.asarray(s.obs["state"][i]), (4, 1)))

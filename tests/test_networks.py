@@ -159,3 +159,35 @@ def test_gaussian_helpers_against_closed_forms_and_monte_carlo():
     lq = np.asarray(diag_gaussian_log_prob(mu_q[0], ls_q, x))
     kl = float(diag_gaussian_kl(mu[0], ls, mu_q[0], ls_q))
     assert abs(kl - np.mean(lp - lq)) < 0.01 * max(kl, 0.1) + 3 * np.std(lp - lq) / math.sqrt(2e5)
+
+
+@pytest.mark.parametrize("flow", [True, False])
+def test_critic_encoder_gradient_flag(flow):
+    """network.critic_encoder_grad: True (walk-these-ways) -> the value's gradient reaches the
+    env-factor and morph encoders; False -> it does not (stop_gradient), and the critic's
+    output is the same either way."""
+    cfg = NetworkConfig(input_set="state+morph", actor_hidden=(16,), critic_hidden=(16,),
+                        morph_layers=(8, 4), env_encoder_hidden=(8,), adapt_hidden=(8,),
+                        critic_encoder_grad=flow)
+    nets = make_networks(cfg, obs_example(), 12)
+    params = nets.init(jax.random.PRNGKey(0))
+    rng = np.random.default_rng(0)
+    obs = {k: jnp.asarray(rng.normal(size=(5,) + v.shape), jnp.float32)
+           for k, v in obs_example().items()}
+
+    def value_sum(pp):
+        return jnp.sum(nets.critic({"policy": pp, "adapt": params["adapt"]}, obs))
+
+    def value_sum_ac(pp):
+        return jnp.sum(nets.actor_critic({"policy": pp, "adapt": params["adapt"]}, obs)[2])
+
+    for fn in (value_sum, value_sum_ac):
+        g = jax.grad(fn)(params["policy"])
+        for enc in ("env_enc", "morph_enc"):
+            norm = float(optax_norm(g[enc]))
+            assert (norm > 0) == flow, (fn.__name__, enc, norm)
+        assert float(optax_norm(g["critic"])) > 0
+
+
+def optax_norm(tree):
+    return jnp.sqrt(sum(jnp.sum(x * x) for x in jax.tree.leaves(tree)))

@@ -153,6 +153,28 @@ def test_bad_config_raises_before_compile(env):
         make_train(PPOConfig(num_envs=8, rollout_length=10, num_minibatches=4), env)
     with pytest.raises(ValueError, match="lr_schedule"):
         make_train(PPOConfig(lr_schedule="linear"), env)
+
+
+def test_adaptive_iteration_lr_follows_kl(env):
+    """lr_schedule="adaptive_iteration": the lr is constant within an iteration and the next
+    iteration's lr is rsl_rl's rule applied to this iteration's mean KL."""
+    from mcarl.ppo.losses import adaptive_lr
+
+    cfg = PPOConfig(num_envs=16, rollout_length=8, num_minibatches=2, num_iterations=4,
+                    network=SMALL_NET, lr_schedule="adaptive_iteration")
+    tr = make_train(cfg, env, CURRICULUM)
+    ts = tr.init(jax.random.PRNGKey(0), HParams(learning_rate=3e-2, desired_kl=0.01))
+    lr = 3e-2
+    moved = False
+    for _ in range(3):
+        ts, m = tr.train_iteration(ts)
+        np.testing.assert_allclose(float(m["learning_rate"]), lr, rtol=1e-6)
+        nxt = float(adaptive_lr(jnp.float32(lr), m["kl"], 0.01, 1.5, 1e-5, 1e-2))
+        lr_state = float(ts.opt_state.hyperparams["learning_rate"])
+        np.testing.assert_allclose(lr_state, nxt, rtol=1e-6)
+        moved |= nxt != lr
+        lr = nxt
+    assert moved  # an lr of 3e-2 is above lr_max and gives a KL far above 0.02
     with pytest.raises(ValueError, match="num_envs"):
         make_train(PPOConfig(num_envs=0), env)
     with pytest.raises(ValueError, match="input_set"):
@@ -206,20 +228,32 @@ def test_student_rollout_mask_and_latent_regulariser(env):
 
 
 def test_max_std_cap(env):
-    """PPOConfig.max_std: rollout and loss use min(std, cap), cap linear from start to end."""
+    """PPOConfig.max_std: std = cap * sigmoid(raw), started at 0.95 cap, the cap linear from
+    start to end; the entropy bonus acts on the std below the cap (with the earlier hard
+    min(std, cap) the gradient above the cap was 0 and entropy_coef changed nothing)."""
     import math
+
+    from mcarl.ppo.train import STD_INIT_FRAC
 
     cfg = PPOConfig(num_envs=16, rollout_length=8, num_minibatches=2, num_iterations=3,
                     network=SMALL_NET, max_std=(0.5, 0.1))
     tr = make_train(cfg, env, CURRICULUM)
-    ts = tr.init(jax.random.PRNGKey(0))  # learned std 1.0, above the cap
-    ts, m = tr.train_iteration(ts)
-    # the loss at iteration 0 saw std 0.5: the Gaussian entropy of 12 dims at sigma 0.5
-    want = 12 * (0.5 + 0.5 * math.log(2 * math.pi) + math.log(0.5))
-    np.testing.assert_allclose(float(m["entropy"]), want, rtol=1e-5)
-    np.testing.assert_allclose(float(m["action_std"]), 0.3, rtol=1e-5)  # cap at iteration 1
-    ts, m = tr.train_iteration(ts)
-    np.testing.assert_allclose(float(m["action_std"]), 0.1, rtol=1e-5)
-    assert np.isfinite(float(m["loss"]))
+    stds = {}
+    for coef in (0.0, 1.0):
+        ts = tr.init(jax.random.PRNGKey(0), HParams(entropy_coef=coef))
+        ts, m = tr.train_iteration(ts)
+        # the first minibatch saw std 0.95 * 0.5; the mean over the 10 moves by ~lr only
+        want = 12 * (0.5 + 0.5 * math.log(2 * math.pi) + math.log(STD_INIT_FRAC * 0.5))
+        np.testing.assert_allclose(float(m["entropy"]), want, atol=0.05)
+        assert 0.8 * 0.3 < float(m["action_std"]) < 0.3  # below the cap at iteration 1
+        ts, m = tr.train_iteration(ts)
+        assert 0.8 * 0.1 < float(m["action_std"]) < 0.1
+        assert np.isfinite(float(m["loss"]))
+        raw = np.asarray(ts.params["policy"]["log_std"])
+        stds[coef] = raw - math.log(STD_INIT_FRAC / (1 - STD_INIT_FRAC))
+    # the entropy bonus (coef 1 dominates the loss) raises every dimension's std parameter by
+    # a few lr per iteration (Adam; measured +0.005 over 2 iterations at lr 1e-3)
+    assert np.all(stds[1.0] > 0.002), stds[1.0]
+    assert np.mean(stds[1.0]) > np.mean(stds[0.0]) + 0.002, stds
     with pytest.raises(ValueError, match="max_std"):
         make_train(PPOConfig(max_std=(1.0,), network=SMALL_NET), env)

@@ -74,3 +74,9 @@ def test_invalid_config_fails_before_compile():
     c.num_seeds = 0
     with pytest.raises(ValueError, match="num_seeds"):
         mcfg.validate(c)
+    c = _config()
+    c.env.command.resample_s = 2.0  # the env's own sampler's bin ids would reach HACL
+    with pytest.raises(ValueError, match=r"env\.command\.resample_s.*curriculum\.kind='hacl'"):
+        mcfg.validate(c)
+    c.curriculum.kind = "uniform"  # a curriculum that ignores its events: allowed
+    mcfg.validate(c)

@@ -56,23 +56,30 @@ Weights and frontier (the paper gives the additive rule only; the rest is ours)
 -------------------------------------------------------------------------------
 With ``s(b) = (r_lin_hat(b) + r_ang_hat(b)) / 2`` (predictions clipped to [0, 1], the reward range):
 
-1. ``w(b) <- w(b) + alpha * s(b)`` on open bins (alpha 0.2);
+1. the *raw* score ``W(b) <- W(b) + alpha * s(b)`` on open bins (alpha 0.2), kept in the carry
+   (``HACLModel.score``) and never renormalised: after k updates ``W(b) = W_0(b) + alpha *
+   sum_{t<=k} s_t(b)``, the history of every prediction, which is what makes the curriculum
+   history-aware (``W_0`` = 1 on the initially open bins);
 2. frontier: an open bin with ``visits >= min_visits``, ``r_lin_hat >= lin_threshold`` (0.8) and
    ``r_ang_hat >= ang_threshold`` (0.7) -- and, with ``frontier_observed`` (default on), whose
    last observed bin-mean rewards pass the same thresholds -- opens the closed bins within
    ``radius`` cells of it along every axis (3x3x3 neighbourhood); a newly opened bin starts with
-   the mean weight of the bins open before (an equal share, like walk-these-ways' +0.2 to
+   the mean raw score of the bins open before (an equal share, like walk-these-ways' +0.2 to
    neighbours). Opening is irreversible, so any transient over-prediction would ratchet the
    frontier outwards; requiring the prediction and the latest observation to agree cuts that
    (with ~100 events per update, Adam's momentum on rarely observed bins' head rows makes their
    predictions overshoot: on the synthetic landscape, after 400 updates of ~100 events, the vx
    range ends at [-4.2, 4.8] with the prediction alone and [-3.6, 4.2] with both; with 4096
    events per update it ends at [-2.4, 3.6], the cells next to those whose true rewards pass);
-3. ``w <- max(w, 0)``, zero outside the open bins, renormalised to sum 1.
+3. the sampling weights are the raw scores normalised over the open bins only:
+   ``p(b) = W(b) / sum_open W`` (``state.weights``).
 
-With renormalisation the rule relaxes the distribution towards ``p(b) = s(b) / sum_open s`` at rate
-``1 / (1 + alpha * sum_open s)`` per update: bins predicted to be tracked well are sampled more,
-in proportion to their predicted reward. Bins never close.
+An earlier version added ``alpha * s`` to the already normalised weights and normalised again:
+with ~160 open bins that is ``w' = lambda w + (1 - lambda) s / sum(s)`` with lambda ~ 0.06, so
+the weights followed the latest prediction only. With the raw sums a bin that has been tracked
+well for many iterations keeps its share while a newly opened one earns its own. Because the
+episode rewards are fall-aware (envs/joystick.py: normalised by the full episode length), a
+command whose episodes fall scores low in both the prediction and the frontier test.
 
 Note: every bin's prediction reads the same context ``h``, so when the sampling distribution moves
 (new bins open), ``h`` moves and the predictions of bins not re-observed since drift until they are
@@ -179,6 +186,7 @@ class HACLModel:
     replay_r: jax.Array      # [K, B, 2] their mean (r_lin, r_ang)
     replay_sse: jax.Array    # [K] their within-bin sum of squared deviations (loss constant)
     pred: jax.Array          # [B, 2] predictions from h, clipped to [0, 1]
+    score: jax.Array         # [B] raw additive scores W (0 on closed bins); weights = W / sum W
     loss: jax.Array          # last training loss (before the step), for logging
 
 
@@ -240,6 +248,7 @@ def make_hacl(cfg: Resolved) -> base.Curriculum:
             replay_r=jnp.zeros((k_len, n_b, 2), jnp.float32),
             replay_sse=jnp.zeros((k_len,), jnp.float32),
             pred=jnp.clip(predict(params, zeros_h), 0.0, 1.0),
+            score=jnp.asarray(init_open, jnp.float32),
             loss=jnp.zeros((), jnp.float32))
         w = init_open / init_open.sum()
         low, high = base.open_box(grid, jnp.asarray(init_open))
@@ -277,24 +286,25 @@ def make_hacl(cfg: Resolved) -> base.Curriculum:
 
         new = base.record_observations(state, count, m_lin, m_ang)
 
-        # 3. weights and frontier.
+        # 3. raw scores, frontier, sampling weights.
         score = 0.5 * (pred[:, 0] + pred[:, 1])
         open_ = state.open
-        w = jnp.where(open_, state.weights + alpha * score, 0.0)
+        raw = jnp.where(open_, model.score + alpha * score, 0.0)
         mastered = (open_ & (new.visits >= min_visits)
                     & (pred[:, 0] >= lin_thr) & (pred[:, 1] >= ang_thr))
         if frontier_observed:
             mastered &= (new.obs_lin >= lin_thr) & (new.obs_ang >= ang_thr)
         new_open = open_ | base.dilate(grid, mastered, radius)
-        share = jnp.sum(w) / jnp.maximum(jnp.sum(open_), 1)
-        w = jnp.where(new_open & ~open_, share, w)
-        w = base.normalised(jnp.where(new_open, jnp.maximum(w, 0.0), 0.0))
+        share = jnp.sum(raw) / jnp.maximum(jnp.sum(open_), 1)
+        raw = jnp.where(new_open & ~open_, share, raw)
+        raw = jnp.where(new_open, jnp.maximum(raw, 0.0), 0.0)
+        w = base.normalised(raw)
         low, high = base.open_box(grid, new_open)
 
         model = model.replace(
             params=params, opt_state=opt_state, anchor_c=anchor_c, anchor_h=anchor_h, c=c, h=h,
             replay_count=replay_count, replay_r=replay_r, replay_sse=replay_sse, pred=pred,
-            loss=losses[0])
+            score=raw, loss=losses[0])
         return new.replace(weights=w, open=new_open, low=low, high=high, model=model)
 
     return base.Curriculum(

@@ -23,8 +23,11 @@ Done and reset. ``done`` = terminated | time-out | physics blow-up:
   is 1, the env is reset cleanly (nothing of the broken state survives).
 On done the returned state already belongs to the new episode (obs, info), with
 ``info['first'] = 1``; reward/done/metrics describe the finished step. At an episode end,
-``metrics['r_lin'] / ['r_ang']`` are the episode means of the tracking terms exp(-err/sigma)
-(in [0, 1], for the curriculum) and ``info['episode_bin_id']`` the bin of that episode's
+``metrics['r_lin'] / ['r_ang']`` are the episode sums of the tracking terms exp(-err/sigma)
+divided by the *full* episode length ``episode_steps`` (in [0, 1], for the curriculum): an
+episode that falls after 2 s of perfect tracking scores 0.1 of a 20 s one, so a fall is a
+failure (walk-these-ways divides by the fixed ``max_episode_length_s``, legged_gym by
+``max_episode_length``; dividing by the actual length made falls count as success) and ``info['episode_bin_id']`` the bin of that episode's
 command; ``metrics['ep_<term>']`` are the episode sums of each scaled term (0 elsewhere).
 
 State layout (``State.info``, all per env): sys (the per-env System leaves, sysbatch.py), morph
@@ -488,10 +491,12 @@ class JoystickEnv(Env):
 
         n = step_i.astype(jnp.float32)
         dn = done.astype(jnp.float32)
+        ep_len = jnp.float32(self.episode_steps)
         metrics = {k: v for k, v in scaled.items()}
         metrics.update({f"ep_{k}": dn * ep_sums[k] for k in rw.TERMS})
         metrics.update(
-            r_lin=dn * ep_sums["raw_lin"] / n, r_ang=dn * ep_sums["raw_ang"] / n,
+            # fall-aware: normalised by the full episode length, not the episode's own
+            r_lin=dn * ep_sums["raw_lin"] / ep_len, r_ang=dn * ep_sums["raw_ang"] / ep_len,
             nan_resets=bad.astype(jnp.float32), terminated=terminated.astype(jnp.float32),
             episode_length=dn * n,
             # per-step kinematics for logging (body-frame base velocity vs the command)

@@ -74,6 +74,12 @@ class NetworkConfig:
     init_log_std: float = 0.0  # std 1.0 (rsl_rl init_noise_std)
     actor_out_scale: float = 0.01  # variance scale of the actor's last layer (small initial means)
     normalize_keys: Tuple[str, ...] = ("state", "privileged", "history", "morph", "ctrl")
+    # Does the value loss back-propagate into the env-factor encoder (e_t) and the morph encoder
+    # (z_m)? True = walk-these-ways (its ActorCritic.evaluate feeds the critic the encoder's
+    # output without detaching it, so the encoder is trained by the policy and the value loss);
+    # rsl_rl has no encoder. False = the critic reads stop_gradient(e_t, z_m) and the encoders
+    # are trained by the policy loss only (the CPU scales, see mcarl/config.py:_cpu_ppo).
+    critic_encoder_grad: bool = True
 
     def validate(self) -> "NetworkConfig":
         if self.input_set not in INPUT_SETS:
@@ -252,12 +258,12 @@ def make_networks(
     def student_latent(ap, nobs):
         return adapt.apply(ap["adapt"], flatten_history(nobs["history"]))
 
+    # the critic's copy of the encoder outputs is detached unless config.critic_encoder_grad
+    critic_detach = not config.critic_encoder_grad
+
     def features(pp, nobs, latent, detach=False):
-        """x_t = [o_t, e_t or l_t, z_m]. ``detach``: the critic's copy, with the encoder outputs
-        under stop_gradient, so the encoders are trained by the policy loss only (as in rsl_rl /
-        walk-these-ways, where the critic does not train the actor's encoders); with shared
-        gradients the value loss (coef 1.0) dominated the encoders and moved the policy
-        (KL ~0.01 per iteration even at lr 1e-5)."""
+        """x_t = [o_t, e_t or l_t, z_m]. ``detach``: the encoder outputs under stop_gradient
+        (the critic's copy when ``critic_encoder_grad`` is False)."""
         return _concat(nobs, latent, morph_latent(pp, nobs), detach)
 
     def _concat(nobs, latent, z, detach=False):
@@ -278,7 +284,7 @@ def make_networks(
 
     def critic(params, nobs):
         pp = params["policy"]
-        x = features(pp, nobs, teacher_latent(pp, nobs), detach=True)
+        x = features(pp, nobs, teacher_latent(pp, nobs), detach=critic_detach)
         return critic_mlp.apply(pp["critic"], x)[..., 0]
 
     def actor_critic_latents(params, nobs, student_mask=None):
@@ -296,7 +302,7 @@ def make_networks(
         if student_mask is not None and e is not None:
             lat = jnp.where(student_mask[..., None], lat_s, e)
         x = _concat(nobs, lat, z)
-        xc = _concat(nobs, e, z, detach=True)
+        xc = _concat(nobs, e, z, detach=critic_detach)
         return (actor_mlp.apply(pp["actor"], x), pp["log_std"],
                 critic_mlp.apply(pp["critic"], xc)[..., 0], e, lat_s)
 

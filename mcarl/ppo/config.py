@@ -15,7 +15,10 @@ import jax.numpy as jnp
 
 from mcarl.networks import NetworkConfig
 
-LR_SCHEDULES = ("adaptive", "fixed")
+# "adaptive": rsl_rl / the paper, the KL rule after every minibatch; "adaptive_iteration": the
+# same rule (x or / lr_factor outside [desired_kl / 2, 2 desired_kl]) once per iteration on the
+# iteration's mean KL; "fixed": learning_rate throughout.
+LR_SCHEDULES = ("adaptive", "adaptive_iteration", "fixed")
 
 
 @flax.struct.dataclass
@@ -84,7 +87,8 @@ class PPOConfig:
     # (ROA's mixed rollouts): PPO then also trains the actor on the deployed input.
     student_rollout_frac: float = 0.0
     # Cap on the exploration std, (start, end) linear over num_iterations; () = none (the
-    # paper / rsl_rl: a free learned std). The rollout and the loss use min(std, cap).
+    # paper / rsl_rl: a free learned std). With a cap the std is cap * sigmoid(raw) (below the
+    # cap, the entropy bonus acting on it), started at 0.95 cap (ppo/train.py).
     max_std: tuple = ()
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
 

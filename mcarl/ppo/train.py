@@ -25,8 +25,9 @@ One iteration
    epoch): the same sample count as rsl_rl's shuffle of all T*N samples, stratified by env,
    and -- the reason -- the gather stays inside each env, so with the env axis sharded over
    devices it needs no cross-device traffic and the result does not depend on the device count.
-   Per minibatch (rsl_rl order): forward pass, KL(old || new) on it, adaptive lr update,
-   PPO loss gradient (global-norm clip 1.0, Adam with the new lr), then one Adam step of the
+   Per minibatch (rsl_rl order): forward pass, KL(old || new) on it, adaptive lr update
+   (``lr_schedule="adaptive"``; ``"adaptive_iteration"`` applies the same rule once per
+   iteration to the iteration's mean KL; ``"fixed"`` none), PPO loss gradient (global-norm clip 1.0, Adam with the new lr), then one Adam step of the
    adaptation module on MSE(l_t, stop_grad(e_t)) with the updated teacher encoder
    (walk-these-ways order).
 4. The observation normaliser absorbs the rollout's observations *after* the update, so the
@@ -49,6 +50,7 @@ jax.device_count()``); ``init`` produces a globally sharded TrainState and every
 same ``train_iteration``. Each host only holds its addressable env shards; metrics are
 replicated. (Not exercised in tests: only 1-host multi-device is, on CPU.)
 """
+import math
 from typing import Any, Callable, Dict, NamedTuple, Optional
 
 import flax.struct
@@ -69,6 +71,11 @@ from mcarl.networks import (
 )
 from mcarl.ppo import losses
 from mcarl.ppo.config import HParams, PPOConfig
+
+# Under an exploration-std cap the policy's std is cap * sigmoid(raw), started at 0.95 of the
+# cap (close to the hard-capped start the CPU recipe was tuned with: std = cap from step 0).
+STD_INIT_FRAC = 0.95
+_STD_INIT_LOGIT = math.log(STD_INIT_FRAC / (1.0 - STD_INIT_FRAC))
 
 
 @flax.struct.dataclass
@@ -188,6 +195,16 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         frac = jnp.clip(iteration.astype(jnp.float32) / max(config.num_iterations - 1, 1), 0, 1)
         return jnp.log(s0 + (s1 - s0) * frac)
 
+    def exploration_log_std(raw, log_cap):
+        """The policy's log-std from its parameter ``params['policy']['log_std']``: the parameter
+        itself without a cap; with ``max_std``, std = cap * sigmoid(raw), strictly below the cap
+        with a nonzero gradient everywhere, so the entropy bonus and the surrogate both act on
+        it (a hard min(std, cap) has zero gradient above the cap: exploration was then a fixed
+        schedule and ``entropy_coef`` did nothing)."""
+        if not config.max_std:
+            return raw
+        return log_cap + jax.nn.log_sigmoid(raw)
+
     def select(obs):
         return {k: obs[k] for k in used_keys}
 
@@ -206,6 +223,11 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         hp = (HParams() if hparams is None else hparams).as_arrays()
         k_net, k_env, k_cur, k_cs, k_rest = jax.random.split(rng, 5)
         params = nets.init(k_net)
+        if config.max_std:
+            # std = cap * sigmoid(raw): start at STD_INIT_FRAC of the cap
+            pol = dict(params["policy"])
+            pol["log_std"] = jnp.full_like(pol["log_std"], _STD_INIT_LOGIT)
+            params = dict(params, policy=pol)
         env_state = constrain_env(v_reset(jax.random.split(k_env, N)))
         cstate = () if curriculum is None else curriculum.init(k_cur)
         env_state = constrain_env(apply_curriculum(cstate, k_cs, env_state))
@@ -238,7 +260,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             obs = select(env_state.obs)
             nobs = normalize(nstate, obs, config.norm_std_min, config.norm_clip)
             mu, log_std, value = nets.actor_critic(params, nobs, student_mask)
-            log_std = jnp.minimum(log_std, log_cap)
+            log_std = exploration_log_std(log_std, log_cap)
             action = mu + jnp.exp(log_std) * jax.random.normal(k_act, mu.shape)
             logp = diag_gaussian_log_prob(mu, log_std, action)
             nxt = v_step(env_state, action)
@@ -277,7 +299,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         full = {"policy": pp, "adapt": params["adapt"]}
         mb_mask = None if student_mask is None else student_mask[:, None]  # [N, T/M]
         mu, log_std, value, lat_t, lat_s = nets.actor_critic_latents(full, nobs, mb_mask)
-        log_std = jnp.minimum(log_std, log_cap)
+        log_std = exploration_log_std(log_std, log_cap)
         logp = diag_gaussian_log_prob(mu, log_std, batch["action"])
         surr = losses.surrogate_loss(logp, batch["logp"], adv, hp.clip_eps)
         vloss = losses.value_loss(value, batch["value"], ret, hp.value_clip_eps)
@@ -334,7 +356,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         else:
             adv_n = adv
         log_cap = log_std_cap(ts.iteration)
-        log_std = jnp.minimum(ts.params["policy"]["log_std"], log_cap)
+        log_std = exploration_log_std(ts.params["policy"]["log_std"], log_cap)
         data = dict(obs=trs.obs, action=trs.action, logp=trs.logp, mu=trs.mu, value=trs.value,
                     log_std=jnp.broadcast_to(log_std, trs.mu.shape))
         # [T, N, ...] -> [N, T, ...] so each env's steps are contiguous on its shard.
@@ -359,6 +381,12 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             epoch, carry, jax.random.split(key, E))
         metrics = jax.tree.map(jnp.mean, m)
         metrics["learning_rate"] = m["learning_rate"][-1, -1]
+        if config.lr_schedule == "adaptive_iteration":
+            # rsl_rl's rule once per iteration on the iteration's mean KL (the lr for the next)
+            lr = losses.adaptive_lr(metrics["learning_rate"], metrics["kl"], hp.desired_kl,
+                                    config.lr_factor, config.lr_min, config.lr_max)
+            opt_state = opt_state._replace(
+                hyperparams={**opt_state.hyperparams, "learning_rate": lr})
         if ncfg.use_privileged:
             metrics["adaptation_loss_first"] = m["adaptation_loss"][0, 0]
             metrics["adaptation_loss_last"] = m["adaptation_loss"][-1, -1]
@@ -391,7 +419,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             episode_return=jnp.sum(flat.ep_return * mask) / denom,
             episode_length=jnp.sum(flat.ep_length * mask) / denom,
             r_lin=jnp.sum(flat.r_lin * mask) / denom, r_ang=jnp.sum(flat.r_ang * mask) / denom,
-            timeouts=jnp.sum(trs.truncation), action_std=jnp.mean(jnp.exp(jnp.minimum(
+            timeouts=jnp.sum(trs.truncation), action_std=jnp.mean(jnp.exp(exploration_log_std(
                 params["policy"]["log_std"], log_std_cap(ts.iteration + 1)))))
         new = ts.replace(
             params=params, opt_state=opt_state, adapt_opt_state=adapt_opt_state,
