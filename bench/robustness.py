@@ -62,9 +62,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mcarl.systems.specs import JOINTS, LEGS  # noqa: E402
+from mcarl.systems.specs import JOINTS, LEGS, ROBOTS  # noqa: E402
 
-ROBOTS = ("go1", "go2", "a1", "mini_cheetah")
 COMMANDS = (0.0, 0.5, 1.0, 1.5)
 IMPRATIO100 = {"cone": "elliptic", "impratio": 100.0, "iterations": 100, "ls_iterations": 50}
 
@@ -245,7 +244,9 @@ def main(argv=None):
                     help="forward speeds vx (m/s)")
     ap.add_argument("--cells", default=None, help="subset of cells, comma separated")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the initial-state draws")
+    ap.add_argument("--train_seed", type=int, default=0,
+                    help="which seed of a num_seeds > 1 run to load")
     args = ap.parse_args(argv)
 
     t0 = time.time()
@@ -265,7 +266,7 @@ def main(argv=None):
     out = args.out or os.path.join(args.run, "robustness")
     os.makedirs(out, exist_ok=True)
 
-    policy = mcarl.load_policy(args.run)
+    policy = mcarl.load_policy(args.run, seed=args.train_seed)
     keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
     models = [s2s.prepare_model(r, name=f"{c}/{r}", **all_cells[c][1]) for c, r in keys]
     t_sim = time.time()
@@ -275,7 +276,8 @@ def main(argv=None):
     sim_s = time.time() - t_sim
     grid = dict(run=os.path.abspath(args.run), policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,
-                settle_seconds=args.settle_seconds, seed=args.seed, threads=args.threads,
+                settle_seconds=args.settle_seconds, seed=args.seed, train_seed=args.train_seed,
+                threads=args.threads,
                 batch_envs=len(models) * len(commands) * args.num_envs,
                 simulate_s=round(sim_s, 1), cells={})
     for (c, r), res in zip(keys, results):

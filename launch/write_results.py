@@ -202,12 +202,31 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
     return out
 
 
+def ablation_section(title: str, root: str) -> List[str]:
+    """The Table 3 ablation of a launch/ablation.py root, re-made from its run dirs."""
+    import sys
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import ablation
+
+    meta_path = os.path.join(root, "table.json")
+    if not os.path.isfile(meta_path):
+        return [f"## {title}", "", f"(no ablation at {root})", ""]
+    with open(meta_path) as f:
+        meta = json.load(f)
+    args = argparse.Namespace(**meta["args"]) if meta.get("args") else None
+    md = ablation.write_table(root, meta["variants"], args)
+    return [f"## {title}", "", md.strip(), ""]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quickstart", required=True)
     ap.add_argument("--long", default=None)
     ap.add_argument("--also", action="append", default=[],
                     help="TAG=TITLE=RUN_DIR: another run's section (e.g. an earlier recipe)")
+    ap.add_argument("--ablation", action="append", default=[],
+                    help="TITLE=ROOT: a launch/ablation.py root (its table.md, re-made here)")
     ap.add_argument("--bench", default=None, help="markdown printed by bench/env_throughput.py")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
@@ -232,6 +251,9 @@ def main(argv=None):
         except ValueError:
             ap.error(f"--also: need TAG=TITLE=RUN_DIR, got {spec!r}")
         lines += run_section(title, run, tag, docs_dir)
+    for spec in args.ablation:
+        title, _, root = spec.rpartition("=")
+        lines += ablation_section(title or "Ablation (paper Table 3)", root)
     if args.bench and os.path.isfile(args.bench):
         lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024`",
                   "", _read(args.bench).strip(), ""]

@@ -85,6 +85,23 @@ def test_no_recompilation_between_iterations(trainer, learning_run):
     assert trainer.train_iteration._cache_size() == 1
 
 
+def test_train_state_carry_keeps_structure_shapes_and_dtypes(trainer, learning_run):
+    """The TrainState carry after 80 iterations has the init's tree structure, shapes, dtypes
+    and weak types (a weak-typed leaf or a shape change would recompile every call)."""
+    import chex
+
+    ts_end, _, _ = learning_run
+    ts0 = trainer.init(jax.random.PRNGKey(1))
+    chex.assert_trees_all_equal_structs(ts0, ts_end)
+    chex.assert_trees_all_equal_shapes_and_dtypes(ts0, ts_end)
+    weak = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_flatten_with_path(ts_end)[0]
+            if getattr(x, "weak_type", False)]
+    assert weak == [], weak
+    chex.assert_tree_all_finite(ts_end.params)
+    chex.assert_shape(ts_end.ep_return, (trainer.config.num_envs,))
+    chex.assert_type(ts_end.iteration, jnp.int32)
+
+
 def test_curriculum_hook_is_exercised(learning_run):
     ts, hist, _ = learning_run
     cs = ts.curriculum_state

@@ -116,12 +116,11 @@ class Curriculum(NamedTuple):
 # --------------------------------------------------------------------------- helpers (jnp)
 
 def bin_of(grid: BinGrid, commands: jax.Array) -> jax.Array:
-    """[n, 3] commands -> [n] int32 bin ids (commands outside the max box go to the edge cell)."""
-    width = jnp.asarray(grid.width, jnp.float32)
-    idx = jnp.floor((commands - jnp.asarray(grid.low, jnp.float32)) / width).astype(jnp.int32)
-    idx = jnp.clip(idx, 0, jnp.asarray(grid.n_bins, jnp.int32) - 1)
-    _, ny, nz = grid.n_bins
-    return (idx[..., 0] * ny + idx[..., 1]) * nz + idx[..., 2]
+    """[n, 3] commands -> [n] int32 bin ids (commands outside the max box go to the edge cell);
+    ``envs.commands.bin_index`` on this grid."""
+    from mcarl.envs.commands import bin_index
+
+    return bin_index(commands, grid.low, grid.high, grid.n_bins)
 
 
 def sample_in_bins(grid: BinGrid, weights: jax.Array, key: jax.Array, n: int):

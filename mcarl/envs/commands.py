@@ -17,15 +17,16 @@ CommandSampler = Callable[[jax.Array], Tuple[jax.Array, jax.Array]]
 
 
 def bin_index(command, low, high, bins) -> jax.Array:
-    """Ravelled index of the grid cell of ``command`` on ``bins`` equal cells per axis over
-    [low, high] (C order: vx slowest, wz fastest); values on or outside the edges clip to the
-    outer cells."""
+    """Ravelled index of the grid cell of ``command`` [..., 3] on ``bins`` equal cells per axis
+    over [low, high] (C order: vx slowest, wz fastest); values on or outside the edges clip to
+    the outer cells. The one command binning of the project (the curriculum's ``bin_of`` is
+    this function on its grid)."""
     low, high = jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32)
     nb = np.asarray(bins, np.int32)
-    width = jnp.where(high > low, high - low, 1.0)
-    cell = jnp.floor((command - low) / width * nb).astype(jnp.int32)
+    cell_width = jnp.where(high > low, high - low, 1.0) / nb
+    cell = jnp.floor((command - low) / cell_width).astype(jnp.int32)
     cell = jnp.clip(cell, 0, nb - 1)
-    return jnp.int32(cell[0] * nb[1] * nb[2] + cell[1] * nb[2] + cell[2])
+    return ((cell[..., 0] * nb[1] + cell[..., 1]) * nb[2] + cell[..., 2]).astype(jnp.int32)
 
 
 def make_uniform_sampler(low: Sequence[float], high: Sequence[float],

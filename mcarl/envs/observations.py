@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mcarl.systems import morphology
+
 STATE_LAYOUT = {
     "ang_vel": slice(0, 3),
     "gravity": slice(3, 6),
@@ -66,13 +68,6 @@ PRIVILEGED_LAYOUT = {
 }
 PRIVILEGED_SIZE = 32
 FACTOR_NAMES = tuple(k for k in PRIVILEGED_LAYOUT if k != "lin_vel")
-
-
-def normalise(x, low, high):
-    """Affine map of [low, high] onto [-1, 1] (0 where low == high)."""
-    low, high = jnp.asarray(low), jnp.asarray(high)
-    span = jnp.where(high > low, high - low, 1.0)
-    return jnp.where(high > low, 2.0 * (x - low) / span - 1.0, 0.0)
 
 
 def noise_amplitudes(obs_cfg) -> np.ndarray:
@@ -123,6 +118,6 @@ def privileged_obs(factors, factor_ranges, v_base, lin_vel_scale):
     parts = []
     for name in FACTOR_NAMES:
         lo, hi = factor_ranges[name]
-        parts.append(jnp.atleast_1d(normalise(factors[name], lo, hi)))
+        parts.append(jnp.atleast_1d(morphology.normalise(factors[name], lo, hi)))
     parts.append(jnp.asarray(v_base, jnp.float32) * lin_vel_scale)
     return jnp.concatenate(parts)

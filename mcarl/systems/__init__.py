@@ -7,11 +7,15 @@ Public API (see docs/systems.md):
               normalise, outside_preset
   edit: apply, make_editor, home_qpos
 """
-from mcarl.systems import edit, morphology, rules, specs  # noqa: F401
-from mcarl.systems.edit import apply, home_qpos, make_editor  # noqa: F401
-from mcarl.systems.mjcf import SimOptions, load_mj_model, load_system, to_mjcf  # noqa: F401
-from mcarl.systems.morphology import (  # noqa: F401
+from mcarl._quiet import import_mjx
+
+import_mjx()  # before the modules below import it: no "Failed to import warp" lines
+
+from mcarl.systems import edit, morphology, rules, specs  # noqa: E402, F401
+from mcarl.systems.edit import apply, home_qpos, make_editor  # noqa: E402, F401
+from mcarl.systems.mjcf import SimOptions, load_mj_model, load_system, to_mjcf  # noqa: E402, F401
+from mcarl.systems.morphology import (  # noqa: E402, F401
     CTRL_FIELDS, MORPH_FIELDS, PRESETS, Ranges, make_ranges, normalise, outside_preset, ranges,
     robot_vectors, sample,
 )
-from mcarl.systems.specs import JOINTS, LEGS, ROBOTS, RobotSpec, get_spec  # noqa: F401
+from mcarl.systems.specs import JOINTS, LEGS, ROBOTS, RobotSpec, get_spec  # noqa: E402, F401
