@@ -38,6 +38,7 @@ CURVE_COLUMNS = (
     ("env/lin_vel_error", "lin. error (m/s)", "{:.2f}"),
     ("curriculum/vx_max", "HACL vx max", "{:.2f}"),
     ("action_std", "std", "{:.2f}"), ("kl", "KL", "{:.3f}"),
+    ("kl_teacher", "KL (teacher envs)", "{:.3f}"), ("learning_rate", "lr", "{:.1e}"),
 )
 
 

@@ -27,7 +27,8 @@ One iteration
    devices it needs no cross-device traffic and the result does not depend on the device count.
    Per minibatch (rsl_rl order): forward pass, KL(old || new) on it, adaptive lr update
    (``lr_schedule="adaptive"``; ``"adaptive_iteration"`` applies the same rule once per
-   iteration to the iteration's mean KL; ``"fixed"`` none), PPO loss gradient (global-norm clip 1.0, Adam with the new lr), then one Adam step of the
+   iteration to the iteration's mean KL; ``"fixed"`` none; with student rollouts the rule reads
+   the KL of the teacher-latent envs, ``kl_teacher``), PPO loss gradient (global-norm clip 1.0, Adam with the new lr), then one Adam step of the
    adaptation module on MSE(l_t, stop_grad(e_t)) with the updated teacher encoder
    (walk-these-ways order).
 4. The observation normaliser absorbs the rollout's observations *after* the update, so the
@@ -312,9 +313,20 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             reg = losses.adaptation_loss(lat_t, lat_s)
             loss = loss + hp.latent_reg_coef * reg
             aux["latent_reg"] = reg
-        kl = jnp.mean(diag_gaussian_kl(batch["mu"], batch["log_std"], jax.lax.stop_gradient(mu),
-                                       jax.lax.stop_gradient(log_std)))
-        return loss, dict(aux, surrogate=surr, value_loss=vloss, entropy=ent, kl=kl)
+        kl_s = diag_gaussian_kl(batch["mu"], batch["log_std"], jax.lax.stop_gradient(mu),
+                                jax.lax.stop_gradient(log_std))  # [N, T/M]
+        kl = jnp.mean(kl_s)
+        if mb_mask is None:
+            kl_teacher = kl
+        else:
+            # KL over the envs whose actor reads the teacher latent e_t: what the policy's lr
+            # controls. On the student envs the adaptation module (its own optimiser and lr)
+            # also moves the actor's input l_t; late in a quickstart that part alone kept the
+            # mean KL at ~0.03 with the policy lr at its 1e-5 floor (runs/qs5).
+            w = jnp.broadcast_to(~mb_mask, kl_s.shape).astype(jnp.float32)
+            kl_teacher = jnp.sum(w * kl_s) / jnp.maximum(jnp.sum(w), 1.0)
+        return loss, dict(aux, surrogate=surr, value_loss=vloss, entropy=ent, kl=kl,
+                          kl_teacher=kl_teacher)
 
     def minibatch_step(carry, mb):
         params, opt_state, adapt_opt_state, nstate, hp, log_cap = carry
@@ -324,7 +336,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             params["policy"], params, batch, nobs, adv, ret, hp, log_cap)
         lr = opt_state.hyperparams["learning_rate"]
         if config.lr_schedule == "adaptive":
-            lr = losses.adaptive_lr(lr, aux["kl"], hp.desired_kl, config.lr_factor,
+            lr = losses.adaptive_lr(lr, aux["kl_teacher"], hp.desired_kl, config.lr_factor,
                                     config.lr_min, config.lr_max)
         opt_state = opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": lr})
         updates, opt_state = tx(learning_rate=lr).update(grads, opt_state, params["policy"])
@@ -383,7 +395,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         metrics["learning_rate"] = m["learning_rate"][-1, -1]
         if config.lr_schedule == "adaptive_iteration":
             # rsl_rl's rule once per iteration on the iteration's mean KL (the lr for the next)
-            lr = losses.adaptive_lr(metrics["learning_rate"], metrics["kl"], hp.desired_kl,
+            lr = losses.adaptive_lr(metrics["learning_rate"], metrics["kl_teacher"], hp.desired_kl,
                                     config.lr_factor, config.lr_min, config.lr_max)
             opt_state = opt_state._replace(
                 hyperparams={**opt_state.hyperparams, "learning_rate": lr})
