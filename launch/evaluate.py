@@ -5,12 +5,14 @@
     python launch/evaluate.py --run=runs/p3 --collisions=feet     # the training-time contacts
     python launch/evaluate.py --runs=runs/p0,runs/p3,runs/p4 --out=runs/compare    # several runs
     python launch/evaluate.py --runs=runs/p3_go1,runs/p3_go2 --reuse   # reuse <run>/eval/ tables
+    python launch/evaluate.py --run=runs/p3 --per_robot    # the former path: a compile per robot
 
 Each run is evaluated with mcarl/evaluate.py (the deterministic student policy on every robot
 of ``config.eval.robots`` with its true morphology / control vector, a forward-speed sweep from
 0.0 (standing) up, full-body collisions unless ``--collisions=feet``, factors and observation
-noise off unless ``--noisy``); the flags override ``config.eval``. Per (robot, command) the
-sweep holds forward speed, lateral drift vy, yaw-rate error, heading change and fall rate.
+noise off unless ``--noisy``; all robots through one compiled rollout); the flags override
+``config.eval``. Per (robot, command) the sweep holds forward speed, lateral drift vy,
+yaw-rate error, heading change and fall rate.
 Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}``.
 
 Then (into ``--out``, default ``<run>/eval`` for one run, ``runs/eval_compare`` for several):
@@ -21,7 +23,10 @@ D_weighted matrix of the four robots), ``transfer.csv`` and ``transfer_loss.png`
 and, when the runs were trained on several robots, ``transfer_heatmap.png`` (train x test
 robot, mean forward speed; the last run per train robot wins).
 """
+import contextlib
 import csv
+import io
+import logging
 import os
 import sys
 
@@ -50,6 +55,30 @@ _PATH = flags.DEFINE_enum("policy_path", "student", ["student", "teacher"],
                           "env factors (sim-only diagnostic, written to <run>/eval_teacher)")
 _OUT = flags.DEFINE_string("out", None, "output dir of the comparison files")
 _WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (default 1)")
+_PER_ROBOT = flags.DEFINE_bool("per_robot", False, "compile one rollout per robot (the former "
+                               "path) instead of all robots in one program")
+
+
+class _MjxInfoToDebug(logging.Filter):
+    """MJX logs "Using JAX default device" (INFO, root logger) for every model / data it puts
+    on the device; absl shows INFO. Demote it to DEBUG."""
+
+    def filter(self, record):
+        if record.levelno == logging.INFO and record.getMessage().startswith(
+                "Using JAX default device"):
+            record.levelno, record.levelname = logging.DEBUG, "DEBUG"
+            return logging.getLogger().isEnabledFor(logging.DEBUG)
+        return True
+
+
+def _quiet_imports():
+    """Import mujoco.mjx with its "Failed to import warp" prints (stdout; the optional
+    GPU backend, irrelevant here) logged at DEBUG instead."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        import mujoco.mjx  # noqa: F401
+    for line in buf.getvalue().splitlines():
+        logging.debug("%s", line)
 
 
 def _eval_dir():
@@ -79,13 +108,15 @@ def _table_of(run):
         speeds=None if _SPEEDS.value is None else [float(v) for v in _SPEEDS.value],
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
         noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value,
-        collisions=_COLLISIONS.value)
+        collisions=_COLLISIONS.value, per_robot=_PER_ROBOT.value)
     print(f"{run}: wrote {res.out_dir}")
     return res.table, res.sweep
 
 
 def main(argv):
     del argv
+    logging.getLogger().addFilter(_MjxInfoToDebug())
+    _quiet_imports()
     import numpy as np
 
     from mcarl import analysis

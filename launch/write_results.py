@@ -65,6 +65,8 @@ def _num(row, key) -> Optional[float]:
 
 def curve_table(metrics: List[Dict[str, str]], points: int = 5) -> str:
     rows = [r for r in metrics if _num(r, "episode_return") is not None]
+    if len({r.get("seed", "0") for r in rows}) > 1:  # a num_seeds > 1 run: seed 0's curve
+        rows = [r for r in rows if r.get("seed", "0") == "0"]
     if not rows:
         return "(no metrics)\n"
     idx = sorted({round(i * (len(rows) - 1) / (points - 1)) for i in range(points)})
@@ -175,6 +177,9 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
     if fig:
         out += [f"![training]({fig})", ""]
     ev = os.path.join(run, "eval")
+    if not os.path.isdir(ev) and os.path.isdir(os.path.join(run, "eval_seed0")):
+        ev = os.path.join(run, "eval_seed0")  # a launch/ablation.py run: seed 0
+        out += ["(A `launch/ablation.py` run: seed 0's evaluation and grid.)", ""]
     table = _read(os.path.join(ev, "table.md"))
     if table:
         out += ["### MJX evaluation (deterministic student, full-body collisions)", "",
@@ -185,18 +190,21 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
             out += ["Targets (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % falls; at 0 "
                     "m/s |vy| < 0.05 m/s, heading change < 10 deg):", ""]
             out += eval_targets(_read_csv(sweep_csv)) + [""]
-    grid_json = os.path.join(run, "robustness", "grid.json")
+    rob = os.path.join(run, "robustness")
+    if not os.path.isdir(rob) and os.path.isdir(os.path.join(run, "robustness_seed0")):
+        rob = os.path.join(run, "robustness_seed0")
+    grid_json = os.path.join(rob, "grid.json")
     if os.path.isfile(grid_json):
         grid = json.load(open(grid_json))
         out += ["### MuJoCo C robustness grid (sim-to-sim, deterministic student)", "",
                 f"`python bench/robustness.py --run={run}` ({grid['num_envs']} envs per cell, "
                 f"robot and command, {grid['seconds']:g} s; simulate {grid['simulate_s']} s for "
                 f"{grid['batch_envs']} envs on {grid['threads']} threads)", "",
-                (_read(os.path.join(run, "robustness", "grid.md")) or "").strip(), "",
+                (_read(os.path.join(rob, "grid.md")) or "").strip(), "",
                 "Targets in every cell (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % "
                 "falls; at 0 m/s |vy| < 0.05 m/s and heading change < 10 deg in every env):", ""]
         out += grid_targets(grid) + [""]
-        fig = _copy(os.path.join(run, "robustness", "grid.png"),
+        fig = _copy(os.path.join(rob, "grid.png"),
                     os.path.join(docs_dir, "results"), f"{tag}_grid.png")
         if fig:
             out += [f"![grid]({fig})", ""]

@@ -16,12 +16,16 @@ and with a trained policy (a run dir -> its newest checkpoint, or one checkpoint
     action = policy.apply(traj.obs_at(0))   # pure, jit-able, vmap-able (student path)
 
 ``load_policy``
-  rebuilds the run's config from ``config.json``, builds the trainer (nothing big is executed:
-  the restore template is ``jax.eval_shape`` of the trainer's ``init``), restores the whole
-  TrainState from the checkpoint and keeps the network params and the observation normaliser
-  (of seed ``seed`` for ``num_seeds > 1`` runs). ``Policy.apply(obs)`` is exactly the trainer's
-  ``deploy_policy``: the deterministic student path (actor mean with the adaptation module's
-  latent from the observation history; no privileged observation needed).
+  reads the run's config (``config.json``) and the policy spec (``policy_spec_json``: network
+  config, observation shapes, the parts the policy reads, normaliser keys and constants) from
+  the checkpoint metadata -- or, for checkpoints saved without one, derives the same spec from
+  the config (no env or trainer is built) -- and restores only the network params and the
+  observation normaliser of the TrainState (``checkpoint.restore_partial``; of seed ``seed``
+  for ``num_seeds > 1`` runs). The rest of the stored TrainState is never read, so a run whose
+  other state (e.g. the curriculum carry) has an older layout still loads. ``Policy.apply(obs)``
+  is exactly the trainer's ``deploy_policy``: the deterministic student path (actor mean with
+  the adaptation module's latent from the observation history; no privileged observation
+  needed).
 
 ``rollout``
   runs the joystick env in fixed-robot mode (``morph_mode = "fixed"``: the robot's own MJCF and
@@ -34,6 +38,11 @@ and with a trained policy (a run dir -> its newest checkpoint, or one checkpoint
   off unless ``noisy=True``. Compiled rollouts are memoised per (env config, robot, policy
   structure, num_envs, steps): a second call with new params, vectors, commands or key does not
   recompile.
+
+``rollout_robots``
+  the same for several robots of one MJCF topology (go1, go2, a1, mini_cheetah) with ONE
+  compile: each robot's model numbers are arguments of a single-robot program (see "Several
+  robots in one program" below). ``mcarl.evaluate`` uses it.
 
 Trajectory time indexing (``T = steps``): ``obs[t]``, ``commands[t]``, ``actions[t]`` are what the
 policy saw / did at step t; ``qpos[t]``, ``qvel[t]``, ``base_lin_vel[t]``, ``rewards[t]``,
@@ -61,7 +70,8 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-__all__ = ["Policy", "PolicySpec", "Trajectory", "load_policy", "rollout", "make_env",
+__all__ = ["Policy", "PolicySpec", "Trajectory", "load_policy", "rollout", "rollout_robots",
+           "make_env",
            "make_train", "env_config_for", "resolve_checkpoint", "read_config"]
 
 # --------------------------------------------------------------------------------------------
@@ -99,7 +109,8 @@ class Policy:
     A pytree (params and normaliser are its leaves; the spec and the run's config JSON are
     static), so ``jax.jit(lambda p, o: p.apply(o))`` compiles once for every policy of the same
     structure. ``apply(obs)`` takes an observation dict with any leading batch axes (parts not
-    read are ignored, ``privileged`` is read only by the teacher path) and returns the action mean [..., 12].
+    read are ignored, ``privileged`` is read only by the teacher path) and returns the action
+    mean [..., 12].
     """
 
     params: Any
@@ -204,11 +215,81 @@ def resolve_checkpoint(path: str) -> Tuple[Optional[str], str, Optional[int]]:
 
 
 POLICY_PATHS = ("student", "teacher")
+# version of the JSON policy spec saved in the checkpoint metadata (``policy_spec_json``)
+POLICY_SPEC_VERSION = 1
+POLICY_SPEC_KEY = "policy_spec"  # its key in the checkpoint metadata
+
+
+def _check_path(path: str, who: str = "policy path") -> None:
+    if path not in POLICY_PATHS:
+        raise ValueError(f"{who}: {path!r}; allowed {POLICY_PATHS}")
+
+
+def _spec_of(d: Dict[str, Any], path: str) -> PolicySpec:
+    """The ``PolicySpec`` of ``path`` from a ``policy_spec_json`` dict."""
+    from mcarl.networks import NetworkConfig
+
+    _check_path(path)
+    if int(d.get("version", 0)) != POLICY_SPEC_VERSION:
+        raise ValueError(f"policy spec version {d.get('version')!r}; this code reads "
+                         f"{POLICY_SPEC_VERSION}")
+    net = NetworkConfig(**_tuples(dict(d["network"])))
+    used = tuple(k for k in d["used_keys"] if path == "teacher" or k != "privileged")
+    shapes = tuple(sorted((str(k), tuple(int(n) for n in v)) for k, v in d["obs_shapes"].items()))
+    return PolicySpec(network=net, action_size=int(d["action_size"]), obs_shapes=shapes,
+                      used_keys=used, norm_std_min=float(d["norm_std_min"]),
+                      norm_clip=float(d["norm_clip"]), path=path)
+
+
+def _obs_sizes(env_cfg) -> Dict[str, Tuple[int, ...]]:
+    """Single-env observation part shapes of a ``JoystickEnv(env_cfg)`` without building it
+    (its ``observation_size``, which reads only the config and whether the gait clock is on;
+    tests/test_api.py checks it against ``env.reset``)."""
+    import types
+
+    from mcarl.envs import JoystickEnv
+
+    view = types.SimpleNamespace(cfg=env_cfg, gait_on=float(env_cfg.gait.frequency) > 0.0)
+    return {k: tuple(int(n) for n in v)
+            for k, v in JoystickEnv.observation_size.fget(view).items()}
+
+
+def policy_spec_json(config, trainer=None, env=None) -> Dict[str, Any]:
+    """The JSON policy spec of a run: everything ``load_policy`` needs besides the arrays
+    (network config, action size, observation shapes, the parts the policy reads, the
+    normaliser's parts and constants). Saved in the checkpoint metadata under
+    ``POLICY_SPEC_KEY``; without it ``load_policy`` derives the same from ``config.json``.
+
+    With ``trainer`` and ``env`` (the training run's) their ``used_keys`` / observation shapes
+    are taken; otherwise they are derived from ``config`` as ``ppo.make_train`` does.
+    """
+    from mcarl import config as mcfg
+
+    ppo = mcfg.ppo_config(config)
+    ncfg = ppo.network
+    if env is not None:
+        sizes = {k: tuple(int(n) for n in v) for k, v in env.observation_size.items()}
+        action_size = int(env.action_size)
+    else:
+        from mcarl.envs.joystick import ACTION_SIZE
+
+        sizes = _obs_sizes(config.env)
+        action_size = ACTION_SIZE
+    if trainer is not None:
+        used = tuple(trainer.used_keys)
+    else:  # as mcarl.ppo.train.make_train
+        used = ("state",) + ncfg.encoder_parts + (("clock",) if "clock" in sizes else ())
+        if ncfg.use_privileged:
+            used += ("privileged", "history")
+    norm_keys = tuple(k for k in ncfg.normalize_keys if k in used) if ppo.normalize_obs else ()
+    return _jsonable(dict(
+        version=POLICY_SPEC_VERSION, network=dataclasses.asdict(ncfg), action_size=action_size,
+        obs_shapes=sizes, used_keys=used, norm_keys=norm_keys,
+        norm_std_min=float(ppo.norm_std_min), norm_clip=float(ppo.norm_clip)))
 
 
 def _policy_spec(trainer, env, path: str = "student") -> PolicySpec:
-    if path not in POLICY_PATHS:
-        raise ValueError(f"policy path: {path!r}; allowed {POLICY_PATHS}")
+    _check_path(path)
     cfg = trainer.config
     ncfg = cfg.network
     used = tuple(k for k in trainer.used_keys if path == "teacher" or k != "privileged")
@@ -232,6 +313,25 @@ def policy_from_train_state(ts, trainer, env, config, seed: Optional[int] = None
                   step=int(step))
 
 
+def _policy_templates(spec_json: Dict[str, Any], n_seeds: int):
+    """Abstract (params, normaliser) of a TrainState as ``ppo.make_train``'s ``init`` makes
+    them (``jax.eval_shape``: nothing is computed), with a leading seed axis if n_seeds > 1."""
+    from mcarl.networks import Normalizer
+
+    spec = _spec_of(spec_json, "teacher")
+    params = jax.eval_shape(_networks(spec).init, jax.random.PRNGKey(0))
+    shapes = dict(spec.obs_shapes)
+    f32 = jnp.float32
+    nstate = Normalizer(
+        count=jax.ShapeDtypeStruct((), f32),
+        mean={k: jax.ShapeDtypeStruct(shapes[k], f32) for k in spec_json["norm_keys"]},
+        var={k: jax.ShapeDtypeStruct(shapes[k], f32) for k in spec_json["norm_keys"]})
+    like = dict(params=params, normalizer=nstate)
+    if n_seeds > 1:
+        like = jax.tree.map(lambda x: jax.ShapeDtypeStruct((n_seeds,) + x.shape, x.dtype), like)
+    return like
+
+
 def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None,
                 policy_path: str = "student") -> Policy:
     """Load the deterministic student policy of a run dir (newest checkpoint) or a step dir.
@@ -239,12 +339,16 @@ def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None,
     ``seed`` picks one seed of a ``num_seeds > 1`` run (ignored otherwise); ``step`` picks a
     checkpoint of a run dir (default: the newest); ``policy_path="teacher"`` loads the
     training-time actor on privileged env factors instead (simulation-only diagnostic).
+
+    Only the policy is read: the spec (``policy_spec_json``) from the checkpoint metadata, or
+    derived from the run's config for checkpoints without one, and the params + observation
+    normaliser arrays of the TrainState (``checkpoint.restore_partial``). No env or trainer is
+    built and the rest of the stored TrainState is never read.
     """
     if policy_path not in POLICY_PATHS:
         raise ValueError(f"load_policy: policy_path={policy_path!r}; allowed {POLICY_PATHS}")
     from mcarl import checkpoint as ckpt
     from mcarl import config as mcfg
-    from mcarl import run as mrun
 
     run_dir, ck_dir, path_step = resolve_checkpoint(path)
     if step is not None and path_step is not None and step != path_step:
@@ -257,10 +361,11 @@ def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None,
     try:
         manager = ckpt.make_manager(ck_dir, read_only=True, async_save=False)
         try:
+            requested = step  # None: the newest readable (an unreadable newest is skipped)
+            meta = ckpt.restore_metadata(manager, step)
             if run_dir is not None:
                 config = read_config(run_dir)
             else:
-                meta = ckpt.restore_metadata(manager, step)
                 if "config" not in meta:
                     raise ValueError(f"load_policy: {path!r} has no config.json beside it and "
                                      "no config in its checkpoint metadata")
@@ -270,21 +375,19 @@ def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None,
             if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < n_seeds:
                 raise ValueError(f"load_policy: seed={seed!r}; the run has num_seeds={n_seeds} "
                                  f"(allowed 0..{n_seeds - 1})")
-            trainer, env, _, hparams, _, _ = mrun.make_trainer(config)
-            key = jax.random.PRNGKey(config.seed)
-            if n_seeds == 1:
-                like = jax.eval_shape(trainer.init_fn, key, hparams)
-            else:
-                keys = jax.random.split(key, n_seeds)
-                like = jax.eval_shape(jax.vmap(trainer.init_fn, in_axes=(0, None)), keys,
-                                      hparams)
-            ts, meta = ckpt.restore(manager, like=like, step=step)
+            spec_json = meta.get(POLICY_SPEC_KEY) or policy_spec_json(config)
+            like = _policy_templates(spec_json, n_seeds)
+            parts, meta = ckpt.restore_partial(manager, like, step=requested)
         finally:
             ckpt.close(manager)
     finally:
         absl_logger.setLevel(old_level)
-    return policy_from_train_state(ts, trainer, env, config, seed if n_seeds > 1 else None,
-                                   step=int(meta.get("step", -1)), path=policy_path)
+    params, nstate = parts["params"], parts["normalizer"]
+    if n_seeds > 1:
+        params, nstate = jax.tree.map(lambda x: x[seed], (params, nstate))
+    return Policy(params=params, normalizer=nstate, spec=_spec_of(spec_json, policy_path),
+                  config_json=json.dumps(_jsonable(config.to_dict()), sort_keys=True),
+                  step=int(meta.get("step", -1)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -431,49 +534,278 @@ def _commands_array(commands, steps: int, num_envs: int) -> np.ndarray:
 DEFAULT_OBS_KEYS = ("state", "privileged", "morph", "ctrl", "robot_id")
 
 
+def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ...],
+                  params, normalizer, commands, key) -> Trajectory:
+    """The rollout of ``n`` envs of env ``e`` (traceable): reset from ``split(key, n)``, then
+    one ``lax.scan`` over ``commands`` [T, n, 3] (written into the state before every step)."""
+    has_policy = spec is not None
+    policy = Policy(params=params, normalizer=normalizer, spec=spec) if has_policy else None
+    reset = jax.vmap(e.reset)
+    step = e.batch_step if hasattr(e, "batch_step") else jax.vmap(e.step)
+    setc = jax.vmap(e.set_commands)
+    bins = jnp.zeros((n,), jnp.int32)
+    mask = jnp.ones((n,), bool)
+    s0 = reset(jax.random.split(key, n))
+
+    def body(s, cmd):
+        s = setc(s, cmd, bins, mask)
+        obs = s.obs
+        if has_policy:
+            a = policy.apply(obs)
+        else:
+            a = jnp.zeros((n, e.action_size), jnp.float32)
+        nxt = step(s, a)
+        qpos, qvel = nxt.pipeline_state.qpos, nxt.pipeline_state.qvel
+        out = dict(
+            qpos=qpos, qvel=qvel,
+            base_lin_vel=_quat_rotate_inv(qpos[:, 3:7], qvel[:, 0:3]),
+            base_ang_vel=qvel[:, 3:6],
+            obs={k: obs[k] for k in obs_keys if k in obs}, actions=a,
+            rewards=nxt.reward, dones=nxt.done,
+            terminated=nxt.metrics["terminated"], commands=cmd)
+        return nxt, out
+
+    _, tr = jax.lax.scan(body, s0, commands)
+    return Trajectory(qpos0=s0.pipeline_state.qpos, morph=s0.info["morph"],
+                      ctrl=s0.info["ctrl"], dt=float(e.dt), robot=str(e.cfg.robot), **tr)
+
+
 @functools.lru_cache(maxsize=16)
 def _rollout_fn(env_json: str, num_envs: int, steps: int, edited: bool,
                 spec: Optional[PolicySpec], obs_keys: Tuple[str, ...]):
     """jit(run(params, normalizer, morph, ctrl, commands, key) -> Trajectory) for one env
     config, policy structure (``spec``; None = zero actions) and shape."""
     env = _env_cached(env_json)
-    n = num_envs
-    has_policy = spec is not None
 
     def run(params, normalizer, morph, ctrl, commands, key):
-        policy = Policy(params=params, normalizer=normalizer, spec=spec) if has_policy else None
         e = _edited_view(env, morph, ctrl) if edited else env
-        reset = jax.vmap(e.reset)
-        step = e.batch_step if hasattr(e, "batch_step") else jax.vmap(e.step)
-        setc = jax.vmap(e.set_commands)
-        bins = jnp.zeros((n,), jnp.int32)
-        mask = jnp.ones((n,), bool)
-        s0 = reset(jax.random.split(key, n))
-
-        def body(s, cmd):
-            s = setc(s, cmd, bins, mask)
-            obs = s.obs
-            if has_policy:
-                a = policy.apply(obs)
-            else:
-                a = jnp.zeros((n, e.action_size), jnp.float32)
-            nxt = step(s, a)
-            qpos, qvel = nxt.pipeline_state.qpos, nxt.pipeline_state.qvel
-            out = dict(
-                qpos=qpos, qvel=qvel,
-                base_lin_vel=_quat_rotate_inv(qpos[:, 3:7], qvel[:, 0:3]),
-                base_ang_vel=qvel[:, 3:6],
-                obs={k: obs[k] for k in obs_keys if k in obs}, actions=a,
-                rewards=nxt.reward, dones=nxt.done,
-                terminated=nxt.metrics["terminated"], commands=cmd)
-            return nxt, out
-
-        _, tr = jax.lax.scan(body, s0, commands)
-        return Trajectory(qpos0=s0.pipeline_state.qpos, morph=s0.info["morph"],
-                          ctrl=s0.info["ctrl"], dt=float(env.dt), robot=str(env.cfg.robot),
-                          **tr)
+        return _scan_rollout(e, spec, num_envs, obs_keys, params, normalizer, commands, key)
 
     return jax.jit(run)
+
+
+# --------------------------------------------------------------------------------------------
+# Several robots in one program
+#
+# The robots of ``ROBOTS`` share one MJCF topology: the same bodies, joints, geoms and
+# actuators, only the numbers differ (masses, inertias, positions, sizes, ranges, gains, the
+# home pose). ``rollout_robots`` compiles the single-robot rollout ONCE, with the robot's
+# numbers as arguments (its differing System leaves, ``q_default``, ``robot_index``), and calls
+# it for every robot. The program runs on a view of the first robot's env in which
+#
+# * the System leaves that differ between the robots are the robot's (``SysBatch.build`` of
+#   them into the first robot's System; the per-env factor leaves go on top of them as in the
+#   env), so each env simulates its robot's own model;
+# * ``q_default`` (PD offset, joint-angle observation) and ``robot_index`` (the ``robot_id``
+#   observation) are the robot's;
+# * a new episode (reset and auto-reset) is drawn by the robot's own env (``lax.switch`` over
+#   the robots' ``_episode_params``: its true vectors, its factor leaves, its home pose).
+#
+# The compiled program is one robot's rollout (the compile time of one robot, not R); the
+# model numbers are data in it instead of compile-time constants (``rollout``), so results
+# equal the per-robot ``rollout``s up to float round-off (~1e-7 after a step), which an
+# unstable gait amplifies over a long rollout (as it amplifies any 1e-7 perturbation).
+# The robots' own envs are shallow copies of the first one with the robot-specific attributes
+# of ``JoystickEnv.__init__`` replaced (``_robot_env``; tests/test_api.py checks every attribute
+# against a JoystickEnv built for the robot). Static (non-array) System fields may differ only
+# where ``_STATIC_OK`` says (names, keyframes -- read only by the robot's own home pose --,
+# site frames and height-field bounds, which the joystick model's physics does not read).
+
+_STATIC_OK = ("names", "name_bodyadr", "name_jntadr", "name_geomadr", "name_siteadr",
+              "name_actuatoradr", "name_keyadr", "key_qpos", "key_ctrl", "site_sameframe",
+              "mj_model")
+_STATIC_OK_IMPL = ("geom_rbound_hfield",)
+# env attributes that must be equal for all robots of one program (the rest is rebuilt by
+# _robot_env or traced per robot)
+_SHARED_ATTRS = ("floor_geom", "foot_geoms", "trunk_body", "actuators", "joint_ids", "leg_dofs",
+                 "term_geoms", "term_types", "coll_geoms", "coll_types", "contact_param_geoms",
+                 "pyramidal", "foot_layout", "dt", "episode_steps")
+
+
+def _robot_env(template, env_cfg):
+    """A fixed-mode env of ``env_cfg.robot`` (which must share the template's topology and
+    config otherwise): a shallow copy of ``template`` with the robot-specific attributes of
+    ``JoystickEnv.__init__`` rebuilt for the robot (no jaxpr analysis or compile needed)."""
+    from mujoco import mjx
+
+    from mcarl import systems
+    from mcarl.envs import config as ecfg
+    from mcarl.envs import sysbatch
+    from mcarl.systems import morphology
+
+    cfg = copy.deepcopy(env_cfg)
+    ecfg.validate(cfg)
+    if cfg.morph_mode != "fixed" or template.random_morph:
+        raise ValueError("rollout_robots: fixed-robot envs only")
+    mine = copy.deepcopy(cfg)
+    mine.robot = template.cfg.robot
+    if json.dumps(_jsonable(mine.to_dict()), sort_keys=True) != json.dumps(
+            _jsonable(template.cfg.to_dict()), sort_keys=True):
+        raise ValueError("rollout_robots: the robots' env configs may differ only in robot")
+    e = copy.copy(template)
+    e.cfg = cfg
+    e.robot_index = ecfg.ROBOTS.index(cfg.robot)
+    from mcarl.envs.joystick import robot_models
+
+    mj, base = robot_models(cfg)
+    e.mj_model = mj
+    e.base_sys = base
+    m0, c0 = morphology.robot_vectors(cfg.robot)
+    e.true_morph = jnp.asarray(m0, jnp.float32)
+    e.true_ctrl = jnp.asarray(c0, jnp.float32)
+    e.q_default = jnp.asarray(np.asarray(mj.key_qpos[0, 7:19]), jnp.float32)
+    e.sysb = sysbatch.SysBatch(base, template.sysb.names)
+    e._data0 = mjx.make_data(base)
+    return e
+
+
+def _normalised_static(sys, ref):
+    """``sys`` with the static fields allowed to differ (``_STATIC_OK``) taken from ``ref``."""
+    kw = {k: getattr(ref, k) for k in _STATIC_OK if hasattr(ref, k)}
+    out = sys.replace(**kw)
+    impl = getattr(sys, "_impl", None)
+    if impl is not None:
+        ikw = {k: getattr(ref._impl, k) for k in _STATIC_OK_IMPL if hasattr(impl, k)}
+        out = out.replace(_impl=impl.replace(**ikw))
+    return out
+
+
+def _differing_leaves(trees, who, skip=()) -> Tuple[str, ...]:
+    """Names of the leaves that differ between pytrees of one structure (shapes and dtypes
+    must agree)."""
+    from mcarl.envs import sysbatch
+
+    names = sysbatch.leaf_names(trees[0])
+    ref = jax.tree_util.tree_leaves(trees[0])
+    diff = set()
+    for t, w in zip(trees[1:], who[1:]):
+        for n, a, b in zip(names, ref, jax.tree_util.tree_leaves(t)):
+            a, b = np.asarray(a), np.asarray(b)
+            if a.shape != b.shape or a.dtype != b.dtype:
+                raise ValueError(f"rollout_robots: leaf {n} differs in shape/dtype between "
+                                 f"{who[0]} and {w}")
+            if n not in skip and not np.array_equal(a, b, equal_nan=True):
+                diff.add(n)
+    return tuple(sorted(diff))
+
+
+def _robot_leaves(envs) -> Tuple[str, ...]:
+    """Names of the System leaves that differ between the envs' robots, checking that nothing
+    else (System structure and static fields, the shared env attributes, the reset's Data
+    template apart from qpos) does."""
+    who = [e.cfg.robot for e in envs]
+    ref = envs[0].base_sys
+    ref_def = jax.tree_util.tree_structure(ref)
+    for e in envs[1:]:
+        if jax.tree_util.tree_structure(_normalised_static(e.base_sys, ref)) != ref_def:
+            raise ValueError(f"rollout_robots: {e.cfg.robot} and {who[0]} do not share one "
+                             "model topology (System structure or static fields differ)")
+    for attr in _SHARED_ATTRS:
+        a = getattr(envs[0], attr)
+        for e in envs[1:]:
+            if str(getattr(e, attr)) != str(a):
+                raise ValueError(f"rollout_robots: env attribute {attr} differs between "
+                                 f"{who[0]} and {e.cfg.robot}")
+    if _differing_leaves([e._data0 for e in envs], who, skip=("qpos",)):
+        raise ValueError("rollout_robots: the robots' initial mjx.Data differ beyond qpos")
+    return _differing_leaves([e.base_sys for e in envs], who)
+
+
+def _multi_robot_view(envs, names, r, leaves, q_default, robot_index):
+    """The env view of robot ``r`` of ``envs`` (all traced; see above)."""
+    from mcarl.envs import sysbatch
+
+    t = envs[0]
+    view = copy.copy(t)
+    view.base_sys = sysbatch.SysBatch(t.base_sys, names).build(leaves)
+    view.sysb = sysbatch.SysBatch(view.base_sys, t.sysb.names)
+    view.q_default = q_default
+    view.robot_index = robot_index
+    branches = [e._episode_params for e in envs]
+    view._episode_params = lambda key: jax.lax.switch(r, branches, key)
+    return view
+
+
+@functools.lru_cache(maxsize=8)
+def _robots_setup(env_jsons: Tuple[str, ...]):
+    """(envs, names of the differing System leaves, stacked per-robot arrays)."""
+    from mcarl.envs import sysbatch
+
+    template = _env_cached(env_jsons[0])
+    envs = [template] + [_robot_env(template, config_from_dict(json.loads(j)))
+                         for j in env_jsons[1:]]
+    names = _robot_leaves(envs)
+    per = [sysbatch.SysBatch(e.base_sys, names).base_fields() for e in envs]
+    stacked = dict(
+        r=jnp.arange(len(envs), dtype=jnp.int32),
+        leaves={n: jnp.stack([jnp.asarray(p[n]) for p in per]) for n in names},
+        q_default=jnp.stack([e.q_default for e in envs]),
+        robot_index=jnp.asarray([e.robot_index for e in envs], jnp.int32))
+    return envs, names, stacked
+
+
+@functools.lru_cache(maxsize=8)
+def _robots_rollout_fn(env_jsons: Tuple[str, ...], num_envs: int, steps: int,
+                       spec: Optional[PolicySpec], obs_keys: Tuple[str, ...]):
+    """run(params, normalizer, commands, key) -> [Trajectory per robot].
+
+    ONE compiled program -- the rollout of one robot whose arrays (differing System leaves,
+    q_default, robot_index, its position for the episode switch) are arguments -- called once
+    per robot (the calls are dispatched asynchronously; the robots run one after the other).
+    """
+    envs, names, stacked = _robots_setup(env_jsons)
+    fn = jax.jit(lambda x, params, normalizer, commands, key: _scan_rollout(
+        _multi_robot_view(envs, names, x["r"], x["leaves"], x["q_default"], x["robot_index"]),
+        spec, num_envs, obs_keys, params, normalizer, commands, key))
+    robots = [jax.tree.map(lambda v, i=i: v[i], stacked) for i in range(len(envs))]
+
+    def run(params, normalizer, commands, key):
+        return [fn(x, params, normalizer, commands, key) for x in robots]
+
+    run.jitted = fn
+    return run
+
+
+def rollout_robots(policy: Optional[Policy], robots: Sequence[str], *,
+                   commands=(1.0, 0.0, 0.0), num_envs: int = 1, steps: int = 100, key=None,
+                   env_config=None, noisy: bool = False,
+                   obs_keys: Sequence[str] = DEFAULT_OBS_KEYS) -> Dict[str, Trajectory]:
+    """``rollout`` of the same policy, commands and key on several robots of one MJCF topology
+    with ONE compiled program (see "Several robots in one program" above).
+
+    Returns {robot: Trajectory}; each equals ``rollout(policy, robot, ...)`` with the same
+    arguments up to float round-off (the robots' model numbers are data here, compile-time
+    constants there). No ``morph`` / ``ctrl`` edits.
+    """
+    robots = tuple(robots)
+    if not robots:
+        raise ValueError("rollout_robots: need at least one robot")
+    if len(set(robots)) != len(robots):
+        raise ValueError(f"rollout_robots: robots repeat: {robots}")
+    for name, v in (("num_envs", num_envs), ("steps", steps)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"rollout_robots: {name} must be an int >= 1; got {v!r}")
+    if policy is not None and not isinstance(policy, Policy):
+        raise ValueError(f"rollout_robots: policy must be a mcarl Policy (load_policy) or None; "
+                         f"got {type(policy).__name__}")
+    if env_config is None and policy is not None:
+        env_config = policy.config.env
+    cfgs = [env_config_for(r, env_config, noisy=noisy) for r in robots]
+    if policy is not None:
+        want = dict(policy.spec.obs_shapes).get("history")
+        if want is not None and int(cfgs[0].history_len) != want[0]:
+            raise ValueError(f"rollout_robots: env_config.history_len={cfgs[0].history_len} "
+                             f"but the policy was trained with history_len={want[0]}")
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    cmds = _commands_array(commands, int(steps), int(num_envs))
+    env_jsons = tuple(json.dumps(_jsonable(c.to_dict()), sort_keys=True) for c in cfgs)
+    spec = None if policy is None else policy.spec
+    fn = _robots_rollout_fn(env_jsons, int(num_envs), int(steps), spec, tuple(obs_keys))
+    params = None if policy is None else policy.params
+    nstate = None if policy is None else policy.normalizer
+    trs = fn(params, nstate, jnp.asarray(cmds), key)
+    return {r: tr.replace(robot=r) for r, tr in zip(robots, trs)}
 
 
 def rollout(policy: Optional[Policy], robot: str = "go1", *, morph=None, ctrl=None,

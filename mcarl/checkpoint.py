@@ -56,9 +56,23 @@ Restoring
 :func:`restore` takes a template ``like`` -- either a concrete state (e.g. the freshly
 initialised one) or an abstract one from ``jax.eval_shape(init_fn, ...)`` -- and returns a state
 with exactly its pytree structure, shapes, dtypes, weak types and shardings. A template whose
-structure, shapes or dtypes differ from the stored ones raises ``ValueError`` naming the leaf
-(orbax would otherwise silently cast dtypes). Without a template the stored tree comes back as
-nested dicts/lists of arrays.
+structure, shapes or dtypes differ from the stored ones raises :class:`TemplateMismatchError`
+(a ``ValueError``) naming the leaf (orbax would otherwise silently cast dtypes). Without a
+template the stored tree comes back as nested dicts/lists of arrays.
+
+Unreadable checkpoints
+----------------------
+The rename makes a step directory complete, not intact: a disk error, a full disk that an
+external tool "repaired", a copy cut short or a stray write can still leave a listed step whose
+files cannot be read (or whose arrays fail the caller's ``check``). :func:`restore` and
+:func:`restore_metadata` without an explicit ``step`` therefore try the steps newest first: each
+one that cannot be read is logged as a warning naming its path and the next older one is tried;
+if none can be read, :class:`UnreadableCheckpointError` lists every path tried with its error.
+A template that does not match (:class:`TemplateMismatchError`) is not corruption (every step of
+a run has the same structure): it is raised at once. An explicit ``step`` is read or fails,
+never replaced by another. :func:`restore_newest` also reports which steps were skipped, and
+:func:`quarantine` moves such a step out of the way (into ``<directory>/.unreadable/``, kept for
+inspection) so that a resumed run can save that step again (saves never overwrite).
 
 Resume pattern (what ``launch/train.py --resume`` does)::
 
@@ -77,12 +91,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import math
 import os
 import shutil
 import time
-from collections.abc import Iterator, Mapping
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -96,6 +111,9 @@ except ImportError:  # pragma: no cover
 STATE = "state"
 METADATA = "metadata"
 TRASH = ".trash"  # old steps are renamed in here, then deleted (see "Retention" above)
+UNREADABLE = ".unreadable"  # quarantine() renames unreadable steps in here (never deleted)
+
+_LOG = logging.getLogger(__name__)
 
 __all__ = [
     "make_manager",
@@ -106,9 +124,36 @@ __all__ = [
     "latest_step",
     "all_steps",
     "restore",
+    "restore_newest",
+    "restore_partial",
     "restore_metadata",
+    "quarantine",
+    "step_path",
     "to_jsonable",
+    "TemplateMismatchError",
+    "UnreadableCheckpointError",
 ]
+
+
+class TemplateMismatchError(ValueError):
+    """The restore template's structure, shapes or dtypes differ from the stored tree."""
+
+
+class UnreadableCheckpointError(RuntimeError):
+    """No checkpoint of a directory could be read; ``tried`` lists (step, path, error)."""
+
+    def __init__(self, message: str, tried: list[tuple[int, str, str]]):
+        super().__init__(message)
+        self.tried = tried
+
+
+class Restored(NamedTuple):
+    """What :func:`restore_newest` read, and the newer steps it had to skip."""
+
+    state: Any
+    metadata: dict
+    step: int
+    unreadable: tuple[tuple[int, str, str], ...]  # (step, path, error), newest first
 
 
 def _check_positive_int(name: str, value: Any, *, allow_none: bool = False) -> None:
@@ -336,7 +381,7 @@ def _check_template(stored_tree: Any, like: Any) -> None:
     missing = sorted(set(wanted) - set(stored))
     extra = sorted(set(stored) - set(wanted))
     if missing or extra:
-        raise ValueError(
+        raise TemplateMismatchError(
             "restore template does not match the checkpoint: "
             f"leaves only in the template: {missing[:8]}; only in the checkpoint: {extra[:8]}"
         )
@@ -350,7 +395,7 @@ def _check_template(stored_tree: Any, like: Any) -> None:
             data = jax.eval_shape(jax.random.key_data, x)
             shape, dtype = tuple(data.shape), data.dtype
         if tuple(meta.shape) != shape:
-            raise ValueError(
+            raise TemplateMismatchError(
                 f"restore template leaf {name!r} has shape {shape}, checkpoint has {meta.shape}"
             )
         if type(meta).__name__ == "ScalarMetadata":
@@ -359,7 +404,7 @@ def _check_template(stored_tree: Any, like: Any) -> None:
             if dtype is not None and np.dtype(meta.dtype).kind.replace("u", "i") != np.dtype(
                 dtype
             ).kind.replace("u", "i"):
-                raise ValueError(
+                raise TemplateMismatchError(
                     f"restore template leaf {name!r} has dtype {np.dtype(dtype)}, checkpoint "
                     f"has a Python {'int' if np.dtype(meta.dtype).kind in 'iu' else 'float'}"
                 )
@@ -369,7 +414,7 @@ def _check_template(stored_tree: Any, like: Any) -> None:
             # jax.eval_shape turns a NumPy float64/int64 leaf into float32/int32 (x64 off)
             stored_dtype = np.dtype(jax.dtypes.canonicalize_dtype(stored_dtype))
         if dtype is not None and stored_dtype != np.dtype(dtype):
-            raise ValueError(
+            raise TemplateMismatchError(
                 f"restore template leaf {name!r} has dtype {np.dtype(dtype)}, "
                 f"checkpoint has {np.dtype(meta.dtype)}"
             )
@@ -428,20 +473,13 @@ def _conform(restored: Any, like: Any) -> Any:
     return jax.tree.map(fix, restored, like)
 
 
-def restore(
-    manager: ocp.CheckpointManager, like: Any = None, step: int | None = None
-) -> tuple[Any, dict]:
-    """Restore ``(state, metadata)`` of ``step`` (default: the latest).
+def step_path(manager: ocp.CheckpointManager, step: int) -> str:
+    """The directory of ``step`` (orbax's default step names: the plain number)."""
+    return os.path.join(os.fspath(manager.directory), str(int(step)))
 
-    Args:
-      like: template -- a concrete state or an abstract one (``jax.eval_shape``); the result
-        has its exact pytree structure, shapes, dtypes, weak types and shardings. ``None``
-        returns the stored tree as nested dicts/lists.
-    Raises:
-      FileNotFoundError: the directory holds no checkpoint.
-      ValueError: ``step`` has no checkpoint, or ``like`` does not match the stored tree.
-    """
-    step = _resolve_step(manager, step)
+
+def _read_step(manager: ocp.CheckpointManager, step: int, like: Any,
+               check: Callable[[Any], None] | None) -> tuple[Any, dict]:
     full_like = like
     if like is None:
         state_args = ocp.args.StandardRestore()
@@ -454,13 +492,165 @@ def restore(
         args=ocp.args.Composite(**{STATE: state_args, METADATA: ocp.args.JsonRestore()}),
     )
     if like is None:
-        return out[STATE], dict(out[METADATA])
-    state = _refill_empty(_conform(out[STATE], like), full_like)
+        state = out[STATE]
+    else:
+        state = _refill_empty(_conform(out[STATE], like), full_like)
+    if check is not None:
+        check(state)
     return state, dict(out[METADATA])
 
 
+def _newest_readable(manager: ocp.CheckpointManager, read: Callable[[int], Any],
+                     what: str) -> tuple[Any, int, tuple[tuple[int, str, str], ...]]:
+    """``read(step)`` of the newest step it succeeds on (see "Unreadable checkpoints")."""
+    steps = all_steps(manager)
+    if not steps:
+        raise FileNotFoundError(f"no checkpoint in {manager.directory}")
+    tried: list[tuple[int, str, str]] = []
+    for step in reversed(steps):
+        try:
+            return read(step), step, tuple(tried)
+        except TemplateMismatchError:
+            raise
+        except Exception as e:  # noqa: BLE001 - any failure to read is "unreadable"
+            path = step_path(manager, step)
+            err = f"{type(e).__name__}: {str(e)[:500]}"
+            tried.append((step, path, err))
+            older = [s for s in steps if s < step]
+            _LOG.warning("checkpoint %s cannot be read (%s) %s: %s", path, what,
+                         f"-- falling back to step {older[-1]}" if older else
+                         "-- no older checkpoint left", err)
+    listing = "\n".join(f"  {path}: {err}" for _, path, err in tried)
+    raise UnreadableCheckpointError(
+        f"none of the {len(tried)} checkpoints in {manager.directory} can be read ({what}); "
+        f"tried, newest first:\n{listing}", tried)
+
+
+def restore_newest(
+    manager: ocp.CheckpointManager, like: Any = None, *,
+    check: Callable[[Any], None] | None = None,
+) -> Restored:
+    """Restore the newest checkpoint that can be read (see "Unreadable checkpoints").
+
+    Args:
+      like: restore template, as for :func:`restore`.
+      check: called with each restored state; an exception rejects the step like a read
+        error (e.g. non-finite parameters, which a guarded training loop never saves).
+    Returns:
+      ``Restored(state, metadata, step, unreadable)``; ``unreadable`` lists the newer steps
+      skipped, each ``(step, path, error)``.
+    Raises:
+      FileNotFoundError: the directory holds no checkpoint.
+      TemplateMismatchError: ``like`` does not match the stored tree (not a fallback case).
+      UnreadableCheckpointError: no step can be read; the message lists every path tried.
+    """
+    (state, meta), step, skipped = _newest_readable(
+        manager, lambda s: _read_step(manager, s, like, check), "restore")
+    return Restored(state, meta, step, skipped)
+
+
+def restore(
+    manager: ocp.CheckpointManager, like: Any = None, step: int | None = None, *,
+    check: Callable[[Any], None] | None = None,
+) -> tuple[Any, dict]:
+    """Restore ``(state, metadata)`` of ``step`` (default: the newest that can be read).
+
+    Args:
+      like: template -- a concrete state or an abstract one (``jax.eval_shape``); the result
+        has its exact pytree structure, shapes, dtypes, weak types and shardings. ``None``
+        returns the stored tree as nested dicts/lists.
+      step: the step to read; ``None``: the newest readable one, falling back past unreadable
+        newer ones with a warning each (:func:`restore_newest`).
+      check: see :func:`restore_newest`; with an explicit ``step`` its exception propagates.
+    Raises:
+      FileNotFoundError: the directory holds no checkpoint.
+      ValueError: ``step`` has no checkpoint, or ``like`` does not match the stored tree
+        (:class:`TemplateMismatchError`).
+      UnreadableCheckpointError: ``step=None`` and no checkpoint can be read.
+    """
+    if step is None:
+        got = restore_newest(manager, like, check=check)
+        return got.state, got.metadata
+    return _read_step(manager, _resolve_step(manager, step), like, check)
+
+
 def restore_metadata(manager: ocp.CheckpointManager, step: int | None = None) -> dict:
-    """Only the JSON metadata of ``step`` (default: the latest); reads no arrays."""
-    step = _resolve_step(manager, step)
-    out = manager.restore(step, args=ocp.args.Composite(**{METADATA: ocp.args.JsonRestore()}))
-    return dict(out[METADATA])
+    """Only the JSON metadata of ``step`` (default: the newest whose metadata can be read);
+    reads no arrays."""
+
+    def read(s: int) -> dict:
+        out = manager.restore(s, args=ocp.args.Composite(**{METADATA: ocp.args.JsonRestore()}))
+        return dict(out[METADATA])
+
+    if step is None:
+        return _newest_readable(manager, read, "metadata")[0]
+    return read(_resolve_step(manager, step))
+
+
+def quarantine(manager: ocp.CheckpointManager, step: int) -> str:
+    """Move the (unreadable) ``step`` to ``<directory>/.unreadable/<step>[-<n>]``; returns it.
+
+    A rename (atomic, nothing deleted: the files stay for inspection). Afterwards the step is
+    no longer listed, so a resumed run that falls back past it saves that step again instead
+    of skipping the save (saves never overwrite).
+    """
+    if getattr(getattr(manager, "_options", None), "read_only", False):
+        raise ValueError(f"quarantine: the manager of {manager.directory} is read-only")
+    step = _check_step(step)
+    manager.wait_until_finished()
+    src = step_path(manager, step)
+    dest_dir = os.path.join(os.fspath(manager.directory), UNREADABLE)
+    os.makedirs(dest_dir, exist_ok=True)
+    dest, n = os.path.join(dest_dir, str(step)), 1
+    while os.path.exists(dest):
+        dest, n = os.path.join(dest_dir, f"{step}-{n}"), n + 1
+    os.rename(src, dest)
+    manager.reload()
+    _LOG.warning("moved unreadable checkpoint %s to %s", src, dest)
+    return dest
+
+
+def restore_partial(
+    manager: ocp.CheckpointManager, like: Mapping[str, Any], step: int | None = None
+) -> tuple[dict, dict]:
+    """Restore only some top-level entries of a checkpoint's state, and its metadata.
+
+    ``like`` maps names of top-level state fields (e.g. ``{"params": ..., "normalizer": ...}``
+    of a TrainState) to templates as in :func:`restore`; only those arrays are read (orbax's
+    ``partial_restore``), so the rest of the stored state -- whose layout may have changed
+    since the run was written -- is never needed (``mcarl.api.load_policy``). ``step``
+    default: the newest that can be read (unreadable newer ones are skipped with a warning,
+    see "Unreadable checkpoints"). Returns ``({name: restored}, metadata)``. A template that
+    does not match the stored entries (or a name the checkpoint lacks) raises
+    :class:`TemplateMismatchError` (a ``ValueError``).
+    """
+    if step is None:
+        return _newest_readable(manager, lambda s: _restore_partial_step(manager, like, s),
+                                "partial restore")[0]
+    return _restore_partial_step(manager, like, _resolve_step(manager, step))
+
+
+def _restore_partial_step(manager: ocp.CheckpointManager, like: Mapping[str, Any],
+                          step: int) -> tuple[dict, dict]:
+    like = dict(like)
+    stored = manager.item_metadata(step)[STATE].tree
+    missing = sorted(k for k in like if k not in stored)
+    if missing:
+        raise TemplateMismatchError(
+            f"checkpoint state has no entries {missing}; it has {sorted(stored)}")
+    stripped = _strip_empty(like)
+    _check_template({k: stored[k] for k in like}, stripped)
+    # arrays come back as NumPy and are put on the device as their templates say (_conform)
+    restore_args = jax.tree.map(
+        lambda x: ocp.RestoreArgs(restore_type=np.ndarray)
+        if isinstance(x, (jax.Array, jax.ShapeDtypeStruct, np.ndarray)) else ocp.RestoreArgs(),
+        stripped)
+    path = os.path.join(os.fspath(manager.directory), str(step), STATE)
+    ckptr = ocp.Checkpointer(ocp.PyTreeCheckpointHandler())
+    try:
+        out = ckptr.restore(path, args=ocp.args.PyTreeRestore(
+            item=stripped, restore_args=restore_args, partial_restore=True))
+    finally:
+        ckptr.close()
+    state = _refill_empty(_conform(out, stripped), like)
+    return dict(state), restore_metadata(manager, step)

@@ -54,7 +54,8 @@ def _ppo_section():
 
     c = ml_collections.ConfigDict()
     for f in dataclasses.fields(PPOConfig):
-        if f.name != "network":
+        # num_iterations is derived from total_env_steps (ppo_config), not a config field
+        if f.name not in ("network", "num_iterations"):
             c[f.name] = f.default
     c.hparams = ml_collections.ConfigDict(
         {f.name: float(f.default) for f in dataclasses.fields(HParams)})
@@ -141,7 +142,12 @@ def _cpu_ppo(c: ml_collections.ConfigDict) -> None:
 def _cpu_curriculum(c: ml_collections.ConfigDict) -> None:
     """Command space of the CPU scales: forward first, no lateral commands.
 
-    * vx: max box [0, 6] (forward only, up to the paper's forward maximum), initial box [0, 1].
+    * vx: max box [0, 6] (forward only, up to the paper's forward maximum), initial box
+      [0, 1.5], the commands the evaluation's targets use (0.5 / 1.0 / 1.5 m/s). With an initial
+      [0, 1] and the fall-aware frontier (predicted and observed r_lin >= 0.8 in a bin) HACL
+      opened no bin in a 3M-step quickstart (vx_max 0.9 throughout, runs/qs5): commands
+      above 0.9 m/s were never trained (before that change the frontier reached 1.2 m/s at
+      the end of runs/qs4, whose Go1 and Go2 fell in 69-100 % of episodes at 1.0-1.5 m/s).
       With the paper's symmetric [-1, 1] start, HACL's rich-get-richer weights
       (w += 0.2 (r_lin + r_ang) / 2) amplified whichever direction was learned first: two
       1.8M-step runs learned to walk backward only (mean commanded vx -0.27 and -0.45 m/s at
@@ -155,7 +161,7 @@ def _cpu_curriculum(c: ml_collections.ConfigDict) -> None:
     cur = c.curriculum
     if "vx_max" in cur:
         cur.vx_max = (0.0, 6.0)
-        cur.vx_init = (0.0, 1.0)
+        cur.vx_init = (0.0, 1.5)
         cur.vy_max = (-0.1, 0.1)
         cur.vy_init = (-0.1, 0.1)
         cur.n_bins = (20, 1, 20)
@@ -250,7 +256,6 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         seconds=10.0,
         settle_seconds=2.0,              # ignored at the start of the speed average
         max_fall_rate=0.5,               # Table 3 cell: below the first cmd with >= this fall rate
-        distance_weights=None,           # per-component w_k of the morphology distance (None: 1)
     ))
     _apply_scale(c, scale)
     return c
@@ -261,19 +266,55 @@ def _require(cond: bool, field: str, msg: str) -> None:
         raise ValueError(f"{field}: {msg}")
 
 
+# Domains of the traced PPO hyperparameters (HParams): (low, high, low open, high open).
+# Rates and clip ranges > 0 (a negative lr ascends the loss, a clip eps <= 0 zeroes every
+# update), loss coefficients >= 0 (a negative one rewards what it should penalise), discount
+# and GAE lambda in (0, 1] (> 1 diverges), the KL target of the adaptive schedule > 0.
+_HPARAM_DOMAINS = {
+    "learning_rate": (0.0, math.inf, True, True),
+    "adapt_learning_rate": (0.0, math.inf, True, True),
+    "entropy_coef": (0.0, math.inf, False, True),
+    "value_coef": (0.0, math.inf, False, True),
+    "clip_eps": (0.0, math.inf, True, True),
+    "value_clip_eps": (0.0, math.inf, True, True),
+    "desired_kl": (0.0, math.inf, True, True),
+    "gamma": (0.0, 1.0, True, False),
+    "gae_lambda": (0.0, 1.0, True, False),
+    "latent_reg_coef": (0.0, math.inf, False, True),
+}
+
+
+def _int_at_least(c, field: str, low: int = 1) -> None:
+    v = c
+    for part in field.split("."):
+        v = v[part]
+    _require(isinstance(v, int) and not isinstance(v, bool) and v >= low, field,
+             f"must be an int >= {low}, got {v!r}")
+
+
 def validate(c: ml_collections.ConfigDict) -> None:
-    """Check every section (delegating to each package's own validation) before any compile."""
+    """Check every section (delegating to each package's own validation) before any compile.
+
+    Every numeric field is checked against its domain here or in the section's own validation
+    (env: ``mcarl.envs.config.validate``; curriculum: ``mcarl.curriculum.config.resolve``; PPO
+    structure: ``PPOConfig.validate``; network: ``NetworkConfig.validate``; eval:
+    ``mcarl.evaluate.Settings.validate``), so a bad value fails here with the field's name
+    instead of as a NaN loss (or a ZeroDivisionError) after minutes of compiling.
+    """
     from mcarl.curriculum import make_curriculum
     from mcarl.envs.config import validate as env_validate
 
     _require(c.variant in VARIANTS, "variant", f"{c.variant!r}; allowed {tuple(VARIANTS)}")
-    _require(isinstance(c.num_seeds, int) and c.num_seeds >= 1, "num_seeds",
-             f"must be an int >= 1, got {c.num_seeds!r}")
-    _require(isinstance(c.total_env_steps, int) and c.total_env_steps > 0, "total_env_steps",
-             f"must be a positive int, got {c.total_env_steps!r}")
+    _require(isinstance(c.seed, int) and not isinstance(c.seed, bool), "seed",
+             f"must be an int, got {c.seed!r}")
+    _int_at_least(c, "num_seeds")
+    _int_at_least(c, "total_env_steps")
     for name in ("checkpoint_every", "keep_checkpoints", "log_every", "iterations_per_call"):
-        v = c.run[name]
-        _require(isinstance(v, int) and v >= 1, f"run.{name}", f"must be an int >= 1, got {v!r}")
+        _int_at_least(c, f"run.{name}")
+    # ppo_config divides total_env_steps by num_envs * rollout_length before PPOConfig.validate
+    # sees them (num_envs = 0 was a ZeroDivisionError there): check both first.
+    for name in ("num_envs", "rollout_length"):
+        _int_at_least(c, f"ppo.{name}")
     env_validate(c.env)
     make_curriculum(c.curriculum)  # resolves + checks the grid; builds no XLA program
     # Mid-episode resampling draws from the env's own uniform sampler, whose bin ids (all 0)
@@ -285,11 +326,39 @@ def validate(c: ml_collections.ConfigDict) -> None:
              f"uniform sampler) cannot be combined with curriculum.kind="
              f"{c.curriculum.kind!r}: the curriculum would be fed the sampler's bin ids; set "
              f"env.command.resample_s=0 or curriculum.kind='uniform'")
-    ppo_config(c)  # PPOConfig.validate / NetworkConfig.validate name their fields
-    hparams(c)
-    for r in c.eval.robots:
-        from mcarl.envs.config import ROBOTS
-        _require(r in ROBOTS, "eval.robots", f"unknown robot {r!r}; allowed {ROBOTS}")
+    # NetworkConfig.validate checks the structure; its float/bool fields are checked here
+    for name in ("init_log_std", "actor_out_scale"):
+        v = c.network[name]
+        _require(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                 and (name != "actor_out_scale" or v > 0), f"network.{name}",
+                 f"must be a finite number{' > 0' if name == 'actor_out_scale' else ''}, "
+                 f"got {v!r}")
+    for name in ("use_privileged", "critic_encoder_grad"):
+        _require(isinstance(c.network[name], bool), f"network.{name}",
+                 f"must be a bool, got {c.network[name]!r}")
+    n_iter = ppo_config(c).num_iterations  # PPOConfig.validate / NetworkConfig.validate
+    # The run loop advances `iterations_per_call` iterations per call and logs / checkpoints
+    # when the count is a multiple of log_every / checkpoint_every: a cadence that is not a
+    # multiple of the call size would silently happen at the lcm only, and a total that is not
+    # one would overshoot the configured number of iterations.
+    k = c.run.iterations_per_call
+    for name in ("log_every", "checkpoint_every"):
+        _require(c.run[name] % k == 0, f"run.{name}",
+                 f"{c.run[name]} must be a multiple of run.iterations_per_call={k}")
+    _require(n_iter % k == 0, "run.iterations_per_call",
+             f"{k} must divide the number of iterations {n_iter} (= ceil(total_env_steps / "
+             f"(ppo.num_envs * ppo.rollout_length))); change total_env_steps or the call size")
+    hparams(c)  # finite numbers
+    for name, (lo, hi, lo_open, hi_open) in _HPARAM_DOMAINS.items():
+        if name not in c.ppo.hparams:  # HParams(**hp) in hparams() already named the field
+            continue
+        v = float(c.ppo.hparams[name])
+        bad = (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi)
+        _require(not bad, f"ppo.hparams.{name}",
+                 f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}, "
+                 f"got {v!r}")
+    from mcarl.evaluate import settings_from_config
+    settings_from_config(c)  # eval section: robots, speeds, counts, durations, fall rate
 
 
 def ppo_config(c: ml_collections.ConfigDict):
@@ -302,8 +371,9 @@ def ppo_config(c: ml_collections.ConfigDict):
     known = {f.name for f in dataclasses.fields(NetworkConfig)}
     extra = set(net) - known
     _require(not extra, "network", f"unknown fields {sorted(extra)}; allowed {sorted(known)}")
+    # (run configs written before num_iterations left the section still carry it: ignored)
     ppo = {k: (tuple(v) if isinstance(v, (list, tuple)) else v)
-           for k, v in c.ppo.to_dict().items() if k != "hparams"}
+           for k, v in c.ppo.to_dict().items() if k not in ("hparams", "num_iterations")}
     known = {f.name for f in dataclasses.fields(PPOConfig)} - {"network"}
     extra = set(ppo) - known
     _require(not extra, "ppo", f"unknown fields {sorted(extra)}; allowed {sorted(known)}")

@@ -14,7 +14,9 @@ collide with the floor, not only the feet) whatever the training config had (``c
 argument; recorded in ``eval.json``). For every forward speed ``v`` of ``config.eval.speeds``
 (default 0.0 -- standing, the drift check at zero command -- then 0.5 to 4.0 m/s in 0.5 m/s
 steps; 6.0 at the paper scale), ``num_envs`` envs get the command (v, 0, 0) for ``seconds``; all
-speeds of one robot run in one jitted rollout. Env-factor randomisation and observation noise
+robots and speeds run through ONE compiled rollout (``api.rollout_robots``: a single-robot
+program with the robot's model numbers as arguments, called per robot; every robot's envs get
+the same key and commands). Env-factor randomisation and observation noise
 are off (nominal friction, payload, motor strength, ...) unless ``noisy=True``; the initial
 joint-angle noise of the config stays, so the envs differ.
 
@@ -284,32 +286,61 @@ def eval_env_config(robot: str, base_env, settings: Settings):
                               episode_seconds=settings.seconds + 2 * dt)
 
 
-def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None
-                    ) -> List[Dict[str, Any]]:
-    """Sweep rows of ``policy`` (a ``Policy`` or None = zero actions) on every robot."""
+def _commands(settings: Settings) -> np.ndarray:
+    """[S * n, 3] commands, speed-major: n envs per commanded forward speed."""
+    S, n = len(settings.speeds), settings.num_envs
+    cmd = np.zeros((S * n, 3), np.float32)
+    cmd[:, 0] = np.repeat(np.asarray(settings.speeds, np.float32), n)
+    return cmd
+
+
+def _robot_rows(robot, traj, cmd, settings: Settings) -> List[Dict[str, Any]]:
+    vel, wz, quat, dones, term = jax.device_get(
+        (traj.base_lin_vel[..., :2], traj.base_ang_vel[..., 2], traj.qpos[..., 3:7],
+         traj.dones, traj.terminated))
+    stats = per_env_stats(vel[..., 0], dones, term, cmd[:, 0], traj.dt,
+                          settings.settle_seconds, vy=vel[..., 1], wz=wz, cmd_wz=cmd[:, 2],
+                          quat=quat)
+    return sweep_rows(robot, settings.speeds, stats)
+
+
+def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
+                    per_robot: bool = False) -> List[Dict[str, Any]]:
+    """Sweep rows of ``policy`` (a ``Policy`` or None = zero actions) on every robot.
+
+    All robots run through one compiled program (``api.rollout_robots``: the single-robot
+    rollout with the robot's model numbers as arguments, each env on its robot's own model);
+    every robot's envs get the same ``key`` (``split(key, S * n)``) and commands.
+    ``per_robot=True``: the former path, one ``api.rollout`` (one compile) per robot, with the
+    model numbers as compile-time constants -- the same numbers up to float round-off, which
+    an unstable gait amplifies over a long rollout (a 1e-7 rad change of the initial joint
+    angles moves the per-robot path's numbers as much).
+    """
     from mcarl import api
 
     settings.validate()
     key = jax.random.PRNGKey(0) if key is None else key
     S, n = len(settings.speeds), settings.num_envs
-    cmd = np.zeros((S * n, 3), np.float32)
-    cmd[:, 0] = np.repeat(np.asarray(settings.speeds, np.float32), n)
+    cmd = _commands(settings)
     base_env = env_config if env_config is not None else (
         policy.config.env if policy is not None else None)
+    cfgs = {robot: eval_env_config(robot, base_env, settings) for robot in settings.robots}
+    c0 = cfgs[settings.robots[0]]
+    dt = float(c0.sim_dt * c0.decimation)
+    steps = max(1, int(round(settings.seconds / dt)))
     rows: List[Dict[str, Any]] = []
+    if per_robot:
+        for robot in settings.robots:
+            traj = api.rollout(policy, robot, commands=cmd, num_envs=S * n, steps=steps,
+                               key=key, env_config=cfgs[robot], noisy=settings.noisy,
+                               obs_keys=())
+            rows += _robot_rows(robot, traj, cmd, settings)
+        return rows
+    trajs = api.rollout_robots(policy, settings.robots, commands=cmd, num_envs=S * n,
+                               steps=steps, key=key, env_config=c0, noisy=settings.noisy,
+                               obs_keys=())
     for robot in settings.robots:
-        env_cfg = eval_env_config(robot, base_env, settings)
-        dt = float(env_cfg.sim_dt * env_cfg.decimation)
-        steps = max(1, int(round(settings.seconds / dt)))
-        traj = api.rollout(policy, robot, commands=cmd, num_envs=S * n, steps=steps, key=key,
-                           env_config=env_cfg, noisy=settings.noisy, obs_keys=())
-        vel, wz, quat, dones, term = jax.device_get(
-            (traj.base_lin_vel[..., :2], traj.base_ang_vel[..., 2], traj.qpos[..., 3:7],
-             traj.dones, traj.terminated))
-        stats = per_env_stats(vel[..., 0], dones, term, cmd[:, 0], traj.dt,
-                              settings.settle_seconds, vy=vel[..., 1], wz=wz, cmd_wz=cmd[:, 2],
-                              quat=quat)
-        rows += sweep_rows(robot, settings.speeds, stats)
+        rows += _robot_rows(robot, trajs[robot], cmd, settings)
     return rows
 
 
@@ -426,8 +457,8 @@ EVAL_DIRS = {"student": "eval", "teacher": "eval_teacher"}
 
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              out_dir: Optional[str] = None, key=None, write: bool = True,
-             policy_path: str = "student", collisions: str = "all", **overrides
-             ) -> EvalResult:
+             policy_path: str = "student", collisions: str = "all", per_robot: bool = False,
+             **overrides) -> EvalResult:
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate
@@ -435,13 +466,14 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     "all" (full body, default) or "feet", whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a
     simulation-only diagnostic; written to ``<run>/eval_teacher`` by default).
+    ``per_robot=True``: one compile per robot (the former path; see ``evaluate_policy``).
     """
     from mcarl import api
 
     policy = api.load_policy(run, seed=seed, step=step, policy_path=policy_path)
     config = policy.config
     settings = settings_from_config(config, collisions=collisions, **overrides)
-    sweep = evaluate_policy(policy, settings, key=key)
+    sweep = evaluate_policy(policy, settings, key=key, per_robot=per_robot)
     table = table_rows(sweep, settings, variant=str(config.variant),
                        inputs=INPUT_NAMES.get(config.network.input_set,
                                               config.network.input_set),
@@ -452,6 +484,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     run_dir, _, _ = api.resolve_checkpoint(run)
     meta = dict(run=os.path.abspath(run), checkpoint_step=policy.step, seed=seed,
                 policy_path=policy_path,
+                rollout="per_robot" if per_robot else "one_program",
                 variant=config.variant, train_robot=config.env.robot,
                 train_collisions=str(config.env.get("collisions", "feet")),
                 settings=dataclasses.asdict(settings), definition=DEFINITION)

@@ -14,6 +14,25 @@ exactly what the uninterrupted run would have (tests/test_run.py checks this).
 
 Seeds: ``num_seeds = S > 1`` vmaps ``init`` and ``iteration`` over S keys: S seeds in one compiled
 program, every TrainState leaf with a leading seed axis; metrics are logged per seed.
+
+A run that cannot silently go bad
+---------------------------------
+* Config: :func:`mcarl.config.validate` checks every field's domain before anything compiles.
+* Non-finite state: after every call a tiny jitted reduction folds "are the parameters and the
+  metrics all finite?" into a device scalar holding the first bad iteration; it is dispatched
+  asynchronously (no device->host sync per iteration) and read on the host at every log step
+  and before every checkpoint save, when the host syncs anyway. A bad value stops the run with
+  :class:`NonFiniteError` naming the first bad iteration, *before* that state is logged or
+  saved: the newest checkpoint stays the last good one (``resume=True`` restarts from it;
+  with the same rng it would reach the same NaN, so change the config first).
+* Unreadable checkpoints: ``resume=True`` restores the newest checkpoint that can be read and
+  whose parameters are finite (:func:`mcarl.checkpoint.restore_newest`, a warning naming each
+  skipped path); the skipped newer steps are moved to ``checkpoints/.unreadable/`` so that the
+  resumed run saves those steps again; if none can be read the run fails listing every path.
+* ``kill -9``: checkpoints are atomic (see :mod:`mcarl.checkpoint`); metrics.csv rows a killed
+  run had logged after its last checkpoint are dropped on resume (the resumed run logs those
+  iterations again), so every (iteration, seed) row appears once. TensorBoard event files are
+  append-only: there such iterations appear twice (the later point is the resumed run's).
 """
 from __future__ import annotations
 
@@ -28,8 +47,53 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mcarl import api
 from mcarl import checkpoint as ckpt
 from mcarl import config as mcfg
+
+
+class NonFiniteError(RuntimeError):
+    """Training produced a NaN / inf parameter or metric; the bad state was not checkpointed.
+
+    ``iteration``: the first iteration (iteration count after the call) whose parameters or
+    metrics were non-finite; ``detected_at``: the iteration at which the host saw it (the next
+    log / checkpoint step); ``last_checkpoint``: the newest checkpoint's step (None if none).
+    """
+
+    def __init__(self, message: str, *, iteration: int, detected_at: int,
+                 last_checkpoint: Optional[int]):
+        super().__init__(message)
+        self.iteration = iteration
+        self.detected_at = detected_at
+        self.last_checkpoint = last_checkpoint
+
+
+def _is_float(x) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jnp.inexact)
+
+
+@jax.jit
+def _first_nonfinite(first_bad, iteration, params, metrics):
+    """``iteration`` if ``first_bad < 0`` and a float leaf of params / metrics is non-finite,
+    else ``first_bad``: one scalar on the device, read by the host only when it syncs anyway."""
+    oks = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves((params, metrics)) if _is_float(x)]
+    ok = jnp.all(jnp.stack(oks)) if oks else jnp.bool_(True)
+    return jnp.where((first_bad < 0) & ~ok, jnp.asarray(iteration, jnp.int32), first_bad)
+
+
+def _nonfinite_names(tree, limit: int = 8) -> List[str]:
+    """Key paths of the float leaves of ``tree`` holding a NaN / inf (host side, for errors)."""
+    bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_flatten_with_path(
+        jax.device_get(tree))[0] if _is_float(np.asarray(x)) and not np.all(np.isfinite(x))]
+    return bad[:limit] + ([f"... {len(bad) - limit} more"] if len(bad) > limit else [])
+
+
+def _check_finite_params(ts) -> None:
+    """Restore check: a checkpoint with non-finite parameters is treated as unreadable (a
+    guarded run never saves one; an older or damaged one is skipped)."""
+    bad = _nonfinite_names(ts.params)
+    if bad:
+        raise ValueError(f"non-finite parameters {bad}")
 
 
 def _scalars(m: Dict[str, Any]) -> Dict[str, np.ndarray]:
@@ -44,13 +108,30 @@ class _Logger:
     Not a carry: host-side I/O only, outside every jitted function.
     """
 
-    def __init__(self, workdir: str, num_seeds: int, resume: bool):
+    def __init__(self, workdir: str, num_seeds: int, resume: bool, start: int = 0):
+        """``resume``: continue the CSV after iteration ``start`` (the restored checkpoint's):
+        rows of later iterations -- logged by a run that was killed or stopped after its last
+        checkpoint -- are dropped (atomic rewrite), since the resumed run logs them again."""
         self.path = os.path.join(workdir, "metrics.csv")
         self.num_seeds = num_seeds
         self.fields: Optional[List[str]] = None
         if resume and os.path.exists(self.path):
-            with open(self.path) as f:
-                self.fields = next(csv.reader(f), None)
+            with open(self.path, newline="") as f:
+                reader = csv.reader(f)
+                self.fields = next(reader, None)
+                rows = list(reader)
+            if self.fields and "iteration" in self.fields:
+                col = self.fields.index("iteration")
+                # a row of another length is a line torn by the kill: dropped as well
+                keep = [r for r in rows
+                        if len(r) == len(self.fields) and _as_int(r[col]) <= start]
+                if len(keep) != len(rows):
+                    tmp = self.path + ".tmp"
+                    with open(tmp, "w", newline="") as f:
+                        w = csv.writer(f)
+                        w.writerow(self.fields)
+                        w.writerows(keep)
+                    os.replace(tmp, self.path)
         elif os.path.exists(self.path):
             os.remove(self.path)
         try:
@@ -85,6 +166,14 @@ class _Logger:
     def close(self):
         for tb in self.tb:
             tb.close()
+
+
+def _as_int(s: str) -> float:
+    """A CSV iteration cell as a number (a torn last line of a killed run: +inf, dropped)."""
+    try:
+        return int(s)
+    except ValueError:
+        return float("inf")
 
 
 # Memo of compiled trainers keyed by the config's JSON (at most _MEMO_SIZE entries): a process
@@ -151,6 +240,8 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
     k = config.run.iterations_per_call
     stop = total if max_iterations is None else min(total, max_iterations)
     trainer, env, curriculum, hparams, init, step = make_trainer(config)
+    # what load_policy needs besides the arrays, saved with every checkpoint (mcarl/api.py)
+    policy_spec = api.policy_spec_json(config, trainer, env)
 
     t0 = time.time()
     ts = init(_keys(config))
@@ -158,9 +249,14 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
                                 keep=config.run.keep_checkpoints)
     done = 0
     if resume and ckpt.latest_step(manager) is not None:
-        ts, meta = ckpt.restore(manager, like=ts)
-        done = int(meta["step"])
-    logger = _Logger(workdir, config.num_seeds, resume=resume and done > 0)
+        got = ckpt.restore_newest(manager, like=ts, check=_check_finite_params)
+        # the skipped newer steps (each already logged) are moved aside, so the resumed run
+        # saves those steps again instead of skipping the save (saves never overwrite)
+        for bad_step, _, _ in got.unreadable:
+            ckpt.quarantine(manager, bad_step)
+        ts, done = got.state, int(got.step)
+    last_saved: Optional[int] = done if done > 0 else None
+    logger = _Logger(workdir, config.num_seeds, resume=resume and done > 0, start=done)
     history: List[Dict[str, Any]] = []
     bar = None
     if progress:
@@ -170,11 +266,19 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
                    desc=f"{config.variant}/{config.scale}")
     steps_per_iter = config.ppo.num_envs * config.ppo.rollout_length * config.num_seeds
     last_t, last_done = time.time(), done
+    first_bad = jnp.int32(-1)  # device scalar: first iteration with a non-finite value
     try:
         while done < stop:
             ts, m = step(ts)
             done += k
-            if done % config.run.log_every == 0 or done >= stop:
+            first_bad = _first_nonfinite(first_bad, done, ts.params, m)
+            log_now = done % config.run.log_every == 0 or done >= stop
+            save_now = done % config.run.checkpoint_every == 0 or done >= stop
+            if log_now or save_now:  # the host syncs here anyway (metrics / checkpoint copy)
+                bad = int(first_bad)
+                if bad >= 0:
+                    raise _nonfinite_error(bad, done, k, ts, m, last_saved, manager)
+            if log_now:
                 sc = _scalars(m)
                 now = time.time()
                 sps = (done - last_done) * steps_per_iter / max(now - last_t, 1e-9)
@@ -188,9 +292,12 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
                     bar.set_postfix(_postfix(sc), refresh=False)
             if bar is not None:
                 bar.update(k)
-            if done % config.run.checkpoint_every == 0 or done >= stop:
-                ckpt.save(manager, done, ts, {"config": config.to_dict(), "iteration": done},
-                          force=True)
+            if save_now:
+                if ckpt.save(manager, done, ts, {"config": config.to_dict(),
+                                                 "iteration": done,
+                                                 api.POLICY_SPEC_KEY: policy_spec},
+                             force=True):
+                    last_saved = done
     finally:
         if bar is not None:
             bar.close()
@@ -199,6 +306,20 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
         ckpt.close(manager)
     return {"state": ts, "history": history, "workdir": workdir, "iterations": done,
             "wall_s": time.time() - t0, "trainer": trainer, "env": env}
+
+
+def _nonfinite_error(bad: int, done: int, k: int, ts, m, last_saved: Optional[int],
+                     manager) -> NonFiniteError:
+    where = f"iteration {bad}" if k == 1 else f"iterations {bad - k + 1}..{bad} (one call)"
+    params, metrics = _nonfinite_names(ts.params), _nonfinite_names(m)
+    newest = (f"the newest checkpoint is step {last_saved} in {manager.directory}"
+              if last_saved is not None else "no checkpoint was saved yet")
+    return NonFiniteError(
+        f"training state became non-finite at {where} (seen at iteration {done}); non-finite "
+        f"now: params {params}, metrics {metrics}. The run was stopped without saving this "
+        f"state: {newest}. Resuming replays the same rng from there, so change the config "
+        f"first (e.g. a lower ppo.hparams.learning_rate or ppo.max_grad_norm).",
+        iteration=bad, detected_at=done, last_checkpoint=last_saved)
 
 
 def _postfix(sc: Dict[str, np.ndarray]) -> Dict[str, str]:

@@ -252,3 +252,130 @@ def test_load_policy_picks_seed(trained, tmp_path):
                                    rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="seed"):
         mcarl.load_policy(str(tmp_path), seed=2)
+
+
+# ------------------------------------------------------- policy spec, reading only the policy
+def test_policy_spec_from_config_matches_trainer(trained):
+    """The spec ``load_policy`` derives from config.json (checkpoints without a saved spec)
+    equals the one of the training run's trainer and env, for both policy paths."""
+    cfg = api.read_config(trained["workdir"])
+    trainer, env = trained["trainer"], trained["env"]
+    js = api.policy_spec_json(cfg)
+    assert js == api.policy_spec_json(cfg, trainer, env)
+    assert sorted(js["norm_keys"]) == sorted(trained["state"].normalizer.mean)
+    for path in api.POLICY_PATHS:
+        assert api._spec_of(js, path) == api._policy_spec(trainer, env, path)
+
+
+def test_obs_sizes_without_env(trained):
+    """``_obs_sizes`` (no env built) = the observation shapes of ``env.reset``, with and
+    without the gait clock."""
+    from mcarl.envs import JoystickEnv
+
+    env = trained["env"]
+    cfgs = [env.cfg, api.copy.deepcopy(env.cfg)]
+    cfgs[1].gait.frequency = 0.0 if env.cfg.gait.frequency > 0 else 2.0
+    cfgs[1].history_len = int(env.cfg.history_len) + 3
+    for c, e in zip(cfgs, (env, None)):
+        e = e or JoystickEnv(c)
+        st = jax.eval_shape(e.reset, jax.random.PRNGKey(0))
+        assert api._obs_sizes(c) == {k: tuple(v.shape) for k, v in st.obs.items()}
+    assert ("clock" in api._obs_sizes(cfgs[0])) != ("clock" in api._obs_sizes(cfgs[1]))
+
+
+def test_load_policy_reads_only_the_policy(trained, tmp_path, monkeypatch):
+    """No env or trainer is built, and only params + normaliser are read: a checkpoint whose
+    other TrainState entries have another layout (as after a change of the curriculum carry)
+    loads; a policy spec in the checkpoint metadata is used (else config.json's)."""
+    import json
+
+    from mcarl import checkpoint as ckpt
+    from mcarl import run
+    from mcarl.envs import JoystickEnv
+
+    ts, trainer = trained["state"], trained["trainer"]
+    with open(os.path.join(trained["workdir"], "config.json")) as f:
+        cfg = json.load(f)
+    with open(tmp_path / "config.json", "w") as f:
+        json.dump(cfg, f)
+    spec = api.policy_spec_json(api.read_config(trained["workdir"]))
+    state = dict(params=ts.params, normalizer=ts.normalizer, env_steps=ts.env_steps,
+                 curriculum_state={"an_old_layout": jnp.zeros(3)})
+    with ckpt.open_manager(tmp_path / "checkpoints") as mgr:
+        ckpt.save(mgr, 2, state, {"config": cfg})  # no spec: derived from config.json
+        ckpt.save(mgr, 3, state, {"config": cfg, api.POLICY_SPEC_KEY: spec})
+        ckpt.save(mgr, 4, state, {"config": cfg, api.POLICY_SPEC_KEY: dict(spec, norm_clip=0.5)})
+
+    def boom(*a, **k):
+        raise AssertionError("load_policy built an env or a trainer")
+
+    monkeypatch.setattr(JoystickEnv, "__init__", boom)
+    monkeypatch.setattr(run, "make_trainer", boom)
+    obs = ts.env_state.obs
+    want = np.asarray(trainer.deploy_policy(ts)(obs))
+    for step in (2, 3):
+        pol = mcarl.load_policy(str(tmp_path), step=step)
+        assert pol.step == step and pol.spec == api._policy_spec(trainer, trained["env"])
+        np.testing.assert_allclose(np.asarray(pol.apply(obs)), want, rtol=1e-6, atol=1e-7)
+    assert mcarl.load_policy(str(tmp_path)).spec.norm_clip == 0.5  # the saved spec counts
+    # a spec whose networks do not fit the stored params: orbax is never asked to cast
+    with ckpt.open_manager(tmp_path / "checkpoints") as mgr:
+        hidden = list(spec["network"]["actor_hidden"])
+        bad = dict(spec, network=dict(spec["network"], actor_hidden=[hidden[0] + 1] + hidden[1:]))
+        ckpt.save(mgr, 5, state, {"config": cfg, api.POLICY_SPEC_KEY: bad})
+    with pytest.raises(ValueError, match="shape"):
+        mcarl.load_policy(str(tmp_path), step=5)
+
+
+def _same(a, b, path=""):
+    """Recursive equality of env attributes (arrays, pytrees, models, configs)."""
+    import dataclasses as dc
+
+    import ml_collections
+
+    if isinstance(a, ml_collections.ConfigDict):
+        assert a.to_dict() == b.to_dict(), path
+    elif isinstance(a, mujoco.MjModel):
+        for name in dir(a):
+            x = getattr(a, name, None)
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, getattr(b, name), err_msg=f"{path}.{name}")
+    elif isinstance(a, (jax.Array, np.ndarray)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
+    elif isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            _same(a[k], b[k], f"{path}[{k!r}]")
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{path}[{i}]")
+    elif dc.is_dataclass(a) and not isinstance(a, type):
+        for f in dc.fields(a):
+            _same(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+    elif hasattr(a, "_asdict"):
+        _same(a._asdict(), b._asdict(), path)
+    elif type(a).__name__ == "SysBatch":
+        assert a.names == b.names, path
+        _same(a.base, b.base, f"{path}.base")
+    elif callable(a):  # the command sampler: a closure over the (equal) config
+        assert type(a) is type(b), path
+    else:
+        assert a == b, path
+
+
+def test_robot_env_equals_the_robots_own_env():
+    """``rollout_robots`` draws each robot's episodes with ``_robot_env`` (the first robot's env
+    with the robot-specific attributes rebuilt): every attribute equals a JoystickEnv built for
+    that robot (a new robot-specific attribute of the env would fail here)."""
+    from mcarl.envs import JoystickEnv
+
+    template = JoystickEnv(api.env_config_for("go1"))
+    for robot in ("mini_cheetah", "a1"):
+        cfg = api.env_config_for(robot)
+        own, light = JoystickEnv(cfg), api._robot_env(template, cfg)
+        assert set(vars(own)) == set(vars(light))
+        for k in vars(own):
+            _same(getattr(own, k), getattr(light, k), k)
+    with pytest.raises(ValueError, match="differ only in robot"):
+        api._robot_env(template, api.env_config_for("a1", noisy=True))

@@ -342,3 +342,91 @@ def test_zero_size_leaves_round_trip(tmp_path):
     np.testing.assert_array_equal(np.asarray(got["qpos"]), np.asarray(state["qpos"]))
     np.testing.assert_array_equal(np.asarray(got["nested"]["k"]), np.asarray(state["nested"]["k"]))
     checkpoint.close(mgr)
+
+
+def _corrupt_step(step_dir):
+    """Truncate every array data file of a saved step to half its size (a copy cut short)."""
+    data = [os.path.join(d, f) for d, _, fs in os.walk(os.path.join(step_dir, "state"))
+            for f in fs if os.sep + "d" + os.sep in os.path.join(d, f) + os.sep]
+    assert data, step_dir
+    for path in data:
+        with open(path, "r+b") as f:
+            f.truncate(os.path.getsize(path) // 2)
+
+
+def _three_steps(directory):
+    with checkpoint.open_manager(directory, keep=3) as mgr:
+        for s in (1, 2, 3):
+            checkpoint.save(mgr, s, {"x": jnp.full((64,), float(s)), "n": s}, {"tag": s})
+
+
+# A failed read of one array leaves orbax's other pending tensorstore reads to call back into
+# the asyncio loop it has already closed ("Event loop is closed", unraisable): harmless noise.
+_IGNORE_CLOSED_LOOP = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+
+@_IGNORE_CLOSED_LOOP
+def test_unreadable_newest_falls_back_with_warning(tmp_path, caplog):
+    """A listed but corrupt newest step: restore(step=None) warns naming its path and returns
+    the previous one; an explicit step is never replaced; quarantine lets it be saved again."""
+    _three_steps(tmp_path)
+    _corrupt_step(tmp_path / "3")
+    like = {"x": jnp.zeros(64), "n": 0}
+    mgr = checkpoint.make_manager(tmp_path, keep=3)
+    assert checkpoint.latest_step(mgr) == 3  # still listed: the rename made it "complete"
+    with caplog.at_level("WARNING", logger="mcarl.checkpoint"):
+        state, meta = checkpoint.restore(mgr, like)
+    assert meta["step"] == 2 and state["n"] == 2
+    np.testing.assert_array_equal(state["x"], np.full(64, 2.0))
+    assert any(str(tmp_path / "3") in r.getMessage() and "step 2" in r.getMessage()
+               for r in caplog.records), [r.getMessage() for r in caplog.records]
+    got = checkpoint.restore_newest(mgr, like)
+    assert got.step == 2 and [s for s, _, _ in got.unreadable] == [3]
+    assert got.unreadable[0][1] == str(tmp_path / "3")
+    with pytest.raises(Exception):  # an explicit step is read or fails
+        checkpoint.restore(mgr, like, step=3)
+    # a template mismatch is not corruption: raised at once, no fallback
+    with pytest.raises(checkpoint.TemplateMismatchError, match="'x' has shape"):
+        checkpoint.restore(mgr, {"x": jnp.zeros(3), "n": 0})
+    # a failing check rejects a step like a read error
+    def reject_two(s):
+        if s["n"] == 2:
+            raise ValueError("bad values")
+    got = checkpoint.restore_newest(mgr, like, check=reject_two)
+    assert got.step == 1 and [s for s, _, _ in got.unreadable] == [3, 2]
+    assert "bad values" in got.unreadable[1][2]
+    # quarantine: moved aside (kept), no longer listed, the step can be saved again
+    dest = checkpoint.quarantine(mgr, 3)
+    assert dest == str(tmp_path / checkpoint.UNREADABLE / "3") and os.path.isdir(dest)
+    assert checkpoint.all_steps(mgr) == [1, 2]
+    assert checkpoint.save(mgr, 3, {"x": jnp.full((64,), 30.0), "n": 3})
+    checkpoint.wait(mgr)
+    np.testing.assert_array_equal(checkpoint.restore(mgr, like)[0]["x"], np.full(64, 30.0))
+    checkpoint.close(mgr)
+    mgr = checkpoint.make_manager(tmp_path, keep=3)  # a fresh manager does not list it either
+    assert checkpoint.all_steps(mgr) == [1, 2, 3]
+    checkpoint.close(mgr)
+
+
+@_IGNORE_CLOSED_LOOP
+def test_no_readable_checkpoint_lists_paths(tmp_path):
+    _three_steps(tmp_path)
+    for s in (1, 2, 3):
+        _corrupt_step(tmp_path / str(s))
+    with open(tmp_path / "3" / "metadata" / "metadata", "wb") as f:
+        f.write(b"\xff\xfe not json")
+    mgr = checkpoint.make_manager(tmp_path, read_only=True)
+    with pytest.raises(checkpoint.UnreadableCheckpointError) as e:
+        checkpoint.restore(mgr, {"x": jnp.zeros(64), "n": 0})
+    msg = str(e.value)
+    assert "none of the 3 checkpoints" in msg
+    for s in (1, 2, 3):
+        assert str(tmp_path / str(s)) in msg
+    assert [s for s, _, _ in e.value.tried] == [3, 2, 1]
+    # metadata alone: step 3's JSON is garbage, step 2's is intact
+    assert checkpoint.restore_metadata(mgr)["tag"] == 2
+    with pytest.raises(Exception):
+        checkpoint.restore_metadata(mgr, step=3)
+    with pytest.raises(ValueError, match="read-only"):
+        checkpoint.quarantine(mgr, 3)
+    checkpoint.close(mgr)

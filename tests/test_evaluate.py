@@ -128,8 +128,10 @@ def test_evaluate_matches_numpy_recomputation(evaluated):
     base = copy.deepcopy(pol.config.env)
     base.collisions = "all"
     env_cfg = api.env_config_for("go1", base, episode_seconds=1.0 + 0.04)
-    tr = jax.device_get(api.rollout(pol, "go1", commands=cmd, num_envs=n_env, steps=50,
-                                    key=jax.random.PRNGKey(0), env_config=env_cfg, obs_keys=()))
+    # the evaluation's own program: all robots in one batch (same compiled function)
+    tr = jax.device_get(api.rollout_robots(pol, ROBOTS, commands=cmd, num_envs=n_env, steps=50,
+                                           key=jax.random.PRNGKey(0), env_config=env_cfg,
+                                           obs_keys=())["go1"])
     t0 = 10  # 0.2 s / 0.02 s
     for k, v in enumerate(SPEEDS):
         speeds, errs, vys, werrs, heads, fells = [], [], [], [], [], []
@@ -154,6 +156,34 @@ def test_evaluate_matches_numpy_recomputation(evaluated):
         assert row["heading_change_deg"] == pytest.approx(np.mean(heads), abs=1e-4)
         assert row["heading_change_std_deg"] == pytest.approx(np.std(heads), abs=1e-4)
         assert row["fall_rate"] == pytest.approx(np.mean(fells))
+
+
+def test_single_program_matches_per_robot_path(evaluated):
+    """The evaluation runs all robots in ONE compiled program (one rollout compile); its
+    numbers equal the former path's (one ``api.rollout`` per robot, same key and commands) up
+    to float round-off."""
+    run, res = evaluated
+    pol = api.load_policy(run["workdir"])
+    before = api._rollout_fn.cache_info()
+    again = ev.evaluate_policy(pol, res.settings)
+    assert api._rollout_fn.cache_info().misses == before.misses  # no per-robot rollout
+    s = res.settings
+    c0 = ev.eval_env_config(s.robots[0], pol.config.env, s)
+    jss = tuple(json.dumps(api._jsonable(api.env_config_for(r, c0).to_dict()), sort_keys=True)
+                for r in s.robots)
+    fn = api._robots_rollout_fn(jss, len(s.speeds) * s.num_envs, 50, pol.spec, ())
+    assert fn.jitted._cache_size() == 1  # four robots, one compiled program
+    assert again == res.sweep  # deterministic
+    old = ev.evaluate_policy(pol, res.settings, per_robot=True)
+    assert [(r["robot"], r["cmd_vx"]) for r in old] == [(r["robot"], r["cmd_vx"])
+                                                        for r in res.sweep]
+    for a, b in zip(old, res.sweep):
+        assert a["fall_rate"] == b["fall_rate"] and a["num_envs"] == b["num_envs"]
+        for k in ("speed_mean", "speed_std", "tracking_error", "vy_mean", "vy_std",
+                  "yaw_rate_error"):
+            assert b[k] == pytest.approx(a[k], abs=1e-4), (a["robot"], a["cmd_vx"], k)
+        for k in ("heading_change_deg", "heading_change_std_deg"):
+            assert b[k] == pytest.approx(a[k], abs=1e-2), (a["robot"], a["cmd_vx"], k)
 
 
 def test_per_env_stats_hand_made():

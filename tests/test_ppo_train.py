@@ -244,6 +244,19 @@ def test_student_rollout_mask_and_latent_regulariser(env):
         make_train(PPOConfig(student_rollout_frac=1.5, network=SMALL_NET), env)
 
 
+def test_kl_teacher_excludes_the_adaptation_modules_drift(env):
+    """With the policy frozen (lr 0) only the adaptation module moves: the student envs' actor
+    input l_t changes, so the mean KL is > 0, while the KL over the teacher-latent envs (what
+    the lr schedules read) is 0."""
+    cfg = PPOConfig(num_envs=32, rollout_length=8, num_minibatches=2, network=SMALL_NET,
+                    student_rollout_frac=0.5, lr_schedule="fixed")
+    tr = make_train(cfg, env, CURRICULUM)
+    ts = tr.init(jax.random.PRNGKey(4), HParams(learning_rate=0.0, adapt_learning_rate=1e-2))
+    ts, m = tr.train_iteration(ts)
+    assert float(m["kl"]) > 1e-6
+    assert abs(float(m["kl_teacher"])) < 1e-7
+
+
 def test_max_std_cap(env):
     """PPOConfig.max_std: std = cap * sigmoid(raw), started at 0.95 cap, the cap linear from
     start to end; the entropy bonus acts on the std below the cap (with the earlier hard

@@ -80,3 +80,19 @@ def test_invalid_config_fails_before_compile():
         mcfg.validate(c)
     c.curriculum.kind = "uniform"  # a curriculum that ignores its events: allowed
     mcfg.validate(c)
+
+
+def test_resumed_csv_drops_rows_after_the_checkpoint(tmp_path):
+    """A run killed after logging iterations its last checkpoint does not hold: on resume from
+    that checkpoint those rows (and a torn last line) are dropped, so the resumed run's rows
+    follow without duplicates. No compile: the logger alone."""
+    path = tmp_path / "metrics.csv"
+    path.write_text("iteration,seed,env_steps,wall_s,loss\n"
+                    "1,0,64.0,1.0,0.5\n2,0,128.0,2.0,0.4\n3,0,192.0,3.0,0.3\n4,0,25")
+    logger = run._Logger(str(tmp_path), num_seeds=1, resume=True, start=2)
+    logger.write(3, 192.0, 3.5, {"loss": np.asarray(0.25)})
+    logger.close()
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["iteration"], r["loss"]) for r in rows] == [("1", "0.5"), ("2", "0.4"),
+                                                           ("3", "0.25")]

@@ -39,6 +39,7 @@ Kind-specific sections (only the one for ``kind`` is read):
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -118,6 +119,9 @@ def _pair(value: Any, field: str) -> tuple[float, float]:
             f"curriculum config field '{field}' must be a pair (low, high) of numbers, "
             f"got {value!r}"
         ) from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(
+            f"curriculum config field '{field}' must have finite bounds, got {value!r}")
     if not lo < hi:
         raise ValueError(f"curriculum config field '{field}' must have low < high, got {value!r}")
     return lo, hi
@@ -131,8 +135,9 @@ def _number(sec: Any, name: str, kind: str, *, low: float, high: float = float("
     if isinstance(value, bool) or not ok_type:
         want = "an integer" if integer else "a number"
         raise ValueError(f"curriculum config field '{field}' must be {want}, got {value!r}")
+    # NaN fails every comparison (it would pass the bound test below), inf passes an open top
     bad = (value <= low) if low_open else (value < low)
-    if bad or value > high:
+    if bad or value > high or not math.isfinite(value):
         lb = "(" if low_open else "["
         raise ValueError(
             f"curriculum config field '{field}' must lie in {lb}{low}, {high}], got {value!r}")

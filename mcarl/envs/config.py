@@ -14,8 +14,8 @@ import math
 import ml_collections
 
 from mcarl.envs import rewards as rw
+from mcarl.systems.specs import ROBOTS  # the one robot list (one spec record each)
 
-ROBOTS = ("go1", "go2", "a1", "mini_cheetah")
 MORPH_MODES = ("random", "fixed")
 PRESETS = ("paper", "span")
 COLLISIONS = ("feet", "all")
@@ -156,6 +156,34 @@ def default_config() -> ml_collections.ConfigDict:
     return c
 
 
+def _number(name, v, *, low=-math.inf, high=math.inf, low_open=False, high_open=False):
+    """Raise ValueError naming ``name`` unless ``v`` is a finite real number in the domain.
+
+    Comparisons alone let NaN through (``nan > 0`` and ``nan <= 0`` are both False) and
+    ``inf > 0`` holds, so every numeric field is first checked to be a finite int/float.
+    """
+    lb = "(" if low_open or low == -math.inf else "["
+    hb = ")" if high_open or high == math.inf else "]"
+    domain = f"{lb}{low:g}, {high:g}{hb}"
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        where = "" if (low, high) == (-math.inf, math.inf) else f" in {domain}"
+        raise ValueError(f"{name}: must be a finite number{where}, got {v!r}")
+    if (v <= low if low_open else v < low) or (v >= high if high_open else v > high):
+        raise ValueError(f"{name}: must be in {domain}, got {v!r}")
+
+
+def _count(name, v):
+    """An integer >= 1 (an integral float such as 4.0 is accepted, as before)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
+            int(v) != v or v < 1:
+        raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
+
+
+def _flag(name, v):
+    if not isinstance(v, bool):
+        raise ValueError(f"{name}: must be a bool, got {v!r}")
+
+
 def _range(c, name):
     lo, hi = c
     if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -172,31 +200,31 @@ def validate(c: ml_collections.ConfigDict) -> None:
         raise ValueError(f"morph_mode: {c.morph_mode!r}; allowed {MORPH_MODES}")
     if c.morph_preset not in PRESETS:
         raise ValueError(f"morph_preset: {c.morph_preset!r}; allowed {PRESETS}")
-    if not isinstance(c.frictionloss, bool):
-        raise ValueError(f"frictionloss: must be a bool, got {c.frictionloss!r}")
+    _flag("frictionloss", c.frictionloss)
     if c.collisions not in COLLISIONS:
         raise ValueError(f"collisions: {c.collisions!r}; allowed {COLLISIONS}")
-    if not c.sim_dt > 0:
-        raise ValueError(f"sim_dt: must be > 0, got {c.sim_dt}")
-    if int(c.decimation) != c.decimation or c.decimation < 1:
-        raise ValueError(f"decimation: must be an integer >= 1, got {c.decimation}")
-    if not c.episode_length_s > 0:
-        raise ValueError(f"episode_length_s: must be > 0, got {c.episode_length_s}")
-    if int(c.history_len) != c.history_len or c.history_len < 1:
-        raise ValueError(f"history_len: must be an integer >= 1, got {c.history_len}")
+    _number("sim_dt", c.sim_dt, low=0, low_open=True)
+    _count("decimation", c.decimation)
+    # at least one policy step (decimation * sim_dt) per episode
+    _number("episode_length_s", c.episode_length_s, low=c.decimation * c.sim_dt)
+    _count("history_len", c.history_len)
     if len(c.obs.command_scale) != 3:
         raise ValueError(f"obs.command_scale: need 3 values, got {c.obs.command_scale!r}")
-    if c.obs.noise_level < 0:
-        raise ValueError(f"obs.noise_level: must be >= 0, got {c.obs.noise_level}")
-    if not c.clip_actions > 0:
+    for i, v in enumerate(c.obs.command_scale):
+        _number(f"obs.command_scale[{i}]", v, low=0, low_open=True)
+    for f in ("lin_vel_scale", "ang_vel_scale", "dof_pos_scale", "dof_vel_scale", "clip"):
+        _number(f"obs.{f}", c.obs[f], low=0, low_open=True)
+    _flag("obs.add_noise", c.obs.add_noise)
+    for f in ("noise_level", "noise_ang_vel", "noise_gravity", "noise_dof_pos", "noise_dof_vel"):
+        _number(f"obs.{f}", c.obs[f], low=0)
+    if not c.clip_actions > 0:  # +inf allowed: no clipping
         raise ValueError(f"clip_actions: must be > 0, got {c.clip_actions}")
     for f in ("low", "high", "bins"):
         if len(c.command[f]) != 3:
             raise ValueError(f"command.{f}: need 3 values (vx, vy, wz), got {c.command[f]!r}")
     for i, ax in enumerate(("vx", "vy", "wz")):
         _range((c.command.low[i], c.command.high[i]), f"command.low/high[{ax}]")
-        if int(c.command.bins[i]) != c.command.bins[i] or c.command.bins[i] < 1:
-            raise ValueError(f"command.bins[{ax}]: must be an integer >= 1")
+        _count(f"command.bins[{ax}]", c.command.bins[i])
     g = c.gait
     if not (math.isfinite(g.frequency) and g.frequency >= 0):
         raise ValueError(f"gait.frequency: must be >= 0 Hz (0 = off), got {g.frequency!r}")
@@ -205,11 +233,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
                          f"{g.offsets!r}")
     if not 0.0 < g.duty < 1.0:
         raise ValueError(f"gait.duty: must be in (0, 1), got {g.duty!r}")
-    if not (g.swing_height >= 0 and g.sigma > 0):
-        raise ValueError(f"gait.swing_height / gait.sigma: need >= 0 / > 0, got "
-                         f"{g.swing_height!r} / {g.sigma!r}")
-    if c.command.resample_s < 0:
-        raise ValueError(f"command.resample_s: must be >= 0 (0 = off), got {c.command.resample_s}")
+    _number("gait.swing_height", g.swing_height, low=0)
+    _number("gait.sigma", g.sigma, low=0, low_open=True)
+    _number("command.resample_s", c.command.resample_s, low=0)  # 0 = off
+    _flag("factors.randomize", c.factors.randomize)
     from mcarl.envs import factors as faclib
     for f in faclib.NAMES:
         if f not in c.factors:
@@ -231,8 +258,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         raise ValueError(f"factors.restitution: must lie in [0, 1], got {c.factors.restitution!r}")
     if c.factors.motor_strength[0] <= 0:
         raise ValueError(f"factors.motor_strength: must be > 0, got {c.factors.motor_strength!r}")
-    if c.init.joint_noise < 0 or c.init.base_vel_noise < 0:
-        raise ValueError("init.joint_noise / init.base_vel_noise: must be >= 0")
+    _number("init.joint_noise", c.init.joint_noise, low=0)
+    _number("init.base_vel_noise", c.init.base_vel_noise, low=0)
     allowed_bodies = ("trunk", "hip", "thigh", "calf")
     for f, bodies in (("termination.contact_bodies", c.termination.contact_bodies),
                       ("rewards.collision_bodies", c.rewards.collision_bodies)):
@@ -241,18 +268,26 @@ def validate(c: ml_collections.ConfigDict) -> None:
                 raise ValueError(f"{f}: unknown body {b!r}; allowed {allowed_bodies}")
     if not 0 < c.termination.max_tilt <= math.pi:
         raise ValueError(f"termination.max_tilt: must be in (0, pi], got {c.termination.max_tilt}")
+    _number("termination.min_base_height", c.termination.min_base_height, low=0)
     unknown = set(c.rewards.scales.keys()) - set(rw.TERMS)
     if unknown:
         raise ValueError(f"rewards.scales: unknown terms {sorted(unknown)}; allowed {rw.TERMS}")
     missing = set(rw.TERMS) - set(c.rewards.scales.keys())
     if missing:
         raise ValueError(f"rewards.scales: missing terms {sorted(missing)}")
-    if not c.rewards.tracking_sigma > 0:
-        raise ValueError(f"rewards.tracking_sigma: must be > 0, got {c.rewards.tracking_sigma}")
+    for k, v in c.rewards.scales.items():
+        _number(f"rewards.scales.{k}", v)  # any sign (penalties < 0), but finite
+    _number("rewards.tracking_sigma", c.rewards.tracking_sigma, low=0, low_open=True)
+    _flag("rewards.only_positive", c.rewards.only_positive)
+    _number("rewards.base_height_target", c.rewards.base_height_target)  # < 0: per morphology
+    _number("rewards.max_contact_force", c.rewards.max_contact_force, low=0, low_open=True)
+    for f in ("feet_air_time_target", "min_command", "contact_force_threshold"):
+        _number(f"rewards.{f}", c.rewards[f], low=0)
     for f in ("soft_dof_pos_limit", "soft_dof_vel_limit", "soft_torque_limit"):
         if not 0 < c.rewards[f] <= 1:
             raise ValueError(f"rewards.{f}: must be in (0, 1], got {c.rewards[f]}")
     if len(c.rewards.dof_vel_max) != 3:
         raise ValueError("rewards.dof_vel_max: need 3 values (hip, thigh, calf)")
-    if not c.rewards.energy_eps > 0:
-        raise ValueError(f"rewards.energy_eps: must be > 0, got {c.rewards.energy_eps}")
+    for i, v in enumerate(c.rewards.dof_vel_max):
+        _number(f"rewards.dof_vel_max[{i}]", v, low=0, low_open=True)
+    _number("rewards.energy_eps", c.rewards.energy_eps, low=0, low_open=True)

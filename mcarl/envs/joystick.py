@@ -80,6 +80,16 @@ def _where(c, a, b):
     return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
+def robot_models(cfg):
+    """(MjModel, brax System at ``cfg.sim_dt``) of an env config's robot, with its collision
+    set and joint friction (the env's models; also used by mcarl.api's per-robot copies)."""
+    mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions,
+                               frictionloss=cfg.frictionloss)
+    base = systems.load_system(cfg.robot, collisions=cfg.collisions,
+                               frictionloss=cfg.frictionloss)
+    return mj, base.replace(opt=base.opt.replace(timestep=cfg.sim_dt))
+
+
 class JoystickEnv(Env):
     """McARL joystick env. ``reset(rng) -> State``, ``step(State, action) -> State`` (one env;
     vmap for batches), ``set_commands`` for curricula. See the module docstring."""
@@ -98,11 +108,7 @@ class JoystickEnv(Env):
             cfg.command.low, cfg.command.high, cfg.command.bins)
 
         # --- models
-        mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions,
-                                   frictionloss=cfg.frictionloss)
-        base = systems.load_system(cfg.robot, collisions=cfg.collisions,
-                                   frictionloss=cfg.frictionloss)
-        base = base.replace(opt=base.opt.replace(timestep=cfg.sim_dt))
+        mj, base = robot_models(cfg)
         self.mj_model = mj
         self.base_sys = base
         self.pyramidal = int(mj.opt.cone) == int(mujoco.mjtCone.mjCONE_PYRAMIDAL)

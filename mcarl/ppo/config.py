@@ -8,6 +8,7 @@ lambda 0.95, max grad norm 1.0, Adam). Not in the paper, taken from rsl_rl / leg
 factor 1.5 and bounds [1e-5, 1e-2], advantage normalisation over the whole batch.
 """
 import dataclasses
+import math
 
 import flax.struct
 import jax
@@ -64,6 +65,13 @@ def _pos_int(name, v):
         raise ValueError(f"PPOConfig.{name}={v!r}: must be an int >= 1")
 
 
+def _real(name, v, domain, ok):
+    """A finite int/float with ``ok(v)``; NaN fails every comparison, so it is checked first."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
+            not ok(v):
+        raise ValueError(f"PPOConfig.{name}={v!r}: must be a finite number in {domain}")
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     num_envs: int = 4096  # paper: 4000; a power of two shards evenly over devices
@@ -115,14 +123,30 @@ class PPOConfig:
         if not 0.0 <= self.student_rollout_frac <= 1.0:
             raise ValueError(f"PPOConfig.student_rollout_frac={self.student_rollout_frac!r}: "
                              "must be in [0, 1]")
+        if self.student_rollout_frac > 0 and round(self.student_rollout_frac * self.num_envs) < 1:
+            # the first round(frac * num_envs) envs act on l_t: 0 of them = silently no ROA
+            raise ValueError(
+                f"PPOConfig.student_rollout_frac={self.student_rollout_frac!r}: rounds to 0 of "
+                f"PPOConfig.num_envs={self.num_envs} envs; use 0 or at least 1 / num_envs")
         if self.student_rollout_frac > 0 and not self.network.use_privileged:
             raise ValueError("PPOConfig.student_rollout_frac > 0 needs "
                              "network.use_privileged=True (there is no student latent)")
         if self.max_std and not (len(self.max_std) == 2 and all(
-                isinstance(v, (int, float)) and v > 0 for v in self.max_std)):
+                isinstance(v, (int, float)) and math.isfinite(v) and v > 0
+                for v in self.max_std)):
             raise ValueError(f"PPOConfig.max_std={self.max_std!r}: need () or (start, end) "
-                             "with both > 0")
-        if not self.max_grad_norm > 0:
+                             "with both finite and > 0")
+        if not self.max_grad_norm > 0:  # +inf allowed: no clipping
             raise ValueError(f"PPOConfig.max_grad_norm={self.max_grad_norm!r}: must be > 0")
+        # Adaptive schedule: lr / factor above 2 desired_kl, lr * factor below desired_kl / 2,
+        # clipped to [lr_min, lr_max]; a factor < 1 would invert the rule.
+        _real("lr_factor", self.lr_factor, "[1, inf)", lambda v: v >= 1)
+        _real("lr_min", self.lr_min, "(0, inf)", lambda v: v > 0)
+        _real("lr_max", self.lr_max, f"[lr_min={self.lr_min}, inf)", lambda v: v >= self.lr_min)
+        _real("norm_std_min", self.norm_std_min, "(0, inf)", lambda v: v > 0)
+        _real("norm_clip", self.norm_clip, "(0, inf)", lambda v: v > 0)
+        for name in ("normalize_obs", "normalize_advantages", "donate"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PPOConfig.{name}={getattr(self, name)!r}: must be a bool")
         self.network.validate()
         return self
