@@ -67,6 +67,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import jax
 import numpy as np
 
+from mcarl.envs.config import COLLISIONS  # one list: the env config's
+
 ROBOT_NAMES = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
 INPUT_NAMES = {"state": "state", "state+id": "state + ID (1 vec)", "state+morph": "state + morph",
                "state+morph+ctrl": "state + morph + ctrl", "state+ctrl": "state + ctrl"}
@@ -82,7 +84,6 @@ SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", 
                 "fall_rate", "num_envs")
 TABLE_FIELDS = ("variant", "inputs", "curriculum", "train_robot", "robot", "speed_mean",
                 "speed_std", "at_cmd_vx", "fall_rate", "first_fail_cmd_vx", "max_speed_mean")
-from mcarl.envs.config import COLLISIONS  # noqa: E402  (one list: the env config's)
 
 
 @dataclasses.dataclass(frozen=True)
