@@ -1,17 +1,25 @@
 """Shared pytest setup.
 
-* JAX's persistent compilation cache is opt-in (``MCARL_JAX_CACHE``; see below why it is off).
-* Compiled functions are shared across test modules through session-scoped fixtures defined in
-  the test modules themselves (or here when several modules need them).
+* Compiled functions are shared between the tests of a module through module-scoped fixtures.
+* After each module every compiled program is released (``_release_compiled_programs``): XLA's
+  CPU JIT maps ~3 memory regions per compiled function, and a whole-suite run kept every program
+  alive until the segfault at Linux's default ``vm.max_map_count`` of 65,530 (fresh-clone
+  ``.ci/run``: 23k maps at 22 % of the suite, the crash inside an XLA compile at 87 %; an
+  earlier crash inside JAX's cache read was the same limit).
+* JAX's persistent compilation cache is on for the run, in a directory of its own (shared by the
+  xdist workers and by the subprocesses tests start: launch/train.py resumed after SIGKILL, the
+  launch scripts), so a program compiled twice in one run -- the same tiny training run in
+  several modules, a resumed process -- is compiled once. The directory is removed at the end.
+  ``MCARL_JAX_CACHE=<dir>`` keeps a cache across runs (``=1``: a per-machine default under
+  ~/.cache/mcarl), ``MCARL_JAX_CACHE=0`` turns it off.
 """
+import hashlib
 import os
+import platform
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-
-import hashlib  # noqa: E402
-import platform  # noqa: E402
-
-import jax  # noqa: E402
 
 
 def _machine_key() -> str:
@@ -21,16 +29,53 @@ def _machine_key() -> str:
             cpu = "".join(sorted({l for l in f if l.startswith(("model name", "flags"))}))
     except OSError:
         cpu = platform.processor()
-    return hashlib.sha1(f"{platform.machine()}|{cpu}|{jax.__version__}".encode()).hexdigest()[:12]
+    from importlib.metadata import version
+    return hashlib.sha1(f"{platform.machine()}|{cpu}|{version('jax')}".encode()).hexdigest()[:12]
 
 
-# Opt-in only (MCARL_JAX_CACHE=<dir> or =1 for the default dir): with the cache on, a fresh-clone
-# run of the suite segfaulted inside jax's cache read (compilation_cache.get_executable_and_time)
-# when tests/test_safety.py loaded an executable an earlier test had written in the same run.
 _CACHE = os.environ.get("MCARL_JAX_CACHE", "")
-if _CACHE:
-    if _CACHE == "1":
-        _CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax-" + _machine_key())
-    jax.config.update("jax_compilation_cache_dir", _CACHE)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+_RUN_CACHE = None  # the per-run directory, removed at the end
+if _CACHE == "1":
+    _CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax-" + _machine_key())
+elif not _CACHE:
+    # one directory per test run: the controller sets the id before it starts the xdist workers,
+    # which inherit it
+    run_id = os.environ.setdefault("MCARL_TEST_RUN_ID", str(os.getpid()))
+    _CACHE = _RUN_CACHE = os.path.join(tempfile.gettempdir(), f"mcarl-test-jax-cache-{run_id}")
+if _CACHE != "0":
+    # environment variables, read when JAX is imported, here and in every subprocess
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1.0"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+
+import gc  # noqa: E402
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The controller (not an xdist worker) removes the run's cache directory."""
+    if _RUN_CACHE and not hasattr(session.config, "workerinput"):
+        shutil.rmtree(_RUN_CACHE, ignore_errors=True)
+
+
+def _map_count() -> int:
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return -1
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop jit caches (and with them the executables' code mappings) when a module is done.
+
+    Module fixtures are torn down before this one (it is requested first), so nothing in the
+    finished module still holds a compiled program."""
+    yield
+    jax.clear_caches()
+    gc.collect()
+    if os.environ.get("MCARL_TEST_MAPS"):
+        print(f"\n[maps after module: {_map_count()}]")

@@ -48,7 +48,7 @@ def _commands():
     return np.stack([0.02 * t * (i + 1), -0.01 * t + 0.1 * i, 0.03 * t - 0.2 * i], -1)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def zero_go2():
     cmds = _commands()
     traj = api.rollout(None, robot="go2", commands=cmds, num_envs=N, steps=T,
@@ -155,7 +155,7 @@ def test_rollout_bad_input():
 
 
 # ------------------------------------------------------------------------------ load_policy
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def trained():
     return tiny_run()
 

@@ -44,7 +44,7 @@ def tiny_config(kind, **section):
     return cfg
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def curricula():
     """Default-config curriculum per kind with jitted update / sample (shared across tests)."""
     out = {}
@@ -405,7 +405,7 @@ def test_uniform_is_uniform_and_static(curricula):
 
 # ------------------------------------------------------------------ synthetic landscape (HACL)
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def hacl_landscape_run():
     cur = make_curriculum(default_config("hacl"))
     run = jax.jit(lambda k: synthetic.run(cur, k, 100, 4096))
@@ -447,7 +447,7 @@ def test_hacl_learns_the_landscape_and_grows(hacl_landscape_run):
 @pytest.mark.parametrize("kind", ["hacl", "grid", "range"])
 def test_vmap_over_seeds_matches_single_runs(curricula, kind):
     """The learner vmaps train(rng, ...) over seeds: init / sample / update must batch and give
-    the per-seed results (the single runs reuse the session's compiled functions)."""
+    the per-seed results (the single runs reuse the module's compiled functions)."""
     cur, init, update, sample = curricula[kind]
     keys = jax.random.split(jax.random.key(0), 2)
 

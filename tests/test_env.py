@@ -1,7 +1,7 @@
 """The joystick env: layout, history, per-episode resampling, MuJoCo C ground truth, episode-end
 metrics, determinism, NaN guard, jit + vmap without recompiles, set_commands, fixed mode.
 
-One compiled batched reset/step (4 envs, 5-step episodes) is shared through session fixtures.
+One compiled batched reset/step (4 envs, 5-step episodes) is shared through module fixtures.
 """
 import jax
 import jax.numpy as jnp
@@ -19,7 +19,7 @@ N = 4
 EP_STEPS = 5
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def rand():
     cfg = default_config()
     cfg.episode_length_s = EP_STEPS * 0.02

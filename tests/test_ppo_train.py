@@ -30,18 +30,18 @@ class CompileCounter(logging.Handler):
             self.messages.append(msg)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def env():
     return ToyJoystickEnv(history_len=10)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def trainer(env):
     cfg = PPOConfig(num_envs=128, rollout_length=24, num_iterations=LEARN_ITERS, network=SMALL_NET)
     return make_train(cfg, env, CURRICULUM)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def learning_run(trainer):
     """Run the jitted iteration LEARN_ITERS times, counting XLA compiles after the first call."""
     ts = trainer.init(jax.random.PRNGKey(0))

@@ -336,11 +336,9 @@ def _launch(workdir, *extra):
     """Start launch/train.py on the p3 test scale; stdout / stderr go to files."""
     env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""),
                JAX_PLATFORMS="cpu",
-               # the parent's persistent compilation cache (tests/conftest.py): the resumed
-               # process and later test runs load the compiled trainer instead of compiling
-               JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir or "",
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5",
-               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+               # the run's persistent compilation cache (tests/conftest.py) comes with
+               # os.environ: the resumed process loads the compiled trainer
+               )
     n = len([f for f in os.listdir(workdir) if f.startswith("out")])
     out = open(os.path.join(workdir, f"out{n}.txt"), "w")
     err = open(os.path.join(workdir, f"err{n}.txt"), "w")

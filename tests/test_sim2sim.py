@@ -36,14 +36,14 @@ SECONDS, SETTLE, DT = 2.0, 0.5, 0.02
 OBS_KEYS = ("state", "history", "clock", "morph", "ctrl", "robot_id", "privileged")
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def policy():
     run = tiny_run()
     config = api.read_config(run["workdir"])
     return api.policy_from_train_state(run["state"], run["trainer"], run["env"], config)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def mjx(policy):
     """MJX rollout of Go1 (feet-only collisions, the env's options), one env per command, with
     the env's initial joint noise and a base-velocity noise (a non-trivial first state)."""
