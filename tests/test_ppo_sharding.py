@@ -1,4 +1,5 @@
-"""Data parallel PPO: 2 (forced host) CPU devices give the same result as 1 device.
+"""Data parallel PPO: 2 (forced host) CPU devices give the same result as 1 device, and the
+joystick env's compacted-reset step runs shard-local over the mesh (no vmap(step) fallback).
 
 Runs in a subprocess because the device count is fixed when JAX initialises
 (XLA_FLAGS=--xla_force_host_platform_device_count=2).
@@ -12,10 +13,6 @@ import textwrap
 SCRIPT = textwrap.dedent("""
     import json, os
     import jax, jax.numpy as jnp, numpy as np
-    cache = os.environ.get("MCARL_JAX_CACHE",
-                           os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     from mcarl.envs.toy import ToyJoystickEnv, UniformCurriculum
     from mcarl.networks import NetworkConfig
     from mcarl.ppo import PPOConfig, make_train
@@ -44,6 +41,35 @@ SCRIPT = textwrap.dedent("""
     out["obs_diff"] = float(np.max(np.abs(x1 - x2)))
     out["reward"] = [float(m1["reward_per_step"]), float(m2["reward_per_step"])]
     out["lr"] = [float(m1["learning_rate"]), float(m2["learning_rate"])]
+
+    # the joystick env over a 2-device mesh: batched_step is batch_step under shard_map, and each
+    # env's trajectory (short episodes: resets on several steps) equals the 1-device batch_step's
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    from mcarl.envs import JoystickEnv, default_config
+    from mcarl.ppo import batched_step
+    ecfg = default_config()
+    ecfg.episode_length_s = 3 * 0.02
+    ecfg.history_len = 4
+    jenv = JoystickEnv(ecfg)
+    mesh = Mesh(jax.devices()[:2], ("env",))
+    n = 8
+    s0 = jax.jit(jax.vmap(jenv.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    acts = 0.3 * jax.random.normal(jax.random.PRNGKey(1), (7, n, 12))
+    sharded = jax.jit(batched_step(jenv, mesh))
+    local = jax.jit(batched_step(jenv))
+    out["shard_map"] = "shard_map" in str(jax.make_jaxpr(batched_step(jenv, mesh))(s0, acts[0]))
+    sa = jax.device_put(s0, NamedSharding(mesh, P("env")))
+    sb = s0
+    dones = 0.0
+    for a in acts:
+        sa = sharded(sa, jax.device_put(a, NamedSharding(mesh, P("env"))))
+        sb = local(sb, a)
+        dones += float(sb.done.sum())
+    out["env_devices"] = len(sa.obs["state"].sharding.device_set)
+    out["env_dones"] = dones
+    out["env_diff"] = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+                          for x, y in zip(jax.tree.leaves(sa), jax.tree.leaves(sb))
+                          if np.issubdtype(np.asarray(x).dtype, np.number) and np.size(x))
     print("RESULT " + json.dumps(out))
 """)
 
@@ -62,3 +88,7 @@ def test_two_devices_match_one_device():
     assert res["obs_diff"] < 1e-4, res
     assert abs(res["reward"][0] - res["reward"][1]) < 1e-4, res
     assert abs(res["lr"][0] - res["lr"][1]) < 1e-9, res
+    # joystick env: shard-local compacted resets, same trajectories as on one device
+    assert res["shard_map"] and res["env_devices"] == 2, res
+    assert res["env_dones"] >= 8, res  # resets happened (3-step episodes, 7 steps, 8 envs)
+    assert res["env_diff"] < 1e-5, res

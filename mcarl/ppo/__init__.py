@@ -10,4 +10,5 @@
 """
 from mcarl.ppo import losses  # noqa: F401
 from mcarl.ppo.config import LR_SCHEDULES, HParams, PPOConfig  # noqa: F401
-from mcarl.ppo.train import Events, Trainer, TrainState, Transition, make_train  # noqa: F401
+from mcarl.ppo.train import (  # noqa: F401
+    Events, Trainer, TrainState, Transition, batched_step, make_train)

@@ -41,7 +41,9 @@ Data parallelism
 With ``config.num_devices = D > 1`` the env batch axis of every env-state leaf (and the
 rollout buffers) is sharded over a 1-D ``jax.sharding.Mesh`` of D devices (axis "env") with
 ``NamedSharding``; parameters, optimiser states, normaliser and curriculum are replicated.
-``jit`` (GSPMD) partitions the program: env steps and per-env gathers run locally, batch means
+``jit`` (GSPMD) partitions the program: env steps (``batched_step``: the env's compacted-reset
+``batch_step`` under ``jax.shard_map``, one shard of envs per device) and per-env gathers run
+locally, batch means
 (losses, advantage statistics, normaliser moments) become all-reduces, so gradients are
 averaged across devices exactly as in the 1-device program.
 
@@ -144,6 +146,23 @@ def _obs_example(env):
     return {k: jnp.zeros(v.shape, v.dtype) for k, v in st.obs.items()}
 
 
+def batched_step(env, mesh: Optional[Mesh] = None) -> Callable:
+    """The env step over a batch of envs [N], as the rollout calls it.
+
+    ``env.batch_step`` when the env has one (resets only for the done envs; each env's result is
+    its ``jax.vmap(env.step)`` result), else ``jax.vmap(env.step)``. Over a mesh (axis "env")
+    each device runs ``batch_step`` on its own shard of envs (``jax.shard_map``): the gather of
+    done envs stays on the device and no device falls back to computing a reset for every env.
+    """
+    if not hasattr(env, "batch_step"):
+        return jax.vmap(env.step)
+    if mesh is None:
+        return env.batch_step
+    return jax.shard_map(env.batch_step, mesh=mesh, in_specs=(P("env"), P("env")),
+                         out_specs=P("env"),
+                         check_vma=False)  # the while_loop's trip count differs per shard
+
+
 def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     config = config.validate()
     ncfg = config.network
@@ -177,12 +196,9 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
     v_reset = jax.vmap(env.reset)
     # An env may offer a batched step that computes resets only for the envs that are done
     # (JoystickEnv.batch_step: identical results to vmap(step), ~15% cheaper). Its gather of the
-    # done envs spans the whole batch, so with the env axis sharded over devices we keep the
-    # shard-local vmap(step).
-    if hasattr(env, "batch_step") and mesh is None:
-        v_step = env.batch_step
-    else:
-        v_step = jax.vmap(env.step)
+    # done envs spans its whole batch, so over a mesh each device runs it on its own shard of
+    # envs (shard_map): the resets stay local and every env's result is still its vmap(step).
+    v_step = batched_step(env, mesh)
     v_set = jax.vmap(env.set_commands) if curriculum is not None else None
     # envs whose actor reads the student latent (rollout and loss), see PPOConfig
     n_student = int(round(config.student_rollout_frac * N))  # 0 unless use_privileged
