@@ -144,3 +144,21 @@ def test_all_terms_keys_and_jit_vmap():
     for k, v in out.items():
         assert v.shape == (n,), k
         assert np.all(np.isfinite(np.asarray(v))), k
+
+    # zero-scale terms are left out of the program; the totals do not change
+    scales = {k: 0.0 for k in rw.TERMS}
+    scales.update(torques=-0.02, stumble=-1.0, termination=-10.0, feet_phase=2.0)
+    active = rw.active_terms(scales)
+    assert set(active) == {"tracking_lin_vel", "tracking_ang_vel", "torques", "stumble",
+                           "termination", "feet_phase"}
+    some = jax.jit(jax.vmap(lambda x: rw.all_terms(x, params, active)))(q)
+    assert set(some) == set(active)
+    for k in active:
+        np.testing.assert_array_equal(some[k], out[k])
+    full = jax.vmap(lambda t: rw.combine(t, scales, 0.02, True))(out)
+    part = jax.vmap(lambda t: rw.combine(t, scales, 0.02, True))(some)
+    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(part)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=0)
+    n_full = len(jax.make_jaxpr(jax.vmap(lambda x: rw.all_terms(x, params)))(q).jaxpr.eqns)
+    n_some = len(jax.make_jaxpr(jax.vmap(lambda x: rw.all_terms(x, params, active)))(q).jaxpr.eqns)
+    assert n_some < n_full / 2, (n_some, n_full)

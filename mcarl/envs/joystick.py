@@ -167,6 +167,7 @@ class JoystickEnv(Env):
         dvm = np.asarray(cfg.rewards.dof_vel_max, np.float32)
         self.qdot_max = jnp.asarray(np.tile(dvm, 4) * cfg.rewards.soft_dof_vel_limit)
         self.reward_scales = {k: float(cfg.rewards.scales[k]) for k in rw.TERMS}
+        self.active_terms = rw.active_terms(self.reward_scales)  # zero scales: not traced
         self.reward_params = dict(
             tracking_sigma=float(cfg.rewards.tracking_sigma), dt=self.dt,
             energy_eps=float(cfg.rewards.energy_eps),
@@ -463,7 +464,7 @@ class JoystickEnv(Env):
             first_contact=first_contact.astype(jnp.float32), foot_forces=f_feet,
             collision_contact=coll & ~bad, reset=terminated | timeout, timeout=timeout,
             foot_z=foot_z, foot_z_target=foot_z_target)
-        terms = rw.all_terms(quant, self.reward_params)
+        terms = rw.all_terms(quant, self.reward_params, self.active_terms)
         reward, scaled = rw.combine(terms, self.reward_scales, self.dt, cfg.rewards.only_positive)
         reward = jnp.where(bad, 0.0, reward)
         scaled = {k: jnp.where(bad, 0.0, v) for k, v in scaled.items()}

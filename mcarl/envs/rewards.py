@@ -186,8 +186,8 @@ TERMS = (
 )
 
 
-def all_terms(q: dict, params: dict) -> dict:
-    """Every raw term from a dict of per-env quantities ``q`` and reward parameters ``params``.
+def all_terms(q: dict, params: dict, active=None) -> dict:
+    """The raw terms from a dict of per-env quantities ``q`` and reward parameters ``params``.
 
     ``q`` keys: v_base (3), w_base (3), gravity (3), cmd (3), height, height_target, tau (12),
     qdot (12), last_qdot (12), q (12), q_default (12), q_low/q_high (12, soft limits), qdot_max
@@ -196,46 +196,64 @@ def all_terms(q: dict, params: dict) -> dict:
     foot_z_target (4).
     ``params`` keys: tracking_sigma, dt, energy_eps, feet_air_time_target, min_command,
     max_contact_force, gait_sigma.
+    ``active``: the terms to compute (default all of TERMS); the others are left out of the
+    traced program (``active_terms``: the env computes only terms with a non-zero scale, and
+    always the two tracking terms, which the curriculum reads).
     """
     cmd_xy = q["cmd"][:2]
-    return {
-        "tracking_lin_vel": tracking_lin_vel(q["v_base"][:2], cmd_xy, params["tracking_sigma"]),
-        "tracking_ang_vel": tracking_ang_vel(q["w_base"][2], q["cmd"][2],
-                                             params["tracking_sigma"]),
-        "feet_air_time": feet_air_time(q["air_time"], q["first_contact"], cmd_xy,
-                                       params["feet_air_time_target"], params["min_command"]),
-        "energy": energy(q["tau"], q["qdot"]),
-        "energy_efficiency": energy_efficiency(q["tau"], q["qdot"], q["v_base"][:2],
-                                               params["dt"], params["energy_eps"]),
-        "lin_vel_z": lin_vel_z(q["v_base"][2]),
-        "ang_vel_xy": ang_vel_xy(q["w_base"][:2]),
-        "orientation": orientation(q["gravity"][:2]),
-        "base_height": base_height(q["height"], q["height_target"]),
-        "torques": torques(q["tau"]),
-        "dof_vel": dof_vel(q["qdot"]),
-        "dof_acc": dof_acc(q["qdot"], q["last_qdot"], params["dt"]),
-        "action_rate": action_rate(q["action"], q["last_action"]),
-        "collision": collision(q["collision_contact"]),
-        "termination": termination(q["reset"], q["timeout"]),
-        "survival": survival(q["reset"], q["timeout"]),
-        "dof_pos_limits": dof_pos_limits(q["q"], q["q_low"], q["q_high"]),
-        "dof_vel_limits": dof_vel_limits(q["qdot"], q["qdot_max"]),
-        "torque_limits": torque_limits(q["tau"], q["tau_max"]),
-        "stand_still": stand_still(q["q"], q["q_default"], cmd_xy, params["min_command"]),
-        "stumble": stumble(q["foot_forces"]),
-        "feet_contact_forces": feet_contact_forces(q["foot_forces"], params["max_contact_force"]),
-        "feet_phase": feet_phase(q["foot_z"], q["foot_z_target"], params["gait_sigma"]),
+    fns = {
+        "tracking_lin_vel": lambda: tracking_lin_vel(q["v_base"][:2], cmd_xy,
+                                                     params["tracking_sigma"]),
+        "tracking_ang_vel": lambda: tracking_ang_vel(q["w_base"][2], q["cmd"][2],
+                                                     params["tracking_sigma"]),
+        "feet_air_time": lambda: feet_air_time(q["air_time"], q["first_contact"], cmd_xy,
+                                               params["feet_air_time_target"],
+                                               params["min_command"]),
+        "energy": lambda: energy(q["tau"], q["qdot"]),
+        "energy_efficiency": lambda: energy_efficiency(q["tau"], q["qdot"], q["v_base"][:2],
+                                                       params["dt"], params["energy_eps"]),
+        "lin_vel_z": lambda: lin_vel_z(q["v_base"][2]),
+        "ang_vel_xy": lambda: ang_vel_xy(q["w_base"][:2]),
+        "orientation": lambda: orientation(q["gravity"][:2]),
+        "base_height": lambda: base_height(q["height"], q["height_target"]),
+        "torques": lambda: torques(q["tau"]),
+        "dof_vel": lambda: dof_vel(q["qdot"]),
+        "dof_acc": lambda: dof_acc(q["qdot"], q["last_qdot"], params["dt"]),
+        "action_rate": lambda: action_rate(q["action"], q["last_action"]),
+        "collision": lambda: collision(q["collision_contact"]),
+        "termination": lambda: termination(q["reset"], q["timeout"]),
+        "survival": lambda: survival(q["reset"], q["timeout"]),
+        "dof_pos_limits": lambda: dof_pos_limits(q["q"], q["q_low"], q["q_high"]),
+        "dof_vel_limits": lambda: dof_vel_limits(q["qdot"], q["qdot_max"]),
+        "torque_limits": lambda: torque_limits(q["tau"], q["tau_max"]),
+        "stand_still": lambda: stand_still(q["q"], q["q_default"], cmd_xy,
+                                           params["min_command"]),
+        "stumble": lambda: stumble(q["foot_forces"]),
+        "feet_contact_forces": lambda: feet_contact_forces(q["foot_forces"],
+                                                           params["max_contact_force"]),
+        "feet_phase": lambda: feet_phase(q["foot_z"], q["foot_z_target"], params["gait_sigma"]),
     }
+    keys = TERMS if active is None else tuple(k for k in TERMS if k in active)
+    return {k: fns[k]() for k in keys}
+
+
+def active_terms(scales: dict) -> tuple:
+    """The terms worth computing: a non-zero scale, plus the two tracking terms (the
+    curriculum's r_lin / r_ang are their raw episode means whatever their scales)."""
+    return tuple(k for k in TERMS if scales[k] != 0.0
+                 or k in ("tracking_lin_vel", "tracking_ang_vel"))
 
 
 def combine(terms: dict, scales: dict, dt, only_positive: bool):
-    """Total reward and the scaled per-term rewards.
+    """Total reward and the scaled per-term rewards (a term missing from ``terms``, one left out
+    by ``all_terms(active=...)``, counts as 0).
 
     ``reward_k = scale_k * dt * term_k``; the total is the sum over all terms except termination,
     clipped at 0 when ``only_positive`` (legged_gym/walk-these-ways ``only_positive_rewards``),
     and then the termination term is added after the clip, as legged_gym ``compute_reward`` does.
     """
-    scaled = {k: scales[k] * dt * terms[k] for k in TERMS}
+    zero = jnp.zeros((), jnp.float32)
+    scaled = {k: scales[k] * dt * terms[k] if k in terms else zero for k in TERMS}
     total = sum(v for k, v in scaled.items() if k != "termination")
     if only_positive:
         total = jnp.maximum(total, 0.0)
