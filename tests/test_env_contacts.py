@@ -39,11 +39,17 @@ def test_lowest_point_matches_geom_distance(model):
             np.testing.assert_allclose(float(z), ref, atol=1e-5, err_msg=n)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "KNOWN GAP: on a settled PD stance, MJX's decoded foot forces (identical to "
-    "mjx._src.support.contact_force) are ~6x MuJoCo C's mj_contactForce; unexplained yet"))
-def test_foot_forces_match_mujoco_c(model):
-    mj, base = model
+@pytest.mark.parametrize("cone", ["pyramidal", "elliptic"])
+def test_foot_forces_match_mujoco_c(cone):
+    """The decoded MJX foot forces equal mj_contactForce on the same state, sliding feet.
+
+    (This was a strict xfail, MJX ~6x MuJoCo C: the MJX data lacked the keyframe's ctrl, so its
+    PD targets were 0 rad and the legs pushed on the floor. Same state, same forces.)"""
+    # impratio 1: with elliptic cones, impratio >= 10 and the model's 4 solver iterations,
+    # MuJoCo C's Go1 does not settle (seen: airborne / through the floor at 1 s)
+    opts = systems.SimOptions(cone=cone, impratio=1.0)
+    mj = systems.load_mj_model("go1", options=opts)
+    base = systems.load_system("go1", options=opts)
     floor = mj.geom("floor").id
     feet = [mj.geom(f"{leg}_foot").id for leg in systems.LEGS]
     d = mujoco.MjData(mj)
@@ -60,12 +66,15 @@ def test_foot_forces_match_mujoco_c(model):
             foot = feet.index((g - {floor}).pop())
             f6 = np.zeros(6)
             mujoco.mj_contactForce(mj, d, i, f6)
-            ref[foot] = f6[:3] @ c.frame.reshape(3, 3)  # force on geom2 (foot), world frame
+            sign = 1.0 if c.geom2 == feet[foot] else -1.0  # the force acts on geom2
+            ref[foot] = sign * f6[:3] @ c.frame.reshape(3, 3)
     dx = mjx.make_data(base).replace(qpos=jnp.asarray(d.qpos, jnp.float32),
                                      qvel=jnp.asarray(d.qvel, jnp.float32),
+                                     ctrl=jnp.asarray(d.ctrl, jnp.float32),
                                      qacc_warmstart=jnp.asarray(d.qacc_warmstart, jnp.float32))
     dx = jax.jit(mjx.forward)(base, dx)
     layout = contacts.foot_contact_layout(dx, floor, feet)
-    f = np.asarray(contacts.foot_forces(dx, layout, pyramidal=True))
+    f = np.asarray(contacts.foot_forces(dx, layout, pyramidal=cone == "pyramidal"))
     assert np.sum(ref[:, 2] > 5.0) >= 3  # feet loaded (4 points on a plane: one may be light)
-    np.testing.assert_allclose(f, ref, rtol=0.05, atol=0.5)
+    assert np.all(np.abs(ref[:, :2]).sum(1)[ref[:, 2] > 5.0] > 1.0)  # and sliding
+    np.testing.assert_allclose(f, ref, rtol=0.02, atol=0.2)

@@ -31,8 +31,12 @@ SUPPORTED_GEOMS = (_SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX)
 
 
 def foot_contact_layout(data, floor_geom: int, foot_geoms: Sequence[int]):
-    """Static (contact index, efc address, dim) of each foot-floor contact, from a concrete Data.
+    """Static (contact index, efc address, dim, sign) of each foot-floor contact, from a concrete
+    Data. ``sign`` is +1 when the foot is the contact's geom2 (MuJoCo's contact force acts on
+    geom2, its normal points from geom1 to geom2), -1 when it is geom1.
 
+    MJX (3.17) has no public accessor of its contact list or constraint forces (its own
+    ``contact_force`` sits in ``mujoco.mjx._src.support``), so this reads ``data._impl``.
     Raises ValueError if a foot has no contact slot with the floor (e.g. it does not collide).
     """
     geom = np.asarray(data._impl.contact.geom)
@@ -46,16 +50,20 @@ def foot_contact_layout(data, floor_geom: int, foot_geoms: Sequence[int]):
             raise ValueError(f"foot geom {g}: expected one contact slot with the floor, found "
                              f"{hit.size}")
         c = int(hit[0])
-        out.append((c, int(adr[c]), int(dim[c])))
+        out.append((c, int(adr[c]), int(dim[c]), 1.0 if geom[c, 1] == g else -1.0))
     return tuple(out)
 
 
 def foot_forces(data, layout, pyramidal: bool):
-    """World-frame contact force on each foot (n_feet, 3) from the constraint forces."""
+    """World-frame contact force on each foot (n_feet, 3) from the constraint forces: the
+    decoding of MuJoCo C's ``mj_contactForce`` (pyramidal: normal = sum of the 2(dim-1) edge
+    forces, tangent_i = (f_2i - f_2i+1) mu_i; elliptic: the first 3 rows), rotated from the
+    contact frame to the world. Checked against ``mj_contactForce`` (tests/test_env_contacts.py).
+    """
     efc_force = data._impl.efc_force
     con = data._impl.contact
     forces = []
-    for c, adr, dim in layout:
+    for c, adr, dim, sign in layout:
         if adr < 0:
             forces.append(jnp.zeros(3, efc_force.dtype))
             continue
@@ -70,7 +78,7 @@ def foot_forces(data, layout, pyramidal: bool):
             local = jnp.stack([fn, t1, t2])
         else:
             local = efc_force[adr:adr + 3]
-        forces.append(local @ con.frame[c])
+        forces.append(sign * (local @ con.frame[c]))
     return jnp.stack(forces)
 
 
