@@ -44,8 +44,9 @@ _NUM_ENVS = flags.DEFINE_integer("num_envs", None, "envs per speed (default conf
 _SECONDS = flags.DEFINE_float("seconds", None, "rollout length (default config.eval)")
 _SETTLE = flags.DEFINE_float("settle_seconds", None, "ignored at the start (default config)")
 _NOISY = flags.DEFINE_bool("noisy", False, "keep env-factor randomisation and obs noise")
-_MAX_FALL = flags.DEFINE_float("max_fall_rate", 0.5, "Table 3 cell: the highest command "
-                               "before the first one with at least this fall rate")
+_MAX_FALL = flags.DEFINE_float("max_fall_rate", None, "Table 3 cell: the highest command "
+                               "before the first one with at least this fall rate (default "
+                               "the run's config.eval.max_fall_rate)")
 _COLLISIONS = flags.DEFINE_enum("collisions", "all", ["all", "feet"],
                                 "evaluation env collisions: all (trunk, hips, thighs, calves "
                                 "and feet touch the floor) or feet (as in training)")

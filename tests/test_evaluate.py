@@ -34,7 +34,7 @@ TINY = dict(speeds=SPEEDS, num_envs=2, seconds=1.0, settle_seconds=0.2)
 ROBOTS = ("go1", "go2", "mini_cheetah", "a1")
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def evaluated():
     run = tiny_run()
     return run, ev.evaluate(run["workdir"], **TINY)
@@ -354,6 +354,18 @@ def test_default_eval_speeds():
     assert tuple(mcfg.make("p3", "paper").eval.speeds) == tuple(0.5 * i for i in range(13))
     s = ev.settings_from_config(mcfg.make("p3", "quickstart"))
     assert s.collisions == "all" and s.speeds[0] == 0.0
+    # the config's max_fall_rate holds unless overridden (launch/evaluate.py's flag defaults to
+    # None so it does not shadow the config)
+    c = mcfg.make("p3", "quickstart")
+    c.eval.max_fall_rate = 0.3
+    assert ev.settings_from_config(c, max_fall_rate=None).max_fall_rate == 0.3
+    assert ev.settings_from_config(c, max_fall_rate=0.7).max_fall_rate == 0.7
+    import ast
+    with open(os.path.join(os.path.dirname(__file__), "..", "launch", "evaluate.py")) as f:
+        tree = ast.parse(f.read())
+    flag = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and n.args
+            and isinstance(n.args[0], ast.Constant) and n.args[0].value == "max_fall_rate"]
+    assert len(flag) == 1 and flag[0].args[1].value is None
 
 
 def test_table3_markdown_several_runs():
