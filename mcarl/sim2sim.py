@@ -650,11 +650,12 @@ class _Batch:
             self.datas.append(d)
         self.q_default = np.stack([self.models[k].q_default for k in self.model_of]
                                   ).astype(np.float32)
-        ctrl = np.stack([self.models[k].ctrl for k in self.model_of]).astype(np.float32)
-        self.scale = ctrl[:, 2:3] * (1.0 + _HIP_MASK * (ctrl[:, 3:4] - 1.0))
+        # the robots' control-parameter vectors (8; not MuJoCo's actuator inputs data.ctrl)
+        ctrl_vecs = np.stack([self.models[k].ctrl for k in self.model_of]).astype(np.float32)
+        self.scale = ctrl_vecs[:, 2:3] * (1.0 + _HIP_MASK * (ctrl_vecs[:, 3:4] - 1.0))
         self.signs = np.stack([self.models[k].signs for k in self.model_of])
         self.offsets = np.stack([self.models[k].offsets for k in self.model_of])
-        self.fixed = io.fixed_obs([self.models[k].morph for k in self.model_of], ctrl,
+        self.fixed = io.fixed_obs([self.models[k].morph for k in self.model_of], ctrl_vecs,
                                   [self.models[k].robot for k in self.model_of])
 
     def raw_obs(self, last_action) -> Dict[str, np.ndarray]:
@@ -666,13 +667,14 @@ class _Batch:
                     qdot=self.raw[:, _QD].astype(np.float32),
                     last_action=np.asarray(last_action, np.float32))
 
-    def step_envs(self, idx, ctrl, bad) -> None:
-        """Advance envs ``idx`` one policy step with model controls ``ctrl`` [N, 12]; marks
-        divergence in ``bad`` (runs in worker threads: mj_step releases the GIL)."""
+    def step_envs(self, idx, targets, bad) -> None:
+        """Advance envs ``idx`` one policy step with the model's actuator inputs ``targets``
+        [N, 12] (PD position targets, written to ``data.ctrl``); marks divergence in ``bad``
+        (runs in worker threads: mj_step releases the GIL)."""
         for i in idx:
             mm = self.models[self.model_of[i]]
             d = self.datas[i]
-            d.ctrl[mm.actuators] = ctrl[i]
+            d.ctrl[mm.actuators] = targets[i]
             mujoco.mj_step(mm.model, d, nstep=self.substeps[self.model_of[i]])
             if any(d.warning[w].number for w in _BAD_WARNINGS) or not _read(mm, d, self.raw[i]):
                 bad[i] = True
@@ -881,12 +883,13 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             bad = alive & ~np.all(np.isfinite(a), axis=1)
             a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
             target = B.q_default + B.scale * a
-            ctrl = B.signs * target.astype(np.float64) + B.offsets
+            model_targets = B.signs * target.astype(np.float64) + B.offsets
             run = np.flatnonzero(alive & ~bad)
             if pool is None:
-                B.step_envs(run, ctrl, bad)
+                B.step_envs(run, model_targets, bad)
             else:
-                list(pool.map(lambda c: B.step_envs(c, ctrl, bad), _chunks(run, 2 * threads)))
+                list(pool.map(lambda c: B.step_envs(c, model_targets, bad),
+                              _chunks(run, 2 * threads)))
             v_base, w_base, gravity, quat = _kinematics(B.raw)
             low = B.raw[:, _POS][:, 2] - floor_z < min_height
             tilted = gravity[:, 2] > -cos_tilt
