@@ -1,7 +1,8 @@
 """Write docs/results.md from measured runs (nothing in it is typed by hand).
 
     python launch/write_results.py --quickstart=runs/quickstart [--long=runs/long] \
-        [--also=TAG=TITLE=RUN_DIR ...] [--bench=runs/bench_env.md] [--notes=NOTES.md] \
+        [--also=TAG=TITLE=RUN_DIR ...] [--bench=runs/bench_env.md] \
+        [--bench_sharded=runs/bench_sharded.md] [--notes=NOTES.md] \
         [--out=docs/results.md]
 
 Reads, for each run given: ``metrics.csv`` (training curve), ``eval/`` (``launch/evaluate.py``:
@@ -237,6 +238,8 @@ def main(argv=None):
     ap.add_argument("--ablation", action="append", default=[],
                     help="TITLE=ROOT: a launch/ablation.py root (its table.md, re-made here)")
     ap.add_argument("--bench", default=None, help="markdown printed by bench/env_throughput.py")
+    ap.add_argument("--bench_sharded", default=None,
+                    help="markdown printed by bench/sharded_step.py (2 host devices)")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
     ap.add_argument("--code_commit", default=None,
@@ -266,6 +269,12 @@ def main(argv=None):
     if args.bench and os.path.isfile(args.bench):
         lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024`",
                   "", _read(args.bench).strip(), ""]
+    if args.bench_sharded and os.path.isfile(args.bench_sharded):
+        lines += ["## Env step over 2 host devices (shard-local resets)", "",
+                  "`python bench/sharded_step.py --envs 256 --steps 10 --repeats 3 "
+                  "--episode-s 0.5` (both paths in one process; the 2 host devices share the "
+                  "machine's 2 cores, so this compares work per env, not speed-up)", "",
+                  _read(args.bench_sharded).strip(), ""]
     if args.notes and os.path.isfile(args.notes):
         lines += [_read(args.notes).strip(), ""]
     with open(args.out, "w") as f:

@@ -12,6 +12,7 @@
 """
 import copy
 import csv
+import dataclasses
 import json
 import os
 import subprocess
@@ -174,10 +175,13 @@ def test_single_program_matches_per_robot_path(evaluated):
     fn = api._robots_rollout_fn(jss, len(s.speeds) * s.num_envs, 50, pol.spec, ())
     assert fn.jitted._cache_size() == 1  # four robots, one compiled program
     assert again == res.sweep  # deterministic
-    old = ev.evaluate_policy(pol, res.settings, per_robot=True)
-    assert [(r["robot"], r["cmd_vx"]) for r in old] == [(r["robot"], r["cmd_vx"])
-                                                        for r in res.sweep]
-    for a, b in zip(old, res.sweep):
+    # the former path for two robots (one compile each; every robot gets the same key, so a
+    # subset of robots gives the same rows)
+    two = dataclasses.replace(res.settings, robots=("go1", "mini_cheetah"))
+    old = ev.evaluate_policy(pol, two, per_robot=True)
+    new = [r for r in res.sweep if r["robot"] in two.robots]
+    assert [(r["robot"], r["cmd_vx"]) for r in old] == [(r["robot"], r["cmd_vx"]) for r in new]
+    for a, b in zip(old, new):
         assert a["fall_rate"] == b["fall_rate"] and a["num_envs"] == b["num_envs"]
         for k in ("speed_mean", "speed_std", "tracking_error", "vy_mean", "vy_std",
                   "yaw_rate_error"):
