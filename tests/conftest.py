@@ -6,10 +6,11 @@
   alive until the segfault at Linux's default ``vm.max_map_count`` of 65,530 (fresh-clone
   ``.ci/run``: 23k maps at 22 % of the suite, the crash inside an XLA compile at 87 %; an
   earlier crash inside JAX's cache read was the same limit).
-* JAX's persistent compilation cache is on for the run, in a directory of its own (shared by the
-  xdist workers and by the subprocesses tests start: launch/train.py resumed after SIGKILL, the
-  launch scripts), so a program compiled twice in one run -- the same tiny training run in
-  several modules, a resumed process -- is compiled once. The directory is removed at the end.
+* JAX's persistent compilation cache is on for the run, in a directory of its own (a mkdtemp
+  shared by the xdist workers and by the subprocesses tests start: launch/train.py resumed
+  after SIGKILL, the launch scripts), so a program compiled twice in one run -- the same tiny
+  training run in several modules, a resumed process -- is compiled once. The directory is
+  removed at the end.
   ``MCARL_JAX_CACHE=<dir>`` keeps a cache across runs (``=1``: a per-machine default under
   ~/.cache/mcarl), ``MCARL_JAX_CACHE=0`` turns it off.
 """
@@ -34,15 +35,21 @@ def _machine_key() -> str:
 
 
 _CACHE = os.environ.get("MCARL_JAX_CACHE", "")
-_RUN_CACHE = None  # the per-run directory, removed at the end
+_RUN_CACHE = None  # the per-run directory this process made (removed at the end)
 if _CACHE == "1":
     _CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mcarl", "jax-" + _machine_key())
 elif not _CACHE:
-    # one directory per test run: the controller sets the id before it starts the xdist workers,
-    # which inherit it
-    run_id = os.environ.setdefault("MCARL_TEST_RUN_ID", str(os.getpid()))
-    _CACHE = _RUN_CACHE = os.path.join(tempfile.gettempdir(), f"mcarl-test-jax-cache-{run_id}")
-if _CACHE != "0":
+    # one directory per test run: the controller makes it before it starts the xdist workers,
+    # which inherit MCARL_TEST_RUN_CACHE
+    _CACHE = os.environ.get("MCARL_TEST_RUN_CACHE", "")
+    if not _CACHE:
+        _CACHE = _RUN_CACHE = tempfile.mkdtemp(prefix="mcarl-test-jax-cache-")
+        os.environ["MCARL_TEST_RUN_CACHE"] = _CACHE
+if _CACHE == "0":
+    for _k in ("JAX_COMPILATION_CACHE_DIR", "MCARL_TEST_RUN_CACHE"):
+        os.environ.pop(_k, None)
+    os.environ["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+else:
     # environment variables, read when JAX is imported, here and in every subprocess
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1.0"
@@ -55,7 +62,7 @@ import pytest  # noqa: E402
 
 
 def pytest_sessionfinish(session, exitstatus):
-    """The controller (not an xdist worker) removes the run's cache directory."""
+    """The process that made the run's cache directory (the controller) removes it."""
     if _RUN_CACHE and not hasattr(session.config, "workerinput"):
         shutil.rmtree(_RUN_CACHE, ignore_errors=True)
 

@@ -15,7 +15,7 @@ SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     from mcarl.envs.toy import ToyJoystickEnv, UniformCurriculum
     from mcarl.networks import NetworkConfig
-    from mcarl.ppo import PPOConfig, make_train
+    from mcarl.ppo import PPOConfig, batched_step, make_train
     assert jax.device_count() == 2, jax.devices()
     net = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), morph_layers=(16, 8),
                         env_encoder_hidden=(16,), adapt_hidden=(16,))
@@ -28,6 +28,8 @@ SCRIPT = textwrap.dedent("""
                         num_devices=d, network=net)
         tr = make_train(cfg, env, cur)
         ts = tr.init(jax.random.PRNGKey(0))
+        # the learner's env step: batch_step, under shard_map on 2 devices
+        out[f"shard_map_{d}"] = "shard_map" in str(jax.make_jaxpr(tr.train_iteration)(ts))
         for _ in range(3):
             ts, m = tr.train_iteration(ts)
         x = ts.env_state.obs["state"]
@@ -46,7 +48,6 @@ SCRIPT = textwrap.dedent("""
     # env's trajectory (short episodes: resets on several steps) equals the 1-device batch_step's
     from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
     from mcarl.envs import JoystickEnv, default_config
-    from mcarl.ppo import batched_step
     ecfg = default_config()
     ecfg.episode_length_s = 3 * 0.02
     ecfg.history_len = 4
@@ -67,9 +68,15 @@ SCRIPT = textwrap.dedent("""
         dones += float(sb.done.sum())
     out["env_devices"] = len(sa.obs["state"].sharding.device_set)
     out["env_dones"] = dones
-    out["env_diff"] = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
-                          for x, y in zip(jax.tree.leaves(sa), jax.tree.leaves(sb))
-                          if np.issubdtype(np.asarray(x).dtype, np.number) and np.size(x))
+    def as_np(x):  # typed PRNG keys -> their uint32 data
+        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x = jax.random.key_data(x)
+        return np.asarray(x)
+    la, lb = [as_np(x) for x in jax.tree.leaves(sa)], [as_np(x) for x in jax.tree.leaves(sb)]
+    out["env_exact_equal"] = all(np.array_equal(x, y) for x, y in zip(la, lb)
+                                 if not np.issubdtype(x.dtype, np.floating))
+    out["env_diff"] = max(float(np.max(np.abs(x.astype(np.float64) - y.astype(np.float64))))
+                          for x, y in zip(la, lb) if np.issubdtype(x.dtype, np.floating) and x.size)
     print("RESULT " + json.dumps(out))
 """)
 
@@ -82,6 +89,7 @@ def test_two_devices_match_one_device():
     assert proc.returncode == 0, proc.stderr[-4000:]
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     res = json.loads(line[len("RESULT "):])
+    assert not res["shard_map_1"] and res["shard_map_2"]  # the learner's env step, 2 devices
     assert res["devices_1"] == 1 and res["devices_2"] == 2
     assert res["shard_rows_1"] == [16] and res["shard_rows_2"] == [8]  # env axis split 8 + 8
     assert res["max_param_diff"] < 1e-4 * max(1.0, res["max_param_abs"]), res
@@ -91,4 +99,4 @@ def test_two_devices_match_one_device():
     # joystick env: shard-local compacted resets, same trajectories as on one device
     assert res["shard_map"] and res["env_devices"] == 2, res
     assert res["env_dones"] >= 8, res  # resets happened (3-step episodes, 7 steps, 8 envs)
-    assert res["env_diff"] < 1e-5, res
+    assert res["env_diff"] < 1e-5 and res["env_exact_equal"], res  # floats; ints/bools/keys

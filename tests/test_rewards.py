@@ -159,6 +159,8 @@ def test_all_terms_keys_and_jit_vmap():
     part = jax.vmap(lambda t: rw.combine(t, scales, 0.02, True))(some)
     for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(part)):
         np.testing.assert_allclose(a, b, rtol=0, atol=0)
+    with pytest.raises(KeyError, match="torques"):
+        rw.combine({k: v for k, v in some.items() if k != "torques"}, scales, 0.02, True)
     n_full = len(jax.make_jaxpr(jax.vmap(lambda x: rw.all_terms(x, params)))(q).jaxpr.eqns)
     n_some = len(jax.make_jaxpr(jax.vmap(lambda x: rw.all_terms(x, params, active)))(q).jaxpr.eqns)
     assert n_some < n_full / 2, (n_some, n_full)

@@ -246,12 +246,17 @@ def active_terms(scales: dict) -> tuple:
 
 def combine(terms: dict, scales: dict, dt, only_positive: bool):
     """Total reward and the scaled per-term rewards (a term missing from ``terms``, one left out
-    by ``all_terms(active=...)``, counts as 0).
+    by ``all_terms(active=...)``, must have scale 0 and counts as 0; a NaN in such a term can
+    no longer reach the reward, as 0 * NaN did).
 
     ``reward_k = scale_k * dt * term_k``; the total is the sum over all terms except termination,
     clipped at 0 when ``only_positive`` (legged_gym/walk-these-ways ``only_positive_rewards``),
     and then the termination term is added after the clip, as legged_gym ``compute_reward`` does.
     """
+    missing = [k for k in TERMS if k not in terms and scales[k] != 0.0]
+    if missing:
+        raise KeyError(f"rewards.combine: terms {missing} have non-zero scales but were not "
+                       "computed (all_terms(active=...) must include every non-zero scale)")
     zero = jnp.zeros((), jnp.float32)
     scaled = {k: scales[k] * dt * terms[k] if k in terms else zero for k in TERMS}
     total = sum(v for k, v in scaled.items() if k != "termination")

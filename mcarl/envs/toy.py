@@ -130,6 +130,12 @@ class ToyJoystickEnv(Env):
                      done=jnp.zeros(()), metrics=metrics, info=info)
 
     # -- step with auto-reset -----------------------------------------------------------------
+    def batch_step(self, states: State, actions: jax.Array) -> State:
+        """The batch [N] step the learner calls (``ppo.batched_step``), as ``JoystickEnv``
+        offers one: here plainly ``vmap(step)``, so multi-device tests of the learner run the
+        same shard_map path as the joystick env."""
+        return jax.vmap(self.step)(states, actions)
+
     def step(self, state: State, action: jax.Array) -> State:
         obs, info = state.obs, state.info
         a = action.reshape(4, 3)
