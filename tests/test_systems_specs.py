@@ -11,7 +11,9 @@ import pytest
 from mcarl import systems as S
 from mcarl.systems import morphology as M
 
-FACTS = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "robots", "robots.json")
+# The project's sourced robot fact sheet (a copy of the team's shared/robots/robots.json; each
+# value carries its source), kept in the tests so that a fresh clone checks against it.
+FACTS = os.path.join(os.path.dirname(__file__), "data", "robots_facts.json")
 
 
 @pytest.fixture(scope="module")
@@ -43,9 +45,8 @@ def test_names_order_and_axes(models):
 
 
 def test_values_follow_fact_sheet(models):
-    facts = json.load(open(FACTS)) if os.path.exists(FACTS) else None
-    if facts is None:
-        pytest.skip("shared/robots/robots.json not found")
+    with open(FACTS) as f:
+        facts = json.load(f)
     go1 = facts["go1"]
     m = models["go1"]
     np.testing.assert_allclose(m.body("FL_hip").pos, [0.1881, 0.04675, 0])
