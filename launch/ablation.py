@@ -35,6 +35,7 @@ from typing import Dict, List, Optional
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 VARIANTS = ("p0", "p1", "p2", "p3", "p4", "p5")
+TABLE_ORDER = ("p3", "p0", "p4", "p5", "p1", "p2")  # the full method first, then its ablations
 ROBOT_ORDER = ("go1", "go2", "mini_cheetah", "a1")  # the paper's column order
 ROBOT_TITLES = {"go1": "Go1 (Train)", "go2": "Go2", "mini_cheetah": "Mini Cheetah", "a1": "A1"}
 # Paper, Table 3 (tab:robot-comparison): mean forward speed (m/s) +- std per robot.
@@ -248,14 +249,18 @@ def main(argv: Optional[List[str]] = None) -> None:
     if args.num_seeds < 1:
         ap.error(f"--num_seeds={args.num_seeds}: must be >= 1")
     os.makedirs(args.root, exist_ok=True)
+    # the table holds every variant of the root: those asked for now, in their order, then
+    # those trained by earlier invocations (a resumed table keeps its finished rows)
+    in_table = variants + [v for v in TABLE_ORDER if v not in variants
+                           and os.path.isdir(os.path.join(args.root, v))]
     if not args.table_only:
         for v in variants:
             wd = os.path.join(args.root, v)
             train(v, wd, args)
             evaluate(v, wd, args)
             grid(v, wd, args)
-            print(write_table(args.root, variants, args), flush=True)
-    print(write_table(args.root, variants, args))
+            print(write_table(args.root, in_table, args), flush=True)
+    print(write_table(args.root, in_table, args))
     _log(f"wrote {args.root}/table.md")
 
 
