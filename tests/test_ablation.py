@@ -1,0 +1,57 @@
+"""launch/ablation.py's table from run dirs on disk (no training: synthetic eval.json files).
+
+The Table 3 cell of a variant is mean ± std over its seeds' cells; a variant trained by an
+earlier invocation keeps its row when a later invocation runs other variants; one not trained
+yet is "pending"; the paper's values stand in brackets.
+"""
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "launch"))
+import ablation  # noqa: E402
+
+ROBOTS = ("go1", "go2", "mini_cheetah", "a1")
+
+
+def _eval_json(path, cells, falls):
+    """An eval.json with one Table 3 row per robot and a 0.5 / 1.0 / 1.5 m/s sweep."""
+    os.makedirs(path)
+    table = [dict(robot=r, speed_mean=c) for r, c in zip(ROBOTS, cells)]
+    sweep = [dict(robot=r, cmd_vx=v, fall_rate=f if v == 1.0 else 0.0)
+             for r, f in zip(ROBOTS, falls) for v in (0.0, 0.5, 1.0, 1.5)]
+    with open(os.path.join(path, "eval.json"), "w") as f:
+        json.dump(dict(table=table, sweep=sweep), f)
+
+
+def test_table_from_runs_on_disk(tmp_path, capsys):
+    root = str(tmp_path)
+    _eval_json(os.path.join(root, "p3", "eval_seed0"), (1.0, 0.5, 0.2, 0.0), (0, 0, 0.5, 1))
+    _eval_json(os.path.join(root, "p3", "eval_seed1"), (0.6, 0.1, 0.0, 0.4), (0, 0.25, 1, 0))
+    _eval_json(os.path.join(root, "p0", "eval_seed0"), (0.3, 0.3, 0.3, 0.3), (0, 0, 0, 0))
+    with open(os.path.join(root, "p3", "train_done.json"), "w") as f:
+        json.dump(dict(variant="p3", train_s=1200.0), f)
+    # a later invocation for P4 only (nothing of it on disk yet)
+    ablation.main(["--root", root, "--variants", "p4", "--table_only", "--grid_cells", ""])
+    with open(os.path.join(root, "table.md")) as f:
+        md = f.read()
+    rows = {}
+    for ln in md.splitlines():  # the first table (Table 3 cells) comes first
+        if ln.startswith("| P"):
+            rows.setdefault(ln.split("|")[1].strip(), [c.strip() for c in ln.strip("|").split("|")])
+    assert set(rows) >= {"P3", "P0", "P4"}
+    p3 = rows["P3"]
+    assert p3[3] == "2"
+    m, s = np.mean([1.0, 0.6]), np.std([1.0, 0.6])
+    assert p3[4] == f"{m:.2f} ± {s:.2f} [5.98 ± 0.2]"  # Go1, the paper's P3 value in brackets
+    assert p3[6].startswith("0.10 ± 0.10")  # Mini Cheetah (0.2, 0.0)
+    assert rows["P0"][3] == "1" and rows["P0"][4].startswith("0.30 ± 0.00")
+    assert rows["P4"][4].startswith("pending")
+    # worst fall rate at 0.5-1.5 m/s, mean over seeds: Mini Cheetah (0.5 + 1) / 2 under P3
+    falls = [ln for ln in md.splitlines() if ln.startswith("| P3 | ") and "%" in ln][0]
+    assert "| 75% |" in falls
+    assert "P3 20 min" in md  # the training wall time from train_done.json
+    assert "P3" in capsys.readouterr().out
