@@ -177,14 +177,30 @@ def _as_int(s: str) -> float:
 
 
 # Memo of compiled trainers keyed by the config's JSON (at most _MEMO_SIZE entries): a process
-# that trains, resumes or evaluates the same config reuses the compiled functions.
+# that trains, resumes or evaluates the same config reuses the compiled functions. The host-side
+# sections (logging / checkpoint cadence, workdir, the evaluation's settings) are left out of
+# the key: they do not enter the compiled programs, so a run that only logs at another cadence
+# reuses them too.
 _MEMO_SIZE = 4
 _TRAINERS: "collections.OrderedDict[str, tuple]" = collections.OrderedDict()
+_HOST_ONLY = ("eval", "run.workdir", "run.checkpoint_every", "run.keep_checkpoints",
+              "run.log_every")
+
+
+def _trainer_key(config) -> str:
+    d = ckpt.to_jsonable(config.to_dict())
+    for path in _HOST_ONLY:
+        *outer, last = path.split(".")
+        sec = d
+        for o in outer:
+            sec = sec.get(o, {})
+        sec.pop(last, None)
+    return json.dumps(d, sort_keys=True)
 
 
 def make_trainer(config):
     """(trainer, env, curriculum, hparams, init(key) -> TrainState, step(TrainState) -> ...)."""
-    key = json.dumps(ckpt.to_jsonable(config.to_dict()), sort_keys=True)
+    key = _trainer_key(config)
     if key not in _TRAINERS:
         _TRAINERS[key] = _build_trainer(config)
         while len(_TRAINERS) > _MEMO_SIZE:
@@ -245,6 +261,7 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
 
     t0 = time.time()
     ts = init(_keys(config))
+    placement = jax.tree.map(lambda x: x.sharding, ts)
     manager = ckpt.make_manager(os.path.join(workdir, "checkpoints"),
                                 keep=config.run.keep_checkpoints)
     done = 0
@@ -255,6 +272,11 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
         for bad_step, _, _ in got.unreadable:
             ckpt.quarantine(manager, bad_step)
         ts, done = got.state, int(got.step)
+    # One placement for fresh and restored states: init's outputs are uncommitted, orbax's
+    # restored arrays committed (some of them), and jit keys its compiled programs on that, so
+    # a resumed run compiled the iteration twice more (measured: 2 x 34 s at the test size);
+    # committed everywhere, the fresh, resumed and iterated states share one program.
+    ts = jax.device_put(ts, placement)
     last_saved: Optional[int] = done if done > 0 else None
     logger = _Logger(workdir, config.num_seeds, resume=resume and done > 0, start=done)
     history: List[Dict[str, Any]] = []

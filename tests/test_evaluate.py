@@ -175,11 +175,12 @@ def test_single_program_matches_per_robot_path(evaluated):
     fn = api._robots_rollout_fn(jss, len(s.speeds) * s.num_envs, 50, pol.spec, ())
     assert fn.jitted._cache_size() == 1  # four robots, one compiled program
     assert again == res.sweep  # deterministic
-    # the former path for two robots (one compile each; every robot gets the same key, so a
-    # subset of robots gives the same rows)
-    two = dataclasses.replace(res.settings, robots=("go1", "mini_cheetah"))
+    # the former path for one robot that is not the stack's first (one compile per robot;
+    # every robot gets the same key, so a subset of robots gives the same rows)
+    two = dataclasses.replace(res.settings, robots=("mini_cheetah",))
     old = ev.evaluate_policy(pol, two, per_robot=True)
     new = [r for r in res.sweep if r["robot"] in two.robots]
+    assert len(new) == len(s.speeds)
     assert [(r["robot"], r["cmd_vx"]) for r in old] == [(r["robot"], r["cmd_vx"]) for r in new]
     for a, b in zip(old, new):
         assert a["fall_rate"] == b["fall_rate"] and a["num_envs"] == b["num_envs"]

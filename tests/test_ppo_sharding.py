@@ -60,7 +60,7 @@ SCRIPT = textwrap.dedent("""
     local = jax.jit(batched_step(jenv))
     out["shard_map"] = "shard_map" in str(jax.make_jaxpr(batched_step(jenv, mesh))(s0, acts[0]))
     sa = jax.device_put(s0, NamedSharding(mesh, P("env")))
-    sb = s0
+    sb = jax.device_put(s0, jax.devices()[0])  # committed, as its outputs: one compile
     dones = 0.0
     for a in acts:
         sa = sharded(sa, jax.device_put(a, NamedSharding(mesh, P("env"))))
@@ -82,7 +82,8 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_two_devices_match_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2")
+    env = dict(os.environ, XLA_FLAGS=flags.strip(),
                JAX_PLATFORMS="cpu")
     proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True,
                           timeout=600, cwd=os.path.dirname(os.path.dirname(__file__)))

@@ -34,6 +34,9 @@ def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
     assert part["iterations"] == 2
     resumed = run.train(_config(), wd, resume=True, progress=False)
     assert resumed["iterations"] == 3 == uninterrupted["iterations"]
+    # fresh, restored (orbax: committed arrays) and iterated states share one compiled
+    # iteration (before the run put them on one placement, a resume compiled it twice more)
+    assert run.make_trainer(_config())[5]._cache_size() == 1
     a, b = uninterrupted["state"], resumed["state"]
     leaves_a, leaves_b = jax.tree.leaves(a.params), jax.tree.leaves(b.params)
     assert len(leaves_a) == len(leaves_b) > 0

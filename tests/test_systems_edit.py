@@ -91,7 +91,8 @@ def test_edit_of_an_edited_base(edited):
     robot = edited["robot"]
     m0, c0 = edited["morphs"][0].astype(np.float64), edited["ctrls"][0].astype(np.float64)
     base0 = S.load_system(robot, morph=m0, ctrl=c0)
-    sys = edit.apply(base0, edited["morphs"][1], edited["ctrls"][1])
+    # jitted (closed over base0): the eager edit dispatches its ops one by one (17 s vs 3 s)
+    sys = jax.jit(edit.make_editor(base0))(edited["morphs"][1], edited["ctrls"][1])
     ref = edited["refs"][1]
     for name in ARRAYS + DERIVED:
         rel, ab = _rel_err(getattr(sys, name), getattr(ref, name))

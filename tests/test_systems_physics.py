@@ -69,9 +69,10 @@ def test_edited_physics_matches_mujoco_c(robot):
     sys0 = S.load_system(robot, frictionloss=False)
     r = S.ranges("paper")
     errs, stale_errs = [], []
+    editor = jax.jit(edit.make_editor(sys0))  # one compile; eager, the edit's ops run one by one
     for seed in (1, 2):
         m, c = S.sample(jax.random.PRNGKey(seed), r)
-        sys = edit.apply(sys0, m, c)
+        sys = editor(m, c)
         stale = edit.apply(sys0, m, c, recompute=False)
         mj = S.load_mj_model(robot, np.asarray(m, np.float64), np.asarray(c, np.float64),
                              frictionloss=False)
