@@ -365,13 +365,16 @@ class JoystickEnv(Env):
         Under vmap, ``step`` draws a new episode (vectors, the morphology edit with its derived
         constants, factors, command, obs) for EVERY env on every step and keeps it where done.
         Here new episodes are drawn in a ``lax.while_loop`` over the pending done envs, K =
-        ``reset_slots`` (default max(1, N // 8)) at a time: each pass gathers up to K done envs
+        ``reset_slots`` (default max(1, N // 32)) at a time: each pass gathers up to K done envs
         (``jnp.nonzero(pending, size=K)``), draws their episodes and scatters them into the
         carried batch (in place). No env done -> no pass; the loop body is compiled once. Each
         env's new episode comes from its own key, so the result equals ``jax.vmap(step)``.
         """
         n = actions.shape[0]
-        k = max(1, n // 8) if reset_slots is None else max(1, min(int(reset_slots), n))
+        # a pass costs K resets however few envs are done: N // 32 (8 at 256 envs) is about the
+        # done count of a step with random actions (3-10 at 256 envs, Go1, std 0.5); measured
+        # at 256 envs: K = 8 4,406 env steps/s, K = 32 4,350, K = 2 4,274 (more passes)
+        k = max(1, n // 32) if reset_slots is None else max(1, min(int(reset_slots), n))
         nxt, (keys, rngs, prev_bins, timeouts) = jax.vmap(self._advance)(states, actions)
         data = nxt.pipeline_state
         names = ("qpos", "qvel", "ctrl", "act", "qacc_warmstart", "time")
