@@ -64,6 +64,10 @@ HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
 # Per-step metrics (not rewards) reported for logging: body-frame forward speed (m/s), the
 # commanded vx, |v_xy - cmd_xy| (m/s) and |w_z - cmd_wz| (rad/s).
 KINEMATIC_METRICS = ("forward_speed", "cmd_vx", "lin_vel_error", "ang_vel_error")
+# JoystickEnv._analyse_model's results per (robot, collision set, joint friction, timestep,
+# morphology mode): traced jaxprs and a compiled collision pass, ~1.5 s per env construction,
+# and a process builds the same model's env many times (evaluation, sim2sim, the tests).
+_MODEL_ANALYSIS: dict = {}
 
 
 def _quat_to_mat(q):
@@ -178,8 +182,19 @@ class JoystickEnv(Env):
         self.gait_on = float(cfg.gait.frequency) > 0.0
         self.gait_offsets = jnp.asarray(cfg.gait.offsets, jnp.float32)
 
-        # --- which System leaves are stored per env (exact, from jaxprs; sysbatch.py)
+        # --- which System leaves are stored per env (exact, from jaxprs; sysbatch.py), and the
+        # foot-contact layout; both depend only on the model, so they are memoised per model
         data0 = mjx.make_data(base)
+        key = (cfg.robot, repr(cfg.collisions), bool(cfg.frictionloss), float(cfg.sim_dt),
+               self.random_morph)
+        if key not in _MODEL_ANALYSIS:
+            _MODEL_ANALYSIS[key] = self._analyse_model(base, data0)
+        per_env, self.foot_layout = _MODEL_ANALYSIS[key]
+        self.sysb = sysbatch.SysBatch(base, per_env)
+        self._data0 = data0
+
+    def _analyse_model(self, base, data0):
+        """(names of the System leaves stored per env, foot-contact layout) of ``base``."""
         step_reads = sysbatch.input_dependence(lambda s, d: mjx.step(s, d), (base, data0), 0)
         names = sysbatch.leaf_names(base)
         per_env = set(faclib.FIELDS)
@@ -189,11 +204,10 @@ class JoystickEnv(Env):
             env_reads = {"jnt_range", "actuator_forcerange", "geom_size"}
             per_env |= {n for n, e, r in zip(names, edited, step_reads)
                         if e and (r or n in env_reads)}
-        self.sysb = sysbatch.SysBatch(base, sorted(per_env))
         # contact geom ids are filled in by the collision pass (static per model)
-        self.foot_layout = contacts.foot_contact_layout(
+        layout = contacts.foot_contact_layout(
             jax.jit(mjx.collision)(base, data0), self.floor_geom, self.foot_geoms)
-        self._data0 = data0
+        return tuple(sorted(per_env)), layout
 
     # ------------------------------------------------------------------ brax Env properties
     @property
