@@ -267,7 +267,7 @@ def main(argv=None):
         title, _, root = spec.rpartition("=")
         lines += ablation_section(title or "Ablation (paper Table 3)", root)
     if args.bench and os.path.isfile(args.bench):
-        lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024`",
+        lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024 --repeats 9`",
                   "", _read(args.bench).strip(), ""]
     if args.bench_sharded and os.path.isfile(args.bench_sharded):
         lines += ["## Env step over 2 host devices (shard-local resets)", "",
