@@ -177,9 +177,9 @@ def test_single_program_matches_per_robot_path(evaluated):
     assert again == res.sweep  # deterministic
     # the former path for one robot that is not the stack's first (one compile per robot;
     # every robot gets the same key, so a subset of robots gives the same rows)
-    two = dataclasses.replace(res.settings, robots=("mini_cheetah",))
-    old = ev.evaluate_policy(pol, two, per_robot=True)
-    new = [r for r in res.sweep if r["robot"] in two.robots]
+    one = dataclasses.replace(res.settings, robots=("mini_cheetah",))
+    old = ev.evaluate_policy(pol, one, per_robot=True)
+    new = [r for r in res.sweep if r["robot"] in one.robots]
     assert len(new) == len(s.speeds)
     assert [(r["robot"], r["cmd_vx"]) for r in old] == [(r["robot"], r["cmd_vx"]) for r in new]
     for a, b in zip(old, new):
