@@ -169,7 +169,7 @@ def table_markdown(data: Dict[str, dict], *, title: str = "") -> str:
             pm, ps = paper[i]
             if xs:
                 m, s = _mean_std(xs)
-                m = m + 0.0 if round(m, 2) != 0 else 0.0  # no "-0.00"
+                m = m if round(m, 2) != 0 else 0.0  # no "-0.00"
                 row.append(f"{m:.2f} ± {s:.2f} [{pm:g} ± {ps:g}]")
             else:
                 row.append(f"pending [{pm:g} ± {ps:g}]")

@@ -177,24 +177,18 @@ def _as_int(s: str) -> float:
 
 
 # Memo of compiled trainers keyed by the config's JSON (at most _MEMO_SIZE entries): a process
-# that trains, resumes or evaluates the same config reuses the compiled functions. The host-side
-# sections (logging / checkpoint cadence, workdir, the evaluation's settings) are left out of
-# the key: they do not enter the compiled programs, so a run that only logs at another cadence
-# reuses them too.
+# that trains, resumes or evaluates the same config reuses the compiled functions. The key leaves
+# out what does not enter the compiled programs -- the eval section and the run section except
+# run.iterations_per_call (_build_trainer's only read of it) -- so a run that only logs or
+# checkpoints at another cadence reuses them too.
 _MEMO_SIZE = 4
 _TRAINERS: "collections.OrderedDict[str, tuple]" = collections.OrderedDict()
-_HOST_ONLY = ("eval", "run.workdir", "run.checkpoint_every", "run.keep_checkpoints",
-              "run.log_every")
 
 
 def _trainer_key(config) -> str:
     d = ckpt.to_jsonable(config.to_dict())
-    for path in _HOST_ONLY:
-        *outer, last = path.split(".")
-        sec = d
-        for o in outer:
-            sec = sec.get(o, {})
-        sec.pop(last, None)
+    d.pop("eval", None)
+    d["run"] = {"iterations_per_call": config.run.iterations_per_call}
     return json.dumps(d, sort_keys=True)
 
 
