@@ -78,3 +78,33 @@ def test_foot_forces_match_mujoco_c(cone):
     assert np.sum(ref[:, 2] > 5.0) >= 3  # feet loaded (4 points on a plane: one may be light)
     assert np.all(np.abs(ref[:, :2]).sum(1)[ref[:, 2] > 5.0] > 1.0)  # and sliding
     np.testing.assert_allclose(f, ref, rtol=0.02, atol=0.2)
+
+
+@pytest.mark.parametrize("robot", systems.ROBOTS)
+def test_soft_feet_leave_the_calves_off_the_floor(robot):
+    """Standing on the softest training foot (contact softness 1: the vendor-grade solimp), the
+    feet sink 10-15 mm; the calf capsules must stay clear of the floor, both for the geometric
+    test that scores the collision penalty (feet-only model) and as real contacts of the
+    full-body model. (Calf capsules that ran to the foot centre touched under every stance
+    foot: 4 phantom contacts per step in a third of the training envs.)"""
+    from mcarl.envs import factors as faclib
+
+    for collisions in ("feet", "all"):
+        mj = systems.load_mj_model(robot, collisions=collisions)
+        floor = mj.geom("floor").id
+        feet = [mj.geom(f"{leg}_foot").id for leg in systems.LEGS]
+        calves = [mj.geom(f"{leg}_calf").id for leg in systems.LEGS]
+        for g in [floor] + feet:
+            mj.geom_solimp[g, :3] = faclib.SOLIMP_SOFT
+        d = mujoco.MjData(mj)
+        mujoco.mj_resetDataKeyframe(mj, d, 0)
+        for _ in range(int(1.5 / mj.opt.timestep)):  # settle into the PD stance
+            mujoco.mj_step(mj, d)
+        sink = [mj.geom_size[f, 0] - d.geom_xpos[f, 2] for f in feet]
+        assert min(sink) > 0.005, (robot, collisions, sink)  # the feet really are soft
+        low = [float(contacts.lowest_point_z(d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3),
+                                             mj.geom_size[g], int(mj.geom_type[g])))
+               for g in calves]
+        assert min(low) > 0.0, (robot, collisions, low)
+        touching = {int(g) for c in d.contact[:d.ncon] for g in (c.geom1, c.geom2)}
+        assert not touching & set(calves), (robot, collisions)

@@ -181,9 +181,12 @@ def apply(base, morph, ctrl, *, recompute: bool = True):
 
     # link geoms: capsule centre and half-length follow the link length
     size, gpos, rbound, aabb = base.geom_size, base.geom_pos, base.geom_rbound, base.geom_aabb
-    for g, length, comp, sign in ((hg, lh, 1, sy), (tg, lt, 2, -1.0), (cg, lc, 2, -1.0)):
-        half = rules.capsule_half_length(length, jnp)
-        gpos = gpos.at[g, comp].set(sign * length / 2)
+    calf_centre, calf_half = rules.calf_capsule(lc, foot_r, jnp)
+    for g, centre, half, comp, sign in (
+            (hg, lh / 2, rules.capsule_half_length(lh, jnp), 1, sy),
+            (tg, lt / 2, rules.capsule_half_length(lt, jnp), 2, -1.0),
+            (cg, calf_centre, calf_half, 2, -1.0)):
+        gpos = gpos.at[g, comp].set(sign * centre)
         size = size.at[g, 1].set(half)
         rbound = rbound.at[g].set(size[g, 0] + half)
         aabb = aabb.at[g, 5].set(size[g, 0] + half)

@@ -162,7 +162,7 @@ def _leg_xml(r: Resolved, leg: str, geom_attr: dict, frictionloss: bool) -> str:
 
     hh = rules.capsule_half_length(lh, np)
     th = rules.capsule_half_length(lt, np)
-    ch = rules.capsule_half_length(lc, np)
+    cc, ch = rules.calf_capsule(lc, s.foot_radius, np)
     return f"""
       <body name="{leg}_hip" pos="{_f([sx * s.hip_xy[0], sy * s.hip_xy[1], 0.0])}">
         {inertial(hip_com, r.masses["hip"], r.inertias["hip"])}
@@ -175,7 +175,7 @@ def _leg_xml(r: Resolved, leg: str, geom_attr: dict, frictionloss: bool) -> str:
           <body name="{leg}_calf" pos="{_f([0.0, 0.0, -lt])}">
             {inertial(calf_com, r.masses["calf"], r.inertias["calf"])}
             {joint("calf", "0 1 0")}
-            <geom name="{leg}_calf" type="capsule" size="{_f([s.calf_radius, ch])}" pos="{_f([0, 0, -lc / 2])}" {geom_attr["calf"]}/>
+            <geom name="{leg}_calf" type="capsule" size="{_f([s.calf_radius, ch])}" pos="{_f([0, 0, -cc])}" {geom_attr["calf"]}/>
             <body name="{leg}_foot" pos="{_f([0.0, 0.0, -lc])}">
               {inertial([0.0, 0.0, 0.0], r.masses["foot"], r.inertias["foot"])}
               <geom name="{leg}_foot" type="sphere" size="{_f(s.foot_radius)}" {geom_attr["foot"]}/>

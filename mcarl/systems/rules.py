@@ -18,7 +18,16 @@ Rules
   r 0.02 -> 9.6e-6), COM at the foot centre.
 * **Geoms.** Capsules span their link: centre at half the length along the link axis,
   half-length max(L/2, MIN_HALF_LENGTH); rbound = radius + half-length; the foot sphere sits at
-  the foot body origin, which moves with the calf length.
+  the foot body origin, which moves with the calf length. The calf capsule is the exception: it
+  stops one foot diameter (2 R) above the foot centre (``calf_capsule``), as the calf
+  collision geoms of the vendor-grade models stop short of the foot (mujoco_menagerie's
+  Unitree calves). Run to the foot centre, its end cap (radius r < R) lay inside the foot
+  sphere only R - r (6-11 mm) above the sphere's bottom, while the softest training foot (the
+  vendor-grade solimp of the contact-softness factor) sinks 19-22 mm into the floor standing:
+  the calf "touched" the floor under every stance foot (a phantom collision penalty in a third
+  of the training envs, a hard contact in the full-body evaluation). With the 2 R cut the end
+  cap clears the floor by R - sink + 2 R cos(tilt) - r, 5-20 mm at the standing calf tilt of
+  50-55 deg even on the softest foot (tests/test_env_contacts.py).
 * **Drive.** gainprm[0] = Kp * strength, biasprm = (0, -Kp * strength, -Kd * strength),
   forcerange = +-torque limit (per joint type).
 """
@@ -61,6 +70,13 @@ def sphere_inertia(mass, radius, xp):
 
 def capsule_half_length(length, xp):
     return xp.maximum(0.5 * xp.asarray(length), MIN_HALF_LENGTH)
+
+
+def calf_capsule(length, foot_radius, xp):
+    """(centre distance below the knee, half-length) of the calf capsule: from the knee to one
+    foot diameter above the foot centre (see the module doc)."""
+    span = xp.maximum(xp.asarray(length) - 2.0 * xp.asarray(foot_radius), 2.0 * MIN_HALF_LENGTH)
+    return 0.5 * span, capsule_half_length(span, xp)
 
 
 def foot_z(q, hip_to_thigh, thigh, calf, side_y, xp):
