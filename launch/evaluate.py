@@ -56,6 +56,9 @@ _PATH = flags.DEFINE_enum("policy_path", "student", ["student", "teacher"],
                           "env factors (sim-only diagnostic, written to <run>/eval_teacher)")
 _OUT = flags.DEFINE_string("out", None, "output dir of the comparison files")
 _WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (default 1)")
+_PER_CALL = flags.DEFINE_integer("speeds_per_call", None, "speeds per compiled call; the sweep "
+                                 "stops after the call in which every robot failed (0 = all "
+                                 "speeds in one call; default config.eval.speeds_per_call)")
 _PER_ROBOT = flags.DEFINE_bool("per_robot", False, "compile one rollout per robot (the former "
                                "path) instead of all robots in one program")
 
@@ -109,7 +112,8 @@ def _table_of(run):
         speeds=None if _SPEEDS.value is None else [float(v) for v in _SPEEDS.value],
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
         noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value,
-        collisions=_COLLISIONS.value, per_robot=_PER_ROBOT.value)
+        collisions=_COLLISIONS.value, per_robot=_PER_ROBOT.value,
+        speeds_per_call=_PER_CALL.value)
     print(f"{run}: wrote {res.out_dir}")
     return res.table, res.sweep
 

@@ -256,6 +256,9 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         seconds=10.0,
         settle_seconds=2.0,              # ignored at the start of the speed average
         max_fall_rate=0.5,               # Table 3 cell: below the first cmd with >= this fall rate
+        # speeds per compiled call: the sweep stops after the call in which every robot
+        # reached a failing command (mcarl/evaluate.py); 0 = all speeds in one call
+        speeds_per_call=3,
     ))
     _apply_scale(c, scale)
     return c

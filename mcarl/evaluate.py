@@ -14,9 +14,15 @@ collide with the floor, not only the feet) whatever the training config had (``c
 argument; recorded in ``eval.json``). For every forward speed ``v`` of ``config.eval.speeds``
 (default 0.0 -- standing, the drift check at zero command -- then 0.5 to 4.0 m/s in 0.5 m/s
 steps; 6.0 at the paper scale), ``num_envs`` envs get the command (v, 0, 0) for ``seconds``; all
-robots and speeds run through ONE compiled rollout (``api.rollout_robots``: a single-robot
-program with the robot's model numbers as arguments, called per robot; every robot's envs get
-the same key and commands). Env-factor randomisation and observation noise
+robots run through ONE compiled rollout (``api.rollout_robots``: a single-robot program with the
+robot's model numbers as arguments, called per robot; every robot's envs get the same key and
+commands). The speeds go ``speeds_per_call`` at a time (config ``eval.speeds_per_call``, default
+3; 0 = all in one call) through that one program, in the order given, and the sweep **stops
+after the first call in which every robot has reached a failing command** (fall rate >=
+``max_fall_rate`` at some v > 0): commands above every robot's limit are not simulated, so
+the sweep ends at 4 m/s or soon after the first command with >= 50 % falls, whichever comes
+first (``sweep.csv`` then has no rows for the speeds left out). The calls differ only in
+their key (``fold_in(key, call index)``; the first call uses ``key`` itself). Env-factor randomisation and observation noise
 are off (nominal friction, payload, motor strength, ...) unless ``noisy=True``; the initial
 joint-angle noise of the config stays, so the envs differ.
 
@@ -96,6 +102,9 @@ class Settings:
     noisy: bool = False
     max_fall_rate: float = 0.5
     collisions: str = "all"  # the evaluation env's collisions (env config ``collisions``)
+    # speeds per compiled call; the sweep stops after the call in which every robot failed
+    # (module doc); 0 = every speed in one call, no early stop
+    speeds_per_call: int = 0
 
     def validate(self) -> "Settings":
         from mcarl.envs.config import ROBOTS
@@ -117,6 +126,10 @@ class Settings:
                              f"{self.settle_seconds!r}")
         if not 0 < self.max_fall_rate <= 1:
             raise ValueError(f"max_fall_rate: must be in (0, 1], got {self.max_fall_rate!r}")
+        if isinstance(self.speeds_per_call, bool) or not isinstance(
+                self.speeds_per_call, int) or self.speeds_per_call < 0:
+            raise ValueError(f"eval.speeds_per_call: must be an int >= 0 (0 = all speeds in one "
+                             f"call), got {self.speeds_per_call!r}")
         if self.collisions not in COLLISIONS:
             raise ValueError(f"collisions: {self.collisions!r}; allowed {COLLISIONS}")
         return self
@@ -132,8 +145,10 @@ def settings_from_config(config, **overrides) -> Settings:
     kw = dict(robots=tuple(e.robots), speeds=tuple(float(v) for v in e.speeds),
               num_envs=int(e.num_envs), seconds=float(e.seconds),
               settle_seconds=float(e.settle_seconds))
-    if "max_fall_rate" in e:  # configs older than this field lack it
+    if "max_fall_rate" in e:  # configs older than these fields lack them
         kw["max_fall_rate"] = float(e.max_fall_rate)
+    if "speeds_per_call" in e:
+        kw["speeds_per_call"] = e.speeds_per_call  # validate() checks it is an int
     for k, v in overrides.items():
         if v is not None:
             kw[k] = tuple(v) if k in ("robots", "speeds") else v
@@ -287,22 +302,44 @@ def eval_env_config(robot: str, base_env, settings: Settings):
                               episode_seconds=settings.seconds + 2 * dt)
 
 
-def _commands(settings: Settings) -> np.ndarray:
+def _commands(speeds: Sequence[float], n: int) -> np.ndarray:
     """[S * n, 3] commands, speed-major: n envs per commanded forward speed."""
-    S, n = len(settings.speeds), settings.num_envs
-    cmd = np.zeros((S * n, 3), np.float32)
-    cmd[:, 0] = np.repeat(np.asarray(settings.speeds, np.float32), n)
+    cmd = np.zeros((len(speeds) * n, 3), np.float32)
+    cmd[:, 0] = np.repeat(np.asarray(speeds, np.float32), n)
     return cmd
 
 
-def _robot_rows(robot, traj, cmd, settings: Settings) -> List[Dict[str, Any]]:
+def failed(rows: Sequence[Dict[str, Any]], max_fall_rate: float) -> bool:
+    """Whether a robot's sweep rows hold a failing command (v > 0, fall rate >= the limit)."""
+    return any(r["cmd_vx"] > 0 and r["fall_rate"] >= max_fall_rate for r in rows)
+
+
+def sweep_in_calls(settings: Settings, run_call) -> List[Dict[str, Any]]:
+    """The sweep, ``settings.speeds_per_call`` speeds per call of ``run_call(speeds, index)``
+    (-> {robot: rows of those speeds}), stopping after the first call that leaves every robot
+    with a failing command (module doc). A short last call is padded with its last speed, so
+    every call has one shape (one compile); the padded rows are dropped. Rows robot-major."""
+    speeds = tuple(settings.speeds)
+    per = min(settings.speeds_per_call or len(speeds), len(speeds))
+    out = {r: [] for r in settings.robots}
+    for i, start in enumerate(range(0, len(speeds), per)):
+        chunk = speeds[start:start + per]
+        got = run_call(chunk + (chunk[-1],) * (per - len(chunk)), i)
+        for r in settings.robots:
+            out[r] += got[r][:len(chunk)]
+        if all(failed(out[r], settings.max_fall_rate) for r in settings.robots):
+            break
+    return [row for r in settings.robots for row in out[r]]
+
+
+def _robot_rows(robot, traj, cmd, speeds, settings: Settings) -> List[Dict[str, Any]]:
     vel, wz, quat, dones, term = jax.device_get(
         (traj.base_lin_vel[..., :2], traj.base_ang_vel[..., 2], traj.qpos[..., 3:7],
          traj.dones, traj.terminated))
     stats = per_env_stats(vel[..., 0], dones, term, cmd[:, 0], traj.dt,
                           settings.settle_seconds, vy=vel[..., 1], wz=wz, cmd_wz=cmd[:, 2],
                           quat=quat)
-    return sweep_rows(robot, settings.speeds, stats)
+    return sweep_rows(robot, speeds, stats)
 
 
 def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
@@ -311,7 +348,8 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
 
     All robots run through one compiled program (``api.rollout_robots``: the single-robot
     rollout with the robot's model numbers as arguments, each env on its robot's own model);
-    every robot's envs get the same ``key`` (``split(key, S * n)``) and commands.
+    every robot's envs get the same key and commands. The speeds go
+    ``settings.speeds_per_call`` at a time, until every robot has failed (``sweep_in_calls``).
     ``per_robot=True``: the former path, one ``api.rollout`` (one compile) per robot, with the
     model numbers as compile-time constants -- the same numbers up to float round-off, which
     an unstable gait amplifies over a long rollout (a 1e-7 rad change of the initial joint
@@ -321,28 +359,30 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
 
     settings.validate()
     key = jax.random.PRNGKey(0) if key is None else key
-    S, n = len(settings.speeds), settings.num_envs
-    cmd = _commands(settings)
+    n = settings.num_envs
     base_env = env_config if env_config is not None else (
         policy.config.env if policy is not None else None)
     cfgs = {robot: eval_env_config(robot, base_env, settings) for robot in settings.robots}
     c0 = cfgs[settings.robots[0]]
     dt = float(c0.sim_dt * c0.decimation)
     steps = max(1, int(round(settings.seconds / dt)))
-    rows: List[Dict[str, Any]] = []
-    if per_robot:
-        for robot in settings.robots:
-            traj = api.rollout(policy, robot, commands=cmd, num_envs=S * n, steps=steps,
-                               key=key, env_config=cfgs[robot], noisy=settings.noisy,
-                               obs_keys=())
-            rows += _robot_rows(robot, traj, cmd, settings)
-        return rows
-    trajs = api.rollout_robots(policy, settings.robots, commands=cmd, num_envs=S * n,
-                               steps=steps, key=key, env_config=c0, noisy=settings.noisy,
-                               obs_keys=())
-    for robot in settings.robots:
-        rows += _robot_rows(robot, trajs[robot], cmd, settings)
-    return rows
+
+    def run_call(speeds, index):
+        cmd = _commands(speeds, n)
+        k = key if index == 0 else jax.random.fold_in(key, index)
+        if per_robot:
+            trajs = {robot: api.rollout(policy, robot, commands=cmd, num_envs=len(cmd),
+                                        steps=steps, key=k, env_config=cfgs[robot],
+                                        noisy=settings.noisy, obs_keys=())
+                     for robot in settings.robots}
+        else:
+            trajs = api.rollout_robots(policy, settings.robots, commands=cmd,
+                                       num_envs=len(cmd), steps=steps, key=k, env_config=c0,
+                                       noisy=settings.noisy, obs_keys=())
+        return {robot: _robot_rows(robot, trajs[robot], cmd, speeds, settings)
+                for robot in settings.robots}
+
+    return sweep_in_calls(settings, run_call)
 
 
 def table_rows(sweep, settings: Settings, *, variant="", inputs="", curriculum="",
@@ -462,7 +502,8 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              **overrides) -> EvalResult:
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
-    ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate
+    ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate,
+    speeds_per_call
     (None = the run's ``config.eval`` value). ``collisions``: the evaluation env's collisions,
     "all" (full body, default) or "feet", whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a

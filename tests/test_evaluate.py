@@ -343,9 +343,54 @@ def test_sweep_markdown():
     assert md[3] == "| Go2 | 0.50 | 0.45 ± 0.05 | -0.03 ± 0.01 | 0.12 | -12.3 ± 1.0 | 0.25 |"
 
 
+def test_sweep_stops_after_every_robot_failed():
+    """The sweep runs speeds_per_call speeds per call and stops after the call that leaves
+    every robot with a failing command; a short last call is padded to the same shape."""
+    limit = {"go1": 1.0, "go2": 2.0}  # first failing command per robot
+
+    def settings(per, speeds=(0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)):
+        return ev.Settings(("go1", "go2"), speeds, 2, 1.0, 0.2, speeds_per_call=per).validate()
+
+    def fake(log):
+        def run_call(speeds, index):
+            log.append((index, tuple(speeds)))
+            return {r: [dict(robot=r, cmd_vx=v, fall_rate=float(v >= limit[r]))
+                        for v in speeds] for r in limit}
+        return run_call
+
+    log = []
+    rows = ev.sweep_in_calls(settings(2), fake(log))
+    assert log == [(0, (0.0, 0.5)), (1, (1.0, 1.5)), (2, (2.0, 2.5))]  # 3.0 never simulated
+    assert [(r["robot"], r["cmd_vx"]) for r in rows] == [
+        (r, v) for r in ("go1", "go2") for v in (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)]
+    log = []  # the padded last call: (3.0, 3.0, 3.0) has one shape; only one 3.0 row is kept
+    rows = ev.sweep_in_calls(settings(3, (0.0, 0.5, 1.5, 1.8, 1.9, 1.95, 3.0)), fake(log))
+    assert log[-1] == (2, (3.0, 3.0, 3.0))
+    assert [r["cmd_vx"] for r in rows if r["robot"] == "go2"] == [
+        0.0, 0.5, 1.5, 1.8, 1.9, 1.95, 3.0]
+    log = []  # 0: every speed in one call
+    ev.sweep_in_calls(settings(0), fake(log))
+    assert log == [(0, (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0))]
+    log = []  # more speeds per call than speeds: one call, no padding
+    ev.sweep_in_calls(settings(9, (0.0, 1.0)), fake(log))
+    assert log == [(0, (0.0, 1.0))]
+
+    def falls_standing_only(speeds, index):  # a fall at the 0.0 command is no speed limit
+        log.append(index)
+        return {r: [dict(robot=r, cmd_vx=v, fall_rate=float(v == 0.0)) for v in speeds]
+                for r in limit}
+
+    log = []
+    ev.sweep_in_calls(settings(2), falls_standing_only)
+    assert log == [0, 1, 2, 3]
+
+
 def test_bad_eval_settings():
     with pytest.raises(ValueError, match="eval.robots"):
         ev.Settings(("spot",), (1.0,), 2, 1.0, 0.2).validate()
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="eval.speeds_per_call"):
+            ev.Settings(("go1",), (1.0,), 2, 1.0, 0.2, speeds_per_call=bad).validate()
     with pytest.raises(ValueError, match="settle_seconds"):
         ev.Settings(("go1",), (1.0,), 2, 1.0, 1.0).validate()
 

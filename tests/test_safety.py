@@ -128,6 +128,7 @@ BAD_FIELDS = [
     ("curriculum.hacl.lin_threshold", 1.5, r"hacl\.lin_threshold"),
     ("curriculum.grid.step", 0.0, r"grid\.step"),
     ("eval.max_fall_rate", 1.5, "max_fall_rate"),
+    ("eval.speeds_per_call", -1, r"eval\.speeds_per_call"),
 ]
 
 
