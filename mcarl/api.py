@@ -412,6 +412,8 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
     c.robot = robot
     c.morph_mode = "fixed"
     c.command.resample_s = 0.0
+    if "zero_prob" in c.command:
+        c.command.zero_prob = 0.0  # every env gets the commands given
     if not noisy:
         c.obs.add_noise = False
         c.factors.randomize = False

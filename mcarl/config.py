@@ -99,8 +99,17 @@ def _cpu_env(c: ml_collections.ConfigDict) -> None:
     # 0.3 m/s, Mini Cheetah at 0.6 m/s: 100 %); with it, no falls on any of the four robots at
     # 0.3 / 0.6 / 1.0 m/s and 0.88-0.97 m/s at 1.0 m/s.
     c.env.gait.frequency = 3.0
-    c.env.rewards.scales.feet_phase = 1.0
     c.env.rewards.scales.feet_air_time = 0.0
+    # feet_phase 4.0, not 1.0: walk-these-ways weighs its gait-shaping terms 4.0 each against
+    # tracking_lin_vel 1.0 (go1_config tracking_contacts_shaped_force / _vel); at 1.0 the
+    # foot-height score stayed at its standing value (0.54) through a quickstart (runs/qs6):
+    # the policy never followed the clock. At 4.0 (runs/qs7) it followed it (0.65 and rising)
+    # and fell in no MJX episode at 0.5-3.0 m/s on Go1, Go2 and A1 (qs6: 62 % on Go1 at 1.0).
+    c.env.rewards.scales.feet_phase = 4.0
+    # 10 % stand-still episodes (mujoco_playground's Go1 joystick): with HACL's bins starting
+    # at [0, 0.3] m/s a zero command was almost never trained, and runs/qs7 crept forward at
+    # 0.2 m/s, turning 16-28 deg in 8 s, when told to stand.
+    c.env.command.zero_prob = 0.1
 
 
 def _cpu_ppo(c: ml_collections.ConfigDict) -> None:

@@ -91,6 +91,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.command.high = (1.0, 1.0, 1.0)
     c.command.bins = (1, 1, 1)       # uniform sampler's bin grid (bin_id = ravelled cell index)
     c.command.resample_s = 0.0       # mid-episode resampling period; 0 = off (paper: per episode)
+    # probability that an episode's command is (0, 0, 0): stand still (mujoco_playground's Go1
+    # joystick draws a zero command with probability 0.1). Such an episode has bin id -1: the
+    # curriculum neither sets its command nor scores it. 0 = off (the paper's sampling).
+    c.command.zero_prob = 0.0
     # Env factors (the teacher's privileged input), WTW go1_config domain_rand ranges; the
     # joint model (issue 10) as scales of the MJCF's vendor-grade values (specs.py).
     c.factors = ml_collections.ConfigDict()
@@ -236,6 +240,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     _number("gait.swing_height", g.swing_height, low=0)
     _number("gait.sigma", g.sigma, low=0, low_open=True)
     _number("command.resample_s", c.command.resample_s, low=0)  # 0 = off
+    _number("command.zero_prob", c.command.get("zero_prob", 0.0), low=0, high=1)
     _flag("factors.randomize", c.factors.randomize)
     from mcarl.envs import factors as faclib
     for f in faclib.NAMES:

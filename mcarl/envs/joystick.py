@@ -58,6 +58,9 @@ from mcarl.envs import sysbatch
 from mcarl.systems import morphology
 
 ACTION_SIZE = 12
+# bin id of a stand-still episode (config command.zero_prob): zero command, not a curriculum
+# episode (the learner leaves it out of the curriculum's update)
+STAND_BIN = -1
 HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
 
 
@@ -106,6 +109,7 @@ class JoystickEnv(Env):
         self.dt = float(cfg.sim_dt * cfg.decimation)
         self.episode_steps = int(round(cfg.episode_length_s / self.dt))
         self.resample_steps = int(round(cfg.command.resample_s / self.dt))
+        self.zero_prob = float(cfg.command.get("zero_prob", 0.0))
         self.random_morph = cfg.morph_mode == "random"
         self.robot_index = cfglib.ROBOTS.index(cfg.robot)
         self.command_sampler = command_sampler or cmdlib.make_uniform_sampler(
@@ -302,9 +306,14 @@ class JoystickEnv(Env):
         """
         k_ep, k_cmd, k_obs, k_rng = jax.random.split(key, 4)
         morph, ctrl, fields, fac, qpos, qvel, height = self._episode_params(k_ep)
+        k_cmd, k_stand = jax.random.split(k_cmd)
         command, bin_id = self.command_sampler(k_cmd)
         command = jnp.asarray(command, jnp.float32)
         bin_id = jnp.asarray(bin_id, jnp.int32)
+        if self.zero_prob > 0:  # a stand-still episode: command 0, bin -1 (no curriculum)
+            stand = jax.random.bernoulli(k_stand, self.zero_prob)
+            command = jnp.where(stand, 0.0, command)
+            bin_id = jnp.where(stand, STAND_BIN, bin_id)
         d0 = self._data0
         dfields = dict(qpos=qpos, qvel=qvel, ctrl=qpos[7:19],
                        act=jnp.zeros(d0.act.shape, d0.act.dtype),
@@ -495,7 +504,7 @@ class JoystickEnv(Env):
         command, bin_id = info["command"], info["bin_id"]
         if self.resample_steps > 0:
             new_cmd, new_bin = self.command_sampler(k_cmd)
-            do = (step_i % self.resample_steps) == 0
+            do = ((step_i % self.resample_steps) == 0) & (bin_id != STAND_BIN)
             command = jnp.where(do, jnp.asarray(new_cmd, jnp.float32), command)
             bin_id = jnp.where(do, jnp.asarray(new_bin, jnp.int32), bin_id)
         s, priv = self._obs(qpos_s, qvel_s, (v_base, w_base, gravity), command, a,
@@ -532,15 +541,17 @@ class JoystickEnv(Env):
         return nxt, (k_reset, rng, info["bin_id"], timeout)
 
     def set_commands(self, state: State, commands, bin_ids, mask) -> State:
-        """Replace the command (and bin id) of this env where ``mask``; per env (vmap it).
+        """Replace the command (and bin id) of this env where ``mask``, except in a
+        stand-still episode (bin id ``STAND_BIN``, ``command.zero_prob``); per env (vmap it).
 
         Updates the command slot of ``obs['state']`` and of the history: every history entry
         if the env just started an episode (``info['first']``; the history is then copies of
         the first observation), else only the newest one.
         """
-        mask = jnp.asarray(mask, bool)
-        commands = jnp.asarray(commands, jnp.float32)
         info = dict(state.info)
+        # a stand-still episode (command.zero_prob) keeps its zero command
+        mask = jnp.asarray(mask, bool) & (info["bin_id"] != STAND_BIN)
+        commands = jnp.asarray(commands, jnp.float32)
         info["command"] = jnp.where(mask, commands, info["command"])
         info["bin_id"] = jnp.where(mask, jnp.asarray(bin_ids, jnp.int32), info["bin_id"])
         sl = obslib.STATE_LAYOUT["command"]

@@ -434,7 +434,9 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         flat = jax.tree.map(lambda x: x.reshape((T * N,) + x.shape[2:]), evs)
         cstate = ts.curriculum_state
         if curriculum is not None:
-            cstate = curriculum.update(cstate, flat.bin_id, flat.r_lin, flat.r_ang, flat.mask)
+            # a negative bin id (the joystick env's stand-still episodes) is no curriculum event
+            cstate = curriculum.update(cstate, flat.bin_id, flat.r_lin, flat.r_ang,
+                                       flat.mask & (flat.bin_id >= 0))
         if curriculum is not None and hasattr(curriculum, "command_range"):
             cr = curriculum.command_range(cstate)  # [3, 2] box commands are drawn from
             metrics.update({"curriculum/vx_min": cr[0, 0], "curriculum/vx_max": cr[0, 1],
