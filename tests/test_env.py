@@ -370,3 +370,34 @@ def test_gait_clock_and_feet_phase():
     h, sig = cfg.gait.swing_height, cfg.gait.sigma
     want = np.exp(-(np.sum(np.square(z_c - np.array([h, 0.0, 0.0, h])))) / sig)
     np.testing.assert_allclose(float(s2.metrics["feet_phase"]) / env.dt, want, rtol=0.1)
+
+
+def test_stand_still_episodes():
+    """command.zero_prob: that fraction of episodes gets command 0 and bin id -1 (STAND_BIN),
+    and a curriculum's set_commands leaves them standing; evaluation configs switch it off."""
+    from mcarl import api
+    from mcarl.envs.joystick import STAND_BIN
+
+    cfg = default_config()
+    cfg.history_len = 4
+    cfg.command.zero_prob = 0.5
+    env = JoystickEnv(cfg)
+    n = 64
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), n))
+    stand = np.asarray(s.info["bin_id"]) == STAND_BIN
+    assert 0.25 < stand.mean() < 0.75
+    cmd = np.asarray(s.info["command"])
+    np.testing.assert_array_equal(cmd[stand], 0.0)
+    assert np.all(np.abs(cmd[~stand]).sum(-1) > 0) and np.all(np.asarray(s.info["bin_id"])[~stand] >= 0)
+    new = jnp.tile(jnp.array([0.7, 0.0, 0.2]), (n, 1))
+    s2 = jax.jit(jax.vmap(env.set_commands))(s, new, jnp.full((n,), 5, jnp.int32),
+                                              jnp.ones((n,), bool))
+    cmd2, bin2 = np.asarray(s2.info["command"]), np.asarray(s2.info["bin_id"])
+    np.testing.assert_array_equal(cmd2[stand], 0.0)
+    np.testing.assert_array_equal(bin2[stand], STAND_BIN)
+    np.testing.assert_allclose(cmd2[~stand], np.tile([0.7, 0.0, 0.2], ((~stand).sum(), 1)))
+    assert np.all(bin2[~stand] == 5)
+    # the state observation carries the command actually in force
+    sl = STATE_LAYOUT["command"]
+    np.testing.assert_array_equal(np.asarray(s2.obs["state"])[stand][:, sl], 0.0)
+    assert api.env_config_for("go1", cfg).command.zero_prob == 0.0

@@ -129,6 +129,7 @@ BAD_FIELDS = [
     ("curriculum.grid.step", 0.0, r"grid\.step"),
     ("eval.max_fall_rate", 1.5, "max_fall_rate"),
     ("eval.speeds_per_call", -1, r"eval\.speeds_per_call"),
+    ("env.command.zero_prob", 1.5, r"command\.zero_prob"),
 ]
 
 
