@@ -106,10 +106,13 @@ def _cpu_env(c: ml_collections.ConfigDict) -> None:
     # the policy never followed the clock. At 4.0 (runs/qs7) it followed it (0.65 and rising)
     # and fell in no MJX episode at 0.5-3.0 m/s on Go1, Go2 and A1 (qs6: 62 % on Go1 at 1.0).
     c.env.rewards.scales.feet_phase = 4.0
-    # 10 % stand-still episodes (mujoco_playground's Go1 joystick): with HACL's bins starting
-    # at [0, 0.3] m/s a zero command was almost never trained, and runs/qs7 crept forward at
-    # 0.2 m/s, turning 16-28 deg in 8 s, when told to stand.
-    c.env.command.zero_prob = 0.1
+    # No stand-still episodes (env.command.zero_prob 0): runs/qs7 creeps forward at 0.2 m/s,
+    # turning 16-28 deg in 8 s, when told to stand (a zero command is almost never trained:
+    # HACL's lowest bin is [0, 0.3] m/s), but 10 % stand-still episodes (mujoco_playground's
+    # Go1 joystick) did not cure it in a quickstart (runs/qs8: 0.11-0.13 m/s at zero command)
+    # and tracked worse (0.56-0.70 m/s at 1.5 m/s on Go1 / Go2 / A1, qs7 0.88-0.93); one seed
+    # each, so the field stays for longer runs to try.
+    c.env.command.zero_prob = 0.0
 
 
 def _cpu_ppo(c: ml_collections.ConfigDict) -> None:

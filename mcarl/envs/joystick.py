@@ -306,7 +306,8 @@ class JoystickEnv(Env):
         """
         k_ep, k_cmd, k_obs, k_rng = jax.random.split(key, 4)
         morph, ctrl, fields, fac, qpos, qvel, height = self._episode_params(k_ep)
-        k_cmd, k_stand = jax.random.split(k_cmd)
+        if self.zero_prob > 0:  # (the split only then: zero_prob 0 keeps the key stream)
+            k_cmd, k_stand = jax.random.split(k_cmd)
         command, bin_id = self.command_sampler(k_cmd)
         command = jnp.asarray(command, jnp.float32)
         bin_id = jnp.asarray(bin_id, jnp.int32)
