@@ -2,7 +2,8 @@
 
     python launch/write_results.py --quickstart=runs/quickstart [--long=runs/long] \
         [--also=TAG=TITLE=RUN_DIR ...] [--bench=runs/bench_env.md] \
-        [--bench_sharded=runs/bench_sharded.md] [--notes=NOTES.md] \
+        [--bench_sharded=runs/bench_sharded.md] [--bench_eval=runs/bench_eval.md] \
+        [--notes=NOTES.md] \
         [--out=docs/results.md]
 
 Reads, for each run given: ``metrics.csv`` (training curve), ``eval/`` (``launch/evaluate.py``:
@@ -240,6 +241,8 @@ def main(argv=None):
     ap.add_argument("--bench", default=None, help="markdown printed by bench/env_throughput.py")
     ap.add_argument("--bench_sharded", default=None,
                     help="markdown printed by bench/sharded_step.py (2 host devices)")
+    ap.add_argument("--bench_eval", default=None,
+                    help="markdown printed by bench/eval_time.py (evaluation wall time)")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
     ap.add_argument("--code_commit", default=None,
@@ -275,6 +278,11 @@ def main(argv=None):
                   "--episode-s 0.5` (both paths in one process; the 2 host devices share the "
                   "machine's 2 cores, so this compares work per env, not speed-up)", "",
                   _read(args.bench_sharded).strip(), ""]
+    if args.bench_eval and os.path.isfile(args.bench_eval):
+        lines += ["## Evaluation wall time", "",
+                  "`python bench/eval_time.py --run=RUN --repeats 1` (each mode a fresh process: "
+                  "load, build, compile and roll out, as `launch/evaluate.py`)", "",
+                  _read(args.bench_eval).strip(), ""]
     if args.notes and os.path.isfile(args.notes):
         lines += [_read(args.notes).strip(), ""]
     with open(args.out, "w") as f:

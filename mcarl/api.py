@@ -536,10 +536,28 @@ def _commands_array(commands, steps: int, num_envs: int) -> np.ndarray:
 DEFAULT_OBS_KEYS = ("state", "privileged", "morph", "ctrl", "robot_id")
 
 
+def _env_keys(key, num_envs: int, who: str):
+    """A rollout's per-env reset keys [num_envs, 2] from ``key``: None (PRNGKey(0)) or one
+    key [2] -> ``split(key, num_envs)``; per-env keys [num_envs, 2] as they are (env i resets
+    from key[i], so a batch of envs can be split into several calls that each reproduce their
+    envs of the one-call rollout). One key shape reaches the compiled rollout."""
+    key = jax.random.PRNGKey(0) if key is None else jnp.asarray(key)
+    if key.ndim == 1:
+        key = jax.random.split(key, num_envs)
+    if key.ndim == 2 and key.shape[0] != num_envs:
+        raise ValueError(f"{who}: per-env keys must be [num_envs={num_envs}, 2]; got "
+                         f"{tuple(key.shape)}")
+    if key.ndim not in (1, 2):
+        raise ValueError(f"{who}: key must be a PRNG key [2] or per-env keys [num_envs, 2]; "
+                         f"got shape {tuple(key.shape)}")
+    return key
+
+
 def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ...],
                   params, normalizer, commands, key) -> Trajectory:
-    """The rollout of ``n`` envs of env ``e`` (traceable): reset from ``split(key, n)``, then
-    one ``lax.scan`` over ``commands`` [T, n, 3] (written into the state before every step)."""
+    """The rollout of ``n`` envs of env ``e`` (traceable): reset from ``split(key, n)`` (or from
+    ``key`` itself when it already holds one key per env, [n, 2]), then one ``lax.scan`` over
+    ``commands`` [T, n, 3] (written into the state before every step)."""
     has_policy = spec is not None
     policy = Policy(params=params, normalizer=normalizer, spec=spec) if has_policy else None
     reset = jax.vmap(e.reset)
@@ -547,7 +565,7 @@ def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ..
     setc = jax.vmap(e.set_commands)
     bins = jnp.zeros((n,), jnp.int32)
     mask = jnp.ones((n,), bool)
-    s0 = reset(jax.random.split(key, n))
+    s0 = reset(key if key.ndim == 2 else jax.random.split(key, n))
 
     def body(s, cmd):
         s = setc(s, cmd, bins, mask)
@@ -798,8 +816,7 @@ def rollout_robots(policy: Optional[Policy], robots: Sequence[str], *,
         if want is not None and int(cfgs[0].history_len) != want[0]:
             raise ValueError(f"rollout_robots: env_config.history_len={cfgs[0].history_len} "
                              f"but the policy was trained with history_len={want[0]}")
-    if key is None:
-        key = jax.random.PRNGKey(0)
+    key = _env_keys(key, int(num_envs), "rollout_robots")
     cmds = _commands_array(commands, int(steps), int(num_envs))
     env_jsons = tuple(json.dumps(_jsonable(c.to_dict()), sort_keys=True) for c in cfgs)
     spec = None if policy is None else policy.spec
@@ -850,8 +867,7 @@ def rollout(policy: Optional[Policy], robot: str = "go1", *, morph=None, ctrl=No
     m = morphology.check_vector(m_true if morph is None else morph, "morph")
     c = morphology.check_vector(c_true if ctrl is None else ctrl, "ctrl")
     keys = tuple(obs_keys)
-    if key is None:
-        key = jax.random.PRNGKey(0)
+    key = _env_keys(key, int(num_envs), "rollout")
     cmds = _commands_array(commands, int(steps), int(num_envs))
     env_json = json.dumps(_jsonable(cfg.to_dict()), sort_keys=True)
     spec = None if policy is None else policy.spec

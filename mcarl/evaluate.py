@@ -21,8 +21,9 @@ commands). The speeds go ``speeds_per_call`` at a time (config ``eval.speeds_per
 after the first call in which every robot has reached a failing command** (fall rate >=
 ``max_fall_rate`` at some v > 0): commands above every robot's limit are not simulated, so
 the sweep ends at 4 m/s or soon after the first command with >= 50 % falls, whichever comes
-first (``sweep.csv`` then has no rows for the speeds left out). The calls differ only in
-their key (``fold_in(key, call index)``; the first call uses ``key`` itself). Env-factor randomisation and observation noise
+first (``sweep.csv`` then has no rows for the speeds left out). Every env resets from the key
+it has in the one-call sweep (``split(key, S * n)``, sliced per call), so the rows a chunked
+sweep computes are the one-call sweep's rows. Env-factor randomisation and observation noise
 are off (nominal friction, payload, motor strength, ...) unless ``noisy=True``; the initial
 joint-angle noise of the config stays, so the envs differ.
 
@@ -367,9 +368,16 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
     dt = float(c0.sim_dt * c0.decimation)
     steps = max(1, int(round(settings.seconds / dt)))
 
+    # env j of speed i resets from the same key whatever the calls: the keys of the one-call
+    # sweep (split(key, S * n)), sliced per call (a padded last call repeats its last rows)
+    env_keys = jax.random.split(key, len(settings.speeds) * n)
+    per = min(settings.speeds_per_call or len(settings.speeds), len(settings.speeds))
+
     def run_call(speeds, index):
         cmd = _commands(speeds, n)
-        k = key if index == 0 else jax.random.fold_in(key, index)
+        rows = np.minimum(np.arange(index * per * n, (index * per + len(speeds)) * n),
+                          len(env_keys) - 1)
+        k = env_keys[rows]
         if per_robot:
             trajs = {robot: api.rollout(policy, robot, commands=cmd, num_envs=len(cmd),
                                         steps=steps, key=k, env_config=cfgs[robot],

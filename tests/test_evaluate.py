@@ -175,6 +175,15 @@ def test_single_program_matches_per_robot_path(evaluated):
     fn = api._robots_rollout_fn(jss, len(s.speeds) * s.num_envs, 50, pol.spec, ())
     assert fn.jitted._cache_size() == 1  # four robots, one compiled program
     assert again == res.sweep  # deterministic
+    # one speed per call: every env resets from its one-call key, so the rows it computes are
+    # the one-call rows (the early stop may leave out the speeds above every robot's limit)
+    split = ev.evaluate_policy(pol, dataclasses.replace(res.settings, speeds_per_call=1))
+    full = {(r["robot"], r["cmd_vx"]): r for r in res.sweep}
+    assert split and all((r["robot"], r["cmd_vx"]) in full for r in split)
+    for r in split:
+        f = full[(r["robot"], r["cmd_vx"])]
+        assert r["fall_rate"] == f["fall_rate"], (r["robot"], r["cmd_vx"])
+        assert r["speed_mean"] == pytest.approx(f["speed_mean"], abs=1e-4)
     # the former path for one robot that is not the stack's first (one compile per robot;
     # every robot gets the same key, so a subset of robots gives the same rows)
     one = dataclasses.replace(res.settings, robots=("mini_cheetah",))
