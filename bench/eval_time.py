@@ -9,8 +9,10 @@ Each (mode, repeat) runs in its own subprocess, so every repeat pays what a user
 ``launch/evaluate.py`` pays: policy load, env build and compile (jax's persistent compile cache
 is off here, so a repeat cannot reuse the previous one's program) plus the rollouts. Printed per
 mode: the median wall time over the repeats, the median ratio to the first mode, the speeds
-simulated and whether the Table 3 cells agree (they must: the early stop only drops speeds
-above every robot's first failing command). Nothing is written into the run.
+simulated and the Table 3 cells. Every env resets from the same key in both modes and the
+early stop only drops speeds above every robot's first failing command, so the cells agree up
+to float round-off of the different batch sizes, which an unstable gait can amplify. Nothing
+is written into the run.
 """
 import argparse
 import json
@@ -62,14 +64,17 @@ def main() -> None:
     base = statistics.median(r["process_s"] for r in res[a.per_call[0]])
     cells0 = res[a.per_call[0]][0]["cells"]
     print(f"evaluation of {a.run}, {a.repeats} repeats (median wall s, process incl. imports)")
-    print("| speeds_per_call | wall (s) | ratio to first | speeds simulated | Table 3 cells "
-          "equal |")
-    print("|---|---|---|---|---|")
+    robots = list(cells0)
+    print("| speeds_per_call | wall (s) | ratio to first | speeds simulated | Table 3 cells equal | "
+          + " | ".join(f"{r} cell (m/s @ cmd)" for r in robots) + " |")
+    print("|---|---|---|---|---|" + "---|" * len(robots))
     for m in a.per_call:
         wall = statistics.median(r["process_s"] for r in res[m])
         same = all(r["cells"] == cells0 for r in res[m])
+        cells = res[m][0]["cells"]
         print(f"| {m} | {wall:.1f} | {wall / base:.2f} | {len(res[m][0]['speeds'])} "
-              f"({min(res[m][0]['speeds']):g}-{max(res[m][0]['speeds']):g} m/s) | {same} |")
+              f"({min(res[m][0]['speeds']):g}-{max(res[m][0]['speeds']):g} m/s) | {same} | "
+              + " | ".join(f"{cells[r][0]:.4f} @ {cells[r][1]}" for r in robots) + " |")
 
 
 if __name__ == "__main__":
