@@ -380,6 +380,7 @@ def test_stand_still_episodes():
 
     cfg = default_config()
     cfg.history_len = 4
+    cfg.morph_mode = "fixed"  # no morphology edit in the reset: a cheaper compile
     cfg.command.zero_prob = 0.5
     env = JoystickEnv(cfg)
     n = 64
