@@ -555,9 +555,9 @@ def _env_keys(key, num_envs: int, who: str):
 
 def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ...],
                   params, normalizer, commands, key) -> Trajectory:
-    """The rollout of ``n`` envs of env ``e`` (traceable): reset from ``split(key, n)`` (or from
-    ``key`` itself when it already holds one key per env, [n, 2]), then one ``lax.scan`` over
-    ``commands`` [T, n, 3] (written into the state before every step)."""
+    """The rollout of ``n`` envs of env ``e`` (traceable): reset from the per-env keys ``key``
+    [n, 2] (``_env_keys``), then one ``lax.scan`` over ``commands`` [T, n, 3] (written into the
+    state before every step)."""
     has_policy = spec is not None
     policy = Policy(params=params, normalizer=normalizer, spec=spec) if has_policy else None
     reset = jax.vmap(e.reset)
@@ -565,7 +565,7 @@ def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ..
     setc = jax.vmap(e.set_commands)
     bins = jnp.zeros((n,), jnp.int32)
     mask = jnp.ones((n,), bool)
-    s0 = reset(key if key.ndim == 2 else jax.random.split(key, n))
+    s0 = reset(key)
 
     def body(s, cmd):
         s = setc(s, cmd, bins, mask)

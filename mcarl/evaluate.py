@@ -315,13 +315,18 @@ def failed(rows: Sequence[Dict[str, Any]], max_fall_rate: float) -> bool:
     return any(r["cmd_vx"] > 0 and r["fall_rate"] >= max_fall_rate for r in rows)
 
 
+def speeds_per_call(settings: Settings) -> int:
+    """The number of speeds in each call of the sweep (0 in the settings = all of them)."""
+    return min(settings.speeds_per_call or len(settings.speeds), len(settings.speeds))
+
+
 def sweep_in_calls(settings: Settings, run_call) -> List[Dict[str, Any]]:
     """The sweep, ``settings.speeds_per_call`` speeds per call of ``run_call(speeds, index)``
     (-> {robot: rows of those speeds}), stopping after the first call that leaves every robot
     with a failing command (module doc). A short last call is padded with its last speed, so
     every call has one shape (one compile); the padded rows are dropped. Rows robot-major."""
     speeds = tuple(settings.speeds)
-    per = min(settings.speeds_per_call or len(speeds), len(speeds))
+    per = speeds_per_call(settings)
     out = {r: [] for r in settings.robots}
     for i, start in enumerate(range(0, len(speeds), per)):
         chunk = speeds[start:start + per]
@@ -371,7 +376,7 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
     # env j of speed i resets from the same key whatever the calls: the keys of the one-call
     # sweep (split(key, S * n)), sliced per call (a padded last call repeats its last rows)
     env_keys = jax.random.split(key, len(settings.speeds) * n)
-    per = min(settings.speeds_per_call or len(settings.speeds), len(settings.speeds))
+    per = speeds_per_call(settings)
 
     def run_call(speeds, index):
         cmd = _commands(speeds, n)
