@@ -544,12 +544,9 @@ def _env_keys(key, num_envs: int, who: str):
     key = jax.random.PRNGKey(0) if key is None else jnp.asarray(key)
     if key.ndim == 1:
         key = jax.random.split(key, num_envs)
-    if key.ndim == 2 and key.shape[0] != num_envs:
-        raise ValueError(f"{who}: per-env keys must be [num_envs={num_envs}, 2]; got "
-                         f"{tuple(key.shape)}")
-    if key.ndim not in (1, 2):
-        raise ValueError(f"{who}: key must be a PRNG key [2] or per-env keys [num_envs, 2]; "
-                         f"got shape {tuple(key.shape)}")
+    if key.ndim != 2 or key.shape[0] != num_envs:
+        raise ValueError(f"{who}: key must be a PRNG key [2] or per-env keys "
+                         f"[num_envs={num_envs}, 2]; got shape {tuple(key.shape)}")
     return key
 
 
