@@ -111,10 +111,15 @@ class _Logger:
     def __init__(self, workdir: str, num_seeds: int, resume: bool, start: int = 0):
         """``resume``: continue the CSV after iteration ``start`` (the restored checkpoint's):
         rows of later iterations -- logged by a run that was killed or stopped after its last
-        checkpoint -- are dropped (atomic rewrite), since the resumed run logs them again."""
+        checkpoint -- are dropped (atomic rewrite), since the resumed run logs them again.
+
+        ``wall_offset``: the ``wall_s`` of the last row kept, so that a resumed run's ``wall_s``
+        goes on counting from there (the time a killed process ran after its last logged row is
+        not counted) instead of restarting at 0."""
         self.path = os.path.join(workdir, "metrics.csv")
         self.num_seeds = num_seeds
         self.fields: Optional[List[str]] = None
+        self.wall_offset = 0.0
         if resume and os.path.exists(self.path):
             with open(self.path, newline="") as f:
                 reader = csv.reader(f)
@@ -125,6 +130,11 @@ class _Logger:
                 # a row of another length is a line torn by the kill: dropped as well
                 keep = [r for r in rows
                         if len(r) == len(self.fields) and _as_int(r[col]) <= start]
+                if keep and "wall_s" in self.fields:
+                    try:
+                        self.wall_offset = float(keep[-1][self.fields.index("wall_s")])
+                    except ValueError:
+                        self.wall_offset = 0.0
                 if len(keep) != len(rows):
                     tmp = self.path + ".tmp"
                     with open(tmp, "w", newline="") as f:
@@ -301,7 +311,7 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
                 last_t, last_done = now, done
                 env_steps = float(np.max(np.asarray(jax.device_get(ts.env_steps))))
                 sc["env_steps_per_s"] = np.asarray(sps)
-                logger.write(done, env_steps, now - t0, sc)
+                logger.write(done, env_steps, logger.wall_offset + now - t0, sc)
                 history.append({"iteration": done, "env_steps": env_steps, **{
                     kk: np.asarray(v) for kk, v in sc.items()}})
                 if bar is not None:

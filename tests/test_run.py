@@ -93,9 +93,14 @@ def test_resumed_csv_drops_rows_after_the_checkpoint(tmp_path):
     path.write_text("iteration,seed,env_steps,wall_s,loss\n"
                     "1,0,64.0,1.0,0.5\n2,0,128.0,2.0,0.4\n3,0,192.0,3.0,0.3\n4,0,25")
     logger = run._Logger(str(tmp_path), num_seeds=1, resume=True, start=2)
-    logger.write(3, 192.0, 3.5, {"loss": np.asarray(0.25)})
+    # wall_s goes on from the last row kept (2.0 s), not from 0
+    assert logger.wall_offset == 2.0
+    logger.write(3, 192.0, logger.wall_offset + 1.5, {"loss": np.asarray(0.25)})
     logger.close()
     with open(path) as f:
         rows = list(csv.DictReader(f))
     assert [(r["iteration"], r["loss"]) for r in rows] == [("1", "0.5"), ("2", "0.4"),
                                                            ("3", "0.25")]
+    assert [float(r["wall_s"]) for r in rows] == [1.0, 2.0, 3.5]
+    # a fresh (not resumed) run starts its clock at 0
+    assert run._Logger(str(tmp_path), num_seeds=1, resume=False).wall_offset == 0.0
