@@ -36,3 +36,33 @@ def test_curriculum_inside_learner(kind):
     rng = np.asarray(cur.command_range(c1))
     assert np.all(cmd >= rng[:, 0] - 1e-5) and np.all(cmd <= rng[:, 1] + 1e-5)
     assert np.isfinite(float(m["loss"]))
+
+
+class _StandStillToyEnv(ToyJoystickEnv):
+    """Every episode is a stand-still one (command 0, bin id -1, as the joystick env's
+    ``command.zero_prob`` episodes), and the curriculum's set_commands leaves them so."""
+
+    def _sample_command(self, key):
+        return jax.numpy.zeros(3), jax.numpy.int32(-1)
+
+    def set_commands(self, state, commands, bin_ids, mask):
+        return super().set_commands(state, commands, bin_ids,
+                                    mask & (state.info["bin_id"] >= 0))
+
+
+def test_stand_still_episodes_are_no_curriculum_events():
+    """Episodes with a negative bin id end (many of them) without reaching the curriculum:
+    its visit counts stay as they were, and no bin -1 is read as the last bin (HACL, the
+    default; without the learner's mask grid fails the same way)."""
+    cfg = default_config("hacl")
+    cfg.n_bins = (6, 2, 6)
+    cur = make_curriculum(cfg)
+    env = _StandStillToyEnv(history_len=4, episode_length=10)
+    trainer = make_train(PPOConfig(num_envs=16, rollout_length=12, num_epochs=1,
+                                   num_minibatches=2, network=NET), env, cur)
+    ts = trainer.init(jax.random.PRNGKey(1))
+    c0 = ts.curriculum_state
+    ts, m = trainer.train_iteration(ts)
+    assert float(m["episodes"]) > 0
+    assert np.all(np.asarray(ts.env_state.info["bin_id"]) == -1)
+    np.testing.assert_array_equal(np.asarray(ts.curriculum_state.visits), np.asarray(c0.visits))
