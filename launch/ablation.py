@@ -249,6 +249,8 @@ def main(argv: Optional[List[str]] = None) -> None:
         ap.error(f"--variants: unknown {bad}; allowed {VARIANTS}")
     if args.num_seeds < 1:
         ap.error(f"--num_seeds={args.num_seeds}: must be >= 1")
+    # the steps run in the repository root (cwd=REPO): a relative root is the caller's
+    args.root = os.path.abspath(args.root)
     os.makedirs(args.root, exist_ok=True)
     # the table holds every variant of the root: those asked for now, in their order, then
     # those trained by earlier invocations (a resumed table keeps its finished rows)

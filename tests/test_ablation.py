@@ -55,3 +55,22 @@ def test_table_from_runs_on_disk(tmp_path, capsys):
     assert "| 75% |" in falls
     assert "P3 20 min" in md  # the training wall time from train_done.json
     assert "P3" in capsys.readouterr().out
+
+
+def test_relative_root_is_the_callers(tmp_path, monkeypatch):
+    """The steps run as subprocesses in the repository root; a relative --root names a
+    directory under the caller's cwd, so every step is handed that absolute path."""
+    monkeypatch.chdir(tmp_path)
+    want = os.path.join(str(tmp_path), "rel", "abl", "p0")
+    cmds = []
+
+    def fake_run(cmd):  # records the step; makes the dir the real train step would
+        cmds.append(cmd)
+        os.makedirs(want, exist_ok=True)
+
+    monkeypatch.setattr(ablation, "_run", fake_run)
+    ablation.main(["--root", "rel/abl", "--variants", "p0", "--num_seeds", "1",
+                   "--grid_cells", ""])
+    assert f"--workdir={want}" in cmds[0]          # train
+    assert want in cmds[1]                          # evaluate
+    assert os.path.isfile(os.path.join(str(tmp_path), "rel", "abl", "table.md"))
