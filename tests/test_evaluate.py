@@ -31,7 +31,10 @@ from test_api import tiny_run  # noqa: E402  (shared 3-iteration training run)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SPEEDS = (0.0, 0.5, 1.0)
-TINY = dict(speeds=SPEEDS, num_envs=2, seconds=1.0, settle_seconds=0.2)
+# two speeds per call: the sweep is chunked (calls (0.0, 0.5) and (1.0, 1.0 padded)), so the
+# fixture's rows come from the chunked path and the one-call per-robot path checks them
+TINY = dict(speeds=SPEEDS, num_envs=2, seconds=1.0, settle_seconds=0.2, speeds_per_call=2)
+PER_CALL = 2
 ROBOTS = ("go1", "go2", "mini_cheetah", "a1")
 
 
@@ -123,18 +126,21 @@ def test_evaluate_uses_full_body_collisions(evaluated):
 def test_evaluate_matches_numpy_recomputation(evaluated):
     run, res = evaluated
     pol = api.load_policy(run["workdir"])
-    n_env = len(SPEEDS) * 2
+    # the sweep's first call: its first PER_CALL speeds, 2 envs each, with their keys (the
+    # first rows of the one-call sweep's split(key, S * n))
+    speeds = SPEEDS[:PER_CALL]
+    n_env = len(speeds) * 2
     cmd = np.zeros((n_env, 3), np.float32)
-    cmd[:, 0] = np.repeat(SPEEDS, 2)
+    cmd[:, 0] = np.repeat(speeds, 2)
+    keys = jax.random.split(jax.random.PRNGKey(0), len(SPEEDS) * 2)[:n_env]
     base = copy.deepcopy(pol.config.env)
     base.collisions = "all"
     env_cfg = api.env_config_for("go1", base, episode_seconds=1.0 + 0.04)
     # the evaluation's own program: all robots in one batch (same compiled function)
     tr = jax.device_get(api.rollout_robots(pol, ROBOTS, commands=cmd, num_envs=n_env, steps=50,
-                                           key=jax.random.PRNGKey(0), env_config=env_cfg,
-                                           obs_keys=())["go1"])
+                                           key=keys, env_config=env_cfg, obs_keys=())["go1"])
     t0 = 10  # 0.2 s / 0.02 s
-    for k, v in enumerate(SPEEDS):
+    for k, v in enumerate(speeds):
         speeds, errs, vys, werrs, heads, fells = [], [], [], [], [], []
         for i in (2 * k, 2 * k + 1):
             ends = np.flatnonzero(tr.dones[:, i])
@@ -160,37 +166,33 @@ def test_evaluate_matches_numpy_recomputation(evaluated):
 
 
 def test_single_program_matches_per_robot_path(evaluated):
-    """The evaluation runs all robots in ONE compiled program (one rollout compile); its
-    numbers equal the former path's (one ``api.rollout`` per robot, same key and commands) up
-    to float round-off."""
+    """The evaluation runs all robots in ONE compiled program (one rollout compile), the
+    speeds PER_CALL at a time; its numbers equal the former path's -- one ``api.rollout`` per
+    robot, all speeds in one call, same keys and commands -- up to float round-off. So one
+    comparison checks both: stacked robots = one program per robot, and chunked = one call
+    (every env resets from its one-call key whatever the calls)."""
     run, res = evaluated
     pol = api.load_policy(run["workdir"])
-    before = api._rollout_fn.cache_info()
-    again = ev.evaluate_policy(pol, res.settings)
-    assert api._rollout_fn.cache_info().misses == before.misses  # no per-robot rollout
     s = res.settings
+    assert s.speeds_per_call == PER_CALL < len(s.speeds)
+    before = api._rollout_fn.cache_info()
+    again = ev.evaluate_policy(pol, s)
+    assert api._rollout_fn.cache_info().misses == before.misses  # no per-robot rollout
     c0 = ev.eval_env_config(s.robots[0], pol.config.env, s)
     jss = tuple(json.dumps(api._jsonable(api.env_config_for(r, c0).to_dict()), sort_keys=True)
                 for r in s.robots)
-    fn = api._robots_rollout_fn(jss, len(s.speeds) * s.num_envs, 50, pol.spec, ())
-    assert fn.jitted._cache_size() == 1  # four robots, one compiled program
+    fn = api._robots_rollout_fn(jss, PER_CALL * s.num_envs, 50, pol.spec, ())
+    assert fn.jitted._cache_size() == 1  # four robots, every call: one compiled program
     assert again == res.sweep  # deterministic
-    # one speed per call: every env resets from its one-call key, so the rows it computes are
-    # the one-call rows (the early stop may leave out the speeds above every robot's limit)
-    split = ev.evaluate_policy(pol, dataclasses.replace(res.settings, speeds_per_call=1))
-    full = {(r["robot"], r["cmd_vx"]): r for r in res.sweep}
-    assert split and all((r["robot"], r["cmd_vx"]) in full for r in split)
-    for r in split:
-        f = full[(r["robot"], r["cmd_vx"])]
-        assert r["fall_rate"] == f["fall_rate"], (r["robot"], r["cmd_vx"])
-        assert r["speed_mean"] == pytest.approx(f["speed_mean"], abs=1e-4)
-    # the former path for one robot that is not the stack's first (one compile per robot;
-    # every robot gets the same key, so a subset of robots gives the same rows)
-    one = dataclasses.replace(res.settings, robots=("mini_cheetah",))
+    # the former path, one call, for one robot that is not the stack's first (one compile per
+    # robot; every robot gets the same key, so a subset of robots gives the same rows); the
+    # chunked sweep may have stopped early (every robot failed): its rows are a prefix
+    one = dataclasses.replace(s, robots=("mini_cheetah",), speeds_per_call=len(s.speeds))
     old = ev.evaluate_policy(pol, one, per_robot=True)
     new = [r for r in res.sweep if r["robot"] in one.robots]
-    assert len(new) == len(s.speeds)
-    assert [(r["robot"], r["cmd_vx"]) for r in old] == [(r["robot"], r["cmd_vx"]) for r in new]
+    assert len(old) == len(s.speeds) and 0 < len(new) <= len(old)
+    assert [(r["robot"], r["cmd_vx"]) for r in old[:len(new)]] == [
+        (r["robot"], r["cmd_vx"]) for r in new]
     for a, b in zip(old, new):
         assert a["fall_rate"] == b["fall_rate"] and a["num_envs"] == b["num_envs"]
         for k in ("speed_mean", "speed_std", "tracking_error", "vy_mean", "vy_std",
