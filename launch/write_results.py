@@ -117,6 +117,35 @@ def eval_targets(sweep: List[Dict[str, str]]) -> List[str]:
     return lines
 
 
+MAX_FALL_OPENED = 0.10  # issue 11: fall rate at the commands HACL has opened
+
+
+def hacl_frontier(cfg: dict, metrics: List[Dict[str, str]],
+                  sweep: List[Dict[str, str]]) -> List[str]:
+    """Issue 11's HACL target: the MJX evaluation's fall rate at the forward commands the
+    curriculum opened beyond its initial box (final ``curriculum/vx_max`` of the run, the
+    largest over seeds) stays below 10 %."""
+    cur = cfg.get("curriculum", {})
+    if cur.get("kind") != "hacl" or not metrics or "curriculum/vx_max" not in metrics[-1]:
+        return []
+    last_it = metrics[-1]["iteration"]
+    vx_max = max(float(r["curriculum/vx_max"]) for r in metrics if r["iteration"] == last_it)
+    init_hi = float(cur["vx_init"][1])
+    head = (f"HACL frontier: initial vx box [{float(cur['vx_init'][0]):g}, {init_hi:g}] m/s, "
+            f"opened to {vx_max:g} m/s by the end of training.")
+    if vx_max <= init_hi + 1e-6:
+        return [head + " No bin beyond the initial box was opened, so the fall-rate target "
+                "at opened commands (< 10 %) holds only vacuously.", ""]
+    opened = [r for r in sweep if init_hi < float(r["cmd_vx"]) <= vx_max + 1e-6]
+    if not opened:
+        return [head + " The evaluation sweep has no command in the opened range.", ""]
+    worst = max(opened, key=lambda r: float(r["fall_rate"]))
+    ok = float(worst["fall_rate"]) < MAX_FALL_OPENED
+    return [head + f" Evaluation commands in ({init_hi:g}, {vx_max:g}] m/s: worst fall rate "
+            f"{float(worst['fall_rate']):.0%} ({worst['robot']} at {float(worst['cmd_vx']):g} "
+            f"m/s): {'PASS' if ok else 'FAIL'} (target < 10 %).", ""]
+
+
 def grid_targets(grid: dict) -> List[str]:
     """Target lines for the MuJoCo C robustness grid: every cell, per robot."""
     lines = []
@@ -192,6 +221,8 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
             out += ["Targets (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % falls; at 0 "
                     "m/s |vy| < 0.05 m/s, heading change < 10 deg):", ""]
             out += eval_targets(_read_csv(sweep_csv)) + [""]
+            if os.path.isfile(metrics_path):
+                out += hacl_frontier(cfg, _read_csv(metrics_path), _read_csv(sweep_csv))
     rob = os.path.join(run, "robustness")
     if not os.path.isdir(rob) and os.path.isdir(os.path.join(run, "robustness_seed0")):
         rob = os.path.join(run, "robustness_seed0")
