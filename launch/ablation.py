@@ -215,7 +215,9 @@ def write_table(root: str, variants, args=None) -> str:
     data = collect(root, variants)
     desc = ""
     if args is not None:
-        desc = (f"`python launch/ablation.py --root={root} --variants={','.join(variants)} "
+        rel = os.path.relpath(root)  # as typed from the current directory where it is below it
+        shown = root if rel.startswith("..") else rel
+        desc = (f"`python launch/ablation.py --root={shown} --variants={','.join(variants)} "
                 f"--scale={args.scale} --num_seeds={args.num_seeds}"
                 + (f" --total_env_steps={args.total_env_steps}" if args.total_env_steps else "")
                 + "".join(f" --override={o}" for o in args.override) + "`")
