@@ -72,12 +72,17 @@ def train(variant: str, wd: str, args) -> None:
     if args.total_env_steps:
         cmd.append(f"--config.total_env_steps={args.total_env_steps}")
     cmd += [f"--config.{o}" for o in args.override]
-    if os.path.isdir(os.path.join(wd, "checkpoints")):
+    ck = os.path.join(wd, "checkpoints")
+    resumed_from = 0  # the newest checkpoint a resumed invocation starts from
+    if os.path.isdir(ck):
         cmd.append("--resume")
+        resumed_from = max([int(d) for d in os.listdir(ck) if d.isdigit()], default=0)
     t0 = time.time()
     _run(cmd)
     with open(done, "w") as f:
-        json.dump(dict(variant=variant, train_s=round(time.time() - t0, 1), command=cmd), f)
+        # train_s: this invocation's time only (a killed earlier invocation's time is lost)
+        json.dump(dict(variant=variant, train_s=round(time.time() - t0, 1), command=cmd,
+                       resumed_from=resumed_from), f)
 
 
 def evaluate(variant: str, wd: str, args) -> None:
@@ -146,7 +151,8 @@ def collect(root: str, variants) -> Dict[str, dict]:
                         fall = max((cc["fall_rate"] for cc in walk), default=float("nan"))
                         rec["grid"].setdefault(cell, {}).setdefault(r, []).append((ok, fall))
         tpath = os.path.join(wd, "train_done.json")
-        rec["train_s"] = json.load(open(tpath))["train_s"] if os.path.exists(tpath) else None
+        td = json.load(open(tpath)) if os.path.exists(tpath) else {}
+        rec["train_s"], rec["resumed_from"] = td.get("train_s"), td.get("resumed_from", 0)
         out[v] = rec
     return out
 
@@ -204,10 +210,13 @@ def table_markdown(data: Dict[str, dict], *, title: str = "") -> str:
                     fall = _mean_std([x[1] for x in xs])[0]
                     cs.append(f"{ok:.1f} ({fall:.0%})")
                 lines.append(f"| {v.upper()} | {cell} | " + " | ".join(cs) + " |")
-    times = [(v, rec["train_s"]) for v, rec in data.items() if rec["train_s"]]
+    times = [(v, rec["train_s"], rec["resumed_from"]) for v, rec in data.items()
+             if rec["train_s"]]
     if times:
         lines += ["", "Training wall time (all seeds in one program): " + ", ".join(
-            f"{v.upper()} {t / 60:.0f} min" for v, t in times) + "."]
+            f"{v.upper()} {t / 60:.0f} min"
+            + (f" (from iteration {r}, resumed; the earlier time is not counted)" if r else "")
+            for v, t, r in times) + "."]
     return "\n".join(lines) + "\n"
 
 

@@ -34,6 +34,8 @@ def test_table_from_runs_on_disk(tmp_path, capsys):
     _eval_json(os.path.join(root, "p0", "eval_seed0"), (0.3, 0.3, 0.3, 0.3), (0, 0, 0, 0))
     with open(os.path.join(root, "p3", "train_done.json"), "w") as f:
         json.dump(dict(variant="p3", train_s=1200.0), f)
+    with open(os.path.join(root, "p0", "train_done.json"), "w") as f:
+        json.dump(dict(variant="p0", train_s=600.0, resumed_from=50), f)
     # a later invocation for P4 only (nothing of it on disk yet)
     ablation.main(["--root", root, "--variants", "p4", "--table_only", "--grid_cells", ""])
     with open(os.path.join(root, "table.md")) as f:
@@ -54,6 +56,7 @@ def test_table_from_runs_on_disk(tmp_path, capsys):
     falls = [ln for ln in md.splitlines() if ln.startswith("| P3 | ") and "%" in ln][0]
     assert "| 75% |" in falls
     assert "P3 20 min" in md  # the training wall time from train_done.json
+    assert "P0 10 min (from iteration 50, resumed" in md
     assert "P3" in capsys.readouterr().out
 
 
