@@ -398,6 +398,10 @@ def test_sigkill_mid_run_then_resume(tmp_path):
     # iteration appears exactly once
     rows = _csv_iterations(wd)
     assert rows == list(range(1, KILL_IT + 1)), (seen, killed_steps, killed_rows, rows)
+    # wall_s goes on from the last row kept instead of restarting at 0 in the resumed process
+    with open(os.path.join(wd, "metrics.csv")) as f:
+        wall = [float(r["wall_s"]) for r in csv.DictReader(f)]
+    assert all(b >= a for a, b in zip(wall, wall[1:])), wall
     mgr = ckpt.make_manager(ck, read_only=True)
     raw, meta = ckpt.restore(mgr)
     ckpt.close(mgr)
