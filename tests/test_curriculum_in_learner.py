@@ -14,14 +14,19 @@ NET = NetworkConfig(actor_hidden=(32,), critic_hidden=(32,), morph_layers=(16, 8
                     env_encoder_hidden=(16,), adapt_hidden=(16,))
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_curriculum_inside_learner(kind):
+def _trainer(kind, env_cls=ToyJoystickEnv):
+    """(trainer, curriculum) of a ``kind`` curriculum on the toy env (10-step episodes)."""
     cfg = default_config(kind)
     cfg.n_bins = (6, 2, 6)  # small grid: cheap LSTM head for HACL
     cur = make_curriculum(cfg)
-    env = ToyJoystickEnv(history_len=4, episode_length=10)
-    trainer = make_train(PPOConfig(num_envs=16, rollout_length=12, num_epochs=1,
-                                   num_minibatches=2, network=NET), env, cur)
+    env = env_cls(history_len=4, episode_length=10)
+    return make_train(PPOConfig(num_envs=16, rollout_length=12, num_epochs=1,
+                                num_minibatches=2, network=NET), env, cur), cur
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_curriculum_inside_learner(kind):
+    trainer, cur = _trainer(kind)
     ts = trainer.init(jax.random.PRNGKey(1))
     c0 = ts.curriculum_state
     for _ in range(2):
@@ -54,12 +59,7 @@ def test_stand_still_episodes_are_no_curriculum_events():
     """Episodes with a negative bin id end (many of them) without reaching the curriculum:
     its visit counts stay as they were, and no bin -1 is read as the last bin (HACL, the
     default; without the learner's mask grid fails the same way)."""
-    cfg = default_config("hacl")
-    cfg.n_bins = (6, 2, 6)
-    cur = make_curriculum(cfg)
-    env = _StandStillToyEnv(history_len=4, episode_length=10)
-    trainer = make_train(PPOConfig(num_envs=16, rollout_length=12, num_epochs=1,
-                                   num_minibatches=2, network=NET), env, cur)
+    trainer, _ = _trainer("hacl", _StandStillToyEnv)
     ts = trainer.init(jax.random.PRNGKey(1))
     c0 = ts.curriculum_state
     ts, m = trainer.train_iteration(ts)
