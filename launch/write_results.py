@@ -199,9 +199,10 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
                                                       for k, v in timings.items()) + ".")
     out.append("")
     metrics_path = os.path.join(run, "metrics.csv")
-    if os.path.isfile(metrics_path):
+    metrics = _read_csv(metrics_path) if os.path.isfile(metrics_path) else []
+    if metrics:
         out += ["Training curve (rollout means; `metrics.csv`):", "",
-                curve_table(_read_csv(metrics_path))]
+                curve_table(metrics)]
         shutil.copyfile(metrics_path, os.path.join(docs_dir, "results", f"{tag}_metrics.csv"))
     fig = _copy(os.path.join(run, "plots", "training.png"), os.path.join(docs_dir, "results"),
                 f"{tag}_training.png")
@@ -220,9 +221,8 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
             shutil.copyfile(sweep_csv, os.path.join(docs_dir, "results", f"{tag}_sweep.csv"))
             out += ["Targets (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % falls; at 0 "
                     "m/s |vy| < 0.05 m/s, heading change < 10 deg):", ""]
-            out += eval_targets(_read_csv(sweep_csv)) + [""]
-            if os.path.isfile(metrics_path):
-                out += hacl_frontier(cfg, _read_csv(metrics_path), _read_csv(sweep_csv))
+            sweep = _read_csv(sweep_csv)
+            out += eval_targets(sweep) + [""] + hacl_frontier(cfg, metrics, sweep)
     rob = os.path.join(run, "robustness")
     if not os.path.isdir(rob) and os.path.isdir(os.path.join(run, "robustness_seed0")):
         rob = os.path.join(run, "robustness_seed0")

@@ -113,8 +113,9 @@ class _Logger:
         rows of later iterations -- logged by a run that was killed or stopped after its last
         checkpoint -- are dropped (atomic rewrite), since the resumed run logs them again.
 
-        ``wall_offset``: the ``wall_s`` of the last row kept, so that a resumed run's ``wall_s``
-        goes on counting from there (the time a killed process ran after its last logged row is
+        ``wall_offset``: the ``wall_s`` of the last row kept, added to the ``wall`` given to
+        ``write`` (this process's time), so that a resumed run's ``wall_s`` goes on counting
+        from there (the time a killed process ran after its last logged row is
         not counted) instead of restarting at 0."""
         self.path = os.path.join(workdir, "metrics.csv")
         self.num_seeds = num_seeds
@@ -155,7 +156,8 @@ class _Logger:
     def write(self, iteration: int, env_steps: float, wall: float, m: Dict[str, np.ndarray]):
         rows = []
         for s in range(self.num_seeds):
-            row = {"iteration": iteration, "seed": s, "env_steps": env_steps, "wall_s": wall}
+            row = {"iteration": iteration, "seed": s, "env_steps": env_steps,
+                   "wall_s": self.wall_offset + wall}
             for k, v in m.items():
                 row[k] = float(v[s] if np.ndim(v) == 1 else v)
             rows.append(row)
@@ -311,7 +313,7 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
                 last_t, last_done = now, done
                 env_steps = float(np.max(np.asarray(jax.device_get(ts.env_steps))))
                 sc["env_steps_per_s"] = np.asarray(sps)
-                logger.write(done, env_steps, logger.wall_offset + now - t0, sc)
+                logger.write(done, env_steps, now - t0, sc)
                 history.append({"iteration": done, "env_steps": env_steps, **{
                     kk: np.asarray(v) for kk, v in sc.items()}})
                 if bar is not None:

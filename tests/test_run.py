@@ -95,7 +95,7 @@ def test_resumed_csv_drops_rows_after_the_checkpoint(tmp_path):
     logger = run._Logger(str(tmp_path), num_seeds=1, resume=True, start=2)
     # wall_s goes on from the last row kept (2.0 s), not from 0
     assert logger.wall_offset == 2.0
-    logger.write(3, 192.0, logger.wall_offset + 1.5, {"loss": np.asarray(0.25)})
+    logger.write(3, 192.0, 1.5, {"loss": np.asarray(0.25)})  # 1.5 s into this process
     logger.close()
     with open(path) as f:
         rows = list(csv.DictReader(f))
