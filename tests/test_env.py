@@ -203,6 +203,39 @@ def test_episode_end_resamples_and_reports(rand):
     assert np.asarray(traj[EP_STEPS].done).sum() >= 1  # at least one time-out happened
 
 
+def test_heading_and_drift_errors_integrate_the_physics_velocities(rand):
+    """info['heading_error'] / ['drift_error'] are the clipped sums of (w_z - cmd_wz) dt and
+    (v_xy - cmd_xy) dt over the episode so far, with the velocities read from the physics state
+    (numpy reference); 0 at every episode start."""
+    env, _, _, traj, _ = rand
+    dt, clip = 0.02, float(env.cfg.rewards.heading_clip)
+    acc, peak, drift = np.zeros(N), 0.0, np.zeros((N, 2))
+    dclip = float(env.cfg.rewards.drift_clip)
+    for t in range(1, len(traj)):
+        s, sp = traj[t], traj[t - 1]
+        peak = max(peak, float(np.max(np.abs(acc))))
+        for i in range(N):
+            if float(s.done[i]):  # the state is the new episode's; the metric the finished step's
+                assert float(s.info["heading_error"][i]) == 0.0
+                np.testing.assert_array_equal(s.info["drift_error"][i], 0.0)
+                acc[i] = 0.0
+                drift[i] = 0.0
+                continue
+            wz = float(np.asarray(s.pipeline_state.qvel[i, 5], np.float64))
+            acc[i] = np.clip(acc[i] + (wz - float(sp.info["command"][i, 2])) * dt, -clip, clip)
+            np.testing.assert_allclose(float(s.info["heading_error"][i]), acc[i], atol=1e-5)
+            np.testing.assert_allclose(float(s.metrics["heading_error"][i]), abs(acc[i]),
+                                       atol=1e-5)
+            # drift: the body-frame base velocity (the rotated physics qvel)
+            R = np.zeros(9)
+            mujoco.mju_quat2Mat(R, np.asarray(s.pipeline_state.qpos[i, 3:7], np.float64))
+            v = R.reshape(3, 3).T @ np.asarray(s.pipeline_state.qvel[i, 0:3], np.float64)
+            drift[i] = np.clip(drift[i] + (v[:2] - np.asarray(sp.info["command"][i, :2])) * dt,
+                               -dclip, dclip)
+            np.testing.assert_allclose(np.asarray(s.info["drift_error"][i]), drift[i], atol=1e-5)
+    assert peak > 1e-3  # random actions do turn the robots
+
+
 def test_determinism(rand):
     _, reset, step, traj, actions = rand
     s = reset(jax.random.split(jax.random.PRNGKey(0), N))

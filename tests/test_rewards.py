@@ -122,6 +122,33 @@ def test_feet_phase():
     close(rw.feet_phase(zt, zt, 0.01), 1.0, 1e-7)
 
 
+def test_heading_integrates_the_yaw_rate_error_with_a_clip():
+    # a constant 0.05 rad/s bias for 8 s at 50 Hz: 0.4 rad (23 deg), which the per-step
+    # tracking kernel barely sees (0.99) and the heading kernel does (0.04)
+    err = jnp.float32(0.0)
+    for _ in range(400):
+        err = rw.heading_error_update(err, jnp.float32(0.55), jnp.float32(0.5), 0.02, 0.5)
+    close(err, 0.4, 1e-4)
+    assert float(rw.tracking_ang_vel(0.55, 0.5, 0.25)) > 0.99
+    close(rw.heading(err, 0.05), np.exp(-0.16 / 0.05), 1e-5)
+    close(rw.heading(jnp.float32(0.0), 0.05), 1.0, 1e-7)
+    # the clip: a robot turning the wrong way stays at -clip, and recovers at once
+    for _ in range(100):
+        err = rw.heading_error_update(err, jnp.float32(-1.0), jnp.float32(0.0), 0.02, 0.5)
+    close(err, -0.5, 1e-7)
+    close(rw.heading_error_update(err, jnp.float32(1.0), jnp.float32(0.0), 0.02, 0.5), -0.48,
+          1e-6)
+
+
+def test_drift_integrates_the_velocity_error_per_component():
+    err = jnp.zeros(2)
+    for _ in range(100):  # creeping 0.15 m/s forward and 0.3 m/s sideways for 2 s at zero command
+        err = rw.drift_error_update(err, jnp.array([0.15, 0.3]), jnp.zeros(2), 0.02, 0.5)
+    np.testing.assert_allclose(err, [0.3, 0.5], atol=1e-5)  # y clipped
+    close(rw.drift(err, 0.05), np.exp(-(0.09 + 0.25) / 0.05), 1e-5)
+    close(rw.drift(jnp.zeros(2), 0.05), 1.0, 1e-7)
+
+
 def test_all_terms_keys_and_jit_vmap():
     n = 3
     key = jax.random.PRNGKey(0)
@@ -136,9 +163,11 @@ def test_all_terms_keys_and_jit_vmap():
         "foot_forces": jnp.ones((n, 4, 3)), "collision_contact": jnp.zeros((n, 8), bool),
         "reset": jnp.zeros(n, bool), "timeout": jnp.zeros(n, bool),
         "foot_z": jnp.zeros((n, 4)), "foot_z_target": jnp.zeros((n, 4)),
+        "heading_error": 0.1 * jnp.ones(n), "drift_error": 0.1 * jnp.ones((n, 2)),
     }
     params = dict(tracking_sigma=0.25, dt=0.02, energy_eps=1e-3, feet_air_time_target=0.5,
-                  min_command=0.1, max_contact_force=100.0, gait_sigma=0.01)
+                  min_command=0.1, max_contact_force=100.0, gait_sigma=0.01,
+                  heading_sigma=0.05, drift_sigma=0.05)
     out = jax.jit(jax.vmap(lambda x: rw.all_terms(x, params)))(q)
     assert set(out) == set(rw.TERMS)
     for k, v in out.items():

@@ -45,6 +45,8 @@ REWARD_SCALES = {
     "stumble": 0.0,                # WTW legged_robot_config feet_stumble (= LG)
     "feet_contact_forces": 0.0,    # WTW legged_robot_config
     "feet_phase": 0.0,             # not in the paper: gait-clock foot-height tracking (c.gait)
+    "heading": 0.0,                # not in the paper: integrated yaw-rate error (rewards.heading)
+    "drift": 0.0,                  # not in the paper: integrated xy velocity error (rewards.drift)
 }
 assert set(REWARD_SCALES) == set(rw.TERMS)
 
@@ -157,6 +159,16 @@ def default_config() -> ml_collections.ConfigDict:
     c.rewards.energy_eps = 1e-3              # m; paper gives no value
     c.rewards.contact_force_threshold = 1.0  # N, LG foot contact test (F_z > 1)
     c.rewards.collision_bodies = ("thigh", "calf")  # WTW go1_config penalize_contacts_on
+    # heading term (rewards.heading): exp(-e^2 / heading_sigma) of the integrated yaw-rate error
+    # e, clipped at +-heading_clip. 0.05 rad^2: 0.56 at 10 deg (the issue-10 heading target
+    # over 8 s), 0.95 at 3 deg; its gradient peaks at 9 deg. Our choice, no source.
+    c.rewards.heading_sigma = 0.05           # rad^2
+    c.rewards.heading_clip = 0.5             # rad
+    # drift term (rewards.drift): the same for the body-frame xy velocity error (m): 0.05 m^2
+    # is 0.82 at 10 cm of creep or sideways drift, 0.04 at the 0.4 m a 0.05 m/s bias gives in
+    # 8 s. Our choice, no source.
+    c.rewards.drift_sigma = 0.05             # m^2
+    c.rewards.drift_clip = 0.5               # m, per component
     return c
 
 
@@ -283,6 +295,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
     for k, v in c.rewards.scales.items():
         _number(f"rewards.scales.{k}", v)  # any sign (penalties < 0), but finite
     _number("rewards.tracking_sigma", c.rewards.tracking_sigma, low=0, low_open=True)
+    _number("rewards.heading_sigma", c.rewards.heading_sigma, low=0, low_open=True)
+    _number("rewards.heading_clip", c.rewards.heading_clip, low=0, low_open=True)
+    _number("rewards.drift_sigma", c.rewards.drift_sigma, low=0, low_open=True)
+    _number("rewards.drift_clip", c.rewards.drift_clip, low=0, low_open=True)
     _flag("rewards.only_positive", c.rewards.only_positive)
     _number("rewards.base_height_target", c.rewards.base_height_target)  # < 0: per morphology
     _number("rewards.max_contact_force", c.rewards.max_contact_force, low=0, low_open=True)

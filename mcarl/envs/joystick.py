@@ -32,7 +32,9 @@ command; ``metrics['ep_<term>']`` are the episode sums of each scaled term (0 el
 
 State layout (``State.info``, all per env): sys (the per-env System leaves, sysbatch.py), morph
 (14), ctrl (8), factors (dict), command (3), bin_id, episode_bin_id, step, first, truncation,
-last_action (12), last_qvel (12), feet_air_time (4), last_contact (4), height_target,
+last_action (12), last_qvel (12), feet_air_time (4), last_contact (4), gait_phase,
+heading_error (the integrated yaw-rate error, rewards.heading), drift_error (2, the integrated
+xy velocity error, rewards.drift), height_target,
 ep_sums (dict per term + tracking sums), rng. ``State.pipeline_state`` is the mjx.Data; at a
 reset only qpos/qvel/ctrl/act/qacc_warmstart/time are set (all derived fields are recomputed
 from them by the next mjx.step, so nothing stale can be read through the physics).
@@ -65,8 +67,11 @@ HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
 
 
 # Per-step metrics (not rewards) reported for logging: body-frame forward speed (m/s), the
-# commanded vx, |v_xy - cmd_xy| (m/s) and |w_z - cmd_wz| (rad/s).
-KINEMATIC_METRICS = ("forward_speed", "cmd_vx", "lin_vel_error", "ang_vel_error")
+# commanded vx, |v_xy - cmd_xy| (m/s), |w_z - cmd_wz| (rad/s) and the integrated yaw-rate error
+# |int (w_z - cmd_wz) dt| since the episode started (rad, clipped at rewards.heading_clip) and
+# ||int (v_xy - cmd_xy) dt|| (m, each component clipped at rewards.drift_clip).
+KINEMATIC_METRICS = ("forward_speed", "cmd_vx", "lin_vel_error", "ang_vel_error",
+                     "heading_error", "drift_error")
 # JoystickEnv._analyse_model's results per (robot, collision set, joint friction, timestep,
 # morphology mode): traced jaxprs and a compiled collision pass, ~1.5 s per env construction,
 # and a process builds the same model's env many times (evaluation, sim2sim, the tests).
@@ -182,7 +187,9 @@ class JoystickEnv(Env):
             feet_air_time_target=float(cfg.rewards.feet_air_time_target),
             min_command=float(cfg.rewards.min_command),
             max_contact_force=float(cfg.rewards.max_contact_force),
-            gait_sigma=float(cfg.gait.sigma))
+            gait_sigma=float(cfg.gait.sigma),
+            heading_sigma=float(cfg.rewards.heading_sigma),
+            drift_sigma=float(cfg.rewards.drift_sigma))
         self.gait_on = float(cfg.gait.frequency) > 0.0
         self.gait_offsets = jnp.asarray(cfg.gait.offsets, jnp.float32)
 
@@ -339,7 +346,8 @@ class JoystickEnv(Env):
             "step": jnp.int32(0), "first": jnp.float32(1.0), "truncation": jnp.float32(0.0),
             "last_action": zeros12, "last_qvel": zeros12,
             "feet_air_time": jnp.zeros(4, jnp.float32), "last_contact": jnp.zeros(4, bool),
-            "gait_phase": jnp.float32(0.0),
+            "gait_phase": jnp.float32(0.0), "heading_error": jnp.float32(0.0),
+            "drift_error": jnp.zeros(2, jnp.float32),
             "height_target": (height if self.cfg.rewards.base_height_target < 0
                               else jnp.float32(self.cfg.rewards.base_height_target)),
             "ep_sums": {k: jnp.float32(0.0) for k in rw.TERMS + ("raw_lin", "raw_ang")},
@@ -483,6 +491,12 @@ class JoystickEnv(Env):
         else:
             foot_z = foot_z_target = jnp.zeros(4, jnp.float32)
         next_phase = jnp.mod(phase + float(cfg.gait.frequency) * self.dt, 1.0)
+        heading_err = jnp.where(bad, 0.0, rw.heading_error_update(
+            info["heading_error"], w_base[2], info["command"][2], self.dt,
+            float(cfg.rewards.heading_clip)))
+        drift_err = jnp.where(bad, 0.0, rw.drift_error_update(
+            info["drift_error"], v_base[:2], info["command"][:2], self.dt,
+            float(cfg.rewards.drift_clip)))
         quant = dict(
             v_base=v_base, w_base=w_base, gravity=gravity, cmd=info["command"], height=height,
             height_target=info["height_target"], tau=tau, qdot=qd, last_qdot=info["last_qvel"],
@@ -490,7 +504,8 @@ class JoystickEnv(Env):
             tau_max=tau_max, action=a, last_action=info["last_action"], air_time=air_time,
             first_contact=first_contact.astype(jnp.float32), foot_forces=f_feet,
             collision_contact=coll & ~bad, reset=terminated | timeout, timeout=timeout,
-            foot_z=foot_z, foot_z_target=foot_z_target)
+            foot_z=foot_z, foot_z_target=foot_z_target, heading_error=heading_err,
+            drift_error=drift_err)
         terms = rw.all_terms(quant, self.reward_params, self.active_terms)
         reward, scaled = rw.combine(terms, self.reward_scales, self.dt, cfg.rewards.only_positive)
         reward = jnp.where(bad, 0.0, reward)
@@ -521,7 +536,7 @@ class JoystickEnv(Env):
             command=command, bin_id=bin_id, step=step_i, first=jnp.float32(0.0),
             truncation=jnp.float32(0.0), last_action=a, last_qvel=qd,
             feet_air_time=air_time * ~contact_filt, last_contact=contact, ep_sums=ep_sums,
-            gait_phase=next_phase, rng=rng)
+            gait_phase=next_phase, heading_error=heading_err, drift_error=drift_err, rng=rng)
 
         n = step_i.astype(jnp.float32)
         dn = done.astype(jnp.float32)
@@ -536,7 +551,8 @@ class JoystickEnv(Env):
             # per-step kinematics for logging (body-frame base velocity vs the command)
             forward_speed=v_base[0], cmd_vx=info["command"][0],
             lin_vel_error=jnp.linalg.norm(v_base[:2] - info["command"][:2]),
-            ang_vel_error=jnp.abs(w_base[2] - info["command"][2]))
+            ang_vel_error=jnp.abs(w_base[2] - info["command"][2]),
+            heading_error=jnp.abs(heading_err), drift_error=jnp.linalg.norm(drift_err))
         nxt = State(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32), done=dn,
                     metrics=metrics, info=cont_info)
         return nxt, (k_reset, rng, info["bin_id"], timeout)

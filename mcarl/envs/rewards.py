@@ -170,6 +170,40 @@ def feet_contact_forces(foot_forces, max_force):
     return jnp.sum(jnp.maximum(jnp.linalg.norm(foot_forces, axis=-1) - max_force, 0.0))
 
 
+def drift_error_update(err, v_xy, cmd_xy, dt, clip):
+    """The integrated body-frame velocity error (m, 2) after one policy step: err + (v_xy -
+    cmd_xy) dt, each component clipped to [-clip, clip] (the distance the robot has crept or
+    crabbed against its command since the episode started, in its own frame)."""
+    return jnp.clip(err + (v_xy - cmd_xy) * dt, -clip, clip)
+
+
+def drift(err, sigma):
+    """exp(-||err||^2 / sigma) of the integrated velocity error (``drift_error_update``). Not in
+    the paper, legged_gym or walk-these-ways: as for ``heading``, their per-step kernel pays
+    0.85-0.99 at the 0.05-0.2 m/s creep and sideways drift our policies had at zero command."""
+    return jnp.exp(-jnp.sum(jnp.square(err)) / sigma)
+
+
+def heading_error_update(err, w_z, cmd_wz, dt, clip):
+    """The integrated yaw-rate error (rad) after one policy step: err + (w_z - cmd_wz) dt,
+    clipped to [-clip, clip]. It is the heading the robot has gained or lost against the
+    heading its yaw-rate command asks for since the episode started; the clip keeps it
+    recoverable (a robot that turned the wrong way long ago is not punished forever)."""
+    return jnp.clip(err + (w_z - cmd_wz) * dt, -clip, clip)
+
+
+def heading(err, sigma):
+    """exp(-err^2 / sigma) of the integrated yaw-rate error (``heading_error_update``).
+
+    Not in the paper, legged_gym or walk-these-ways. Their per-step kernel exp(-(w_z -
+    w_z^cmd)^2 / 0.25) pays 0.94-1.0 of its maximum at the 0.02-0.12 rad/s mean yaw-rate
+    errors our policies had at zero command (docs/results_notes.md, "Heading drift"), while
+    those errors turn the robot 10-57 deg in 8 s. The integral exposes a constant bias that
+    the gait's own yaw oscillation hides in the per-step error; every quantity in it is
+    measured on a robot (gyro yaw rate, the command)."""
+    return jnp.exp(-jnp.square(err) / sigma)
+
+
 def feet_phase(foot_z, foot_z_target, sigma):
     """exp(-sum_feet (z - z*)^2 / sigma): foot heights against the gait clock's targets (a
     half-sine swing, 0 in stance; see the env config's ``gait`` section). Not a paper term: a
@@ -182,7 +216,8 @@ TERMS = (
     "tracking_lin_vel", "tracking_ang_vel", "feet_air_time", "energy", "energy_efficiency",
     "lin_vel_z", "ang_vel_xy", "orientation", "base_height", "torques", "dof_vel", "dof_acc",
     "action_rate", "collision", "termination", "survival", "dof_pos_limits", "dof_vel_limits",
-    "torque_limits", "stand_still", "stumble", "feet_contact_forces", "feet_phase",
+    "torque_limits", "stand_still", "stumble", "feet_contact_forces", "feet_phase", "heading",
+    "drift",
 )
 
 
@@ -193,9 +228,10 @@ def all_terms(q: dict, params: dict, active=None) -> dict:
     qdot (12), last_qdot (12), q (12), q_default (12), q_low/q_high (12, soft limits), qdot_max
     (12), tau_max (12), action (12), last_action (12), air_time (4), first_contact (4),
     foot_forces (4, 3), collision_contact (k,) bool, reset, timeout (bool), foot_z (4),
-    foot_z_target (4).
+    foot_z_target (4), heading_error (the integrated yaw-rate error after this step),
+    drift_error (2, the integrated body-frame velocity error after this step).
     ``params`` keys: tracking_sigma, dt, energy_eps, feet_air_time_target, min_command,
-    max_contact_force, gait_sigma.
+    max_contact_force, gait_sigma, heading_sigma, drift_sigma.
     ``active``: the terms to compute (default all of TERMS); the others are left out of the
     traced program (``active_terms``: the env computes only terms with a non-zero scale, and
     always the two tracking terms, which the curriculum reads).
@@ -232,6 +268,8 @@ def all_terms(q: dict, params: dict, active=None) -> dict:
         "feet_contact_forces": lambda: feet_contact_forces(q["foot_forces"],
                                                            params["max_contact_force"]),
         "feet_phase": lambda: feet_phase(q["foot_z"], q["foot_z_target"], params["gait_sigma"]),
+        "heading": lambda: heading(q["heading_error"], params["heading_sigma"]),
+        "drift": lambda: drift(q["drift_error"], params["drift_sigma"]),
     }
     keys = TERMS if active is None else tuple(k for k in TERMS if k in active)
     return {k: fns[k]() for k in keys}
