@@ -33,6 +33,10 @@ hardest                the harder end of every axis at once: damping 3, friction
                        armature x 2.5, timestep 0.005 (the coarse step; the fine one only
                        helps), elliptic cone impratio 100 (100 / 50), foot radius -15 %, leg
                        masses +10 %, full-body collisions
+push_0.5 / push_1.0    the nominal model, and at t = 4 s the base's horizontal velocity jumps
+                       by 0.5 / 1.0 m/s, the 4 envs of a command pushed forward, left, back
+                       and right (``sim2sim.Push``; legged_gym trains with pushes of up to
+                       1.0 m/s: LeggedRobotCfg.domain_rand max_push_vel_xy)
 =====================  ======================================================================
 
 Solver iterations with impratio 100: the model's MJX-tuned 4 / 8 iterations do not converge
@@ -65,6 +69,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from mcarl.systems.specs import JOINTS, LEGS, ROBOTS  # noqa: E402
 
 COMMANDS = (0.0, 0.5, 1.0, 1.5)
+PUSH_TIME_S = 4.0
 IMPRATIO100 = {"cone": "elliptic", "impratio": 100.0, "iterations": 100, "ls_iterations": 50}
 
 
@@ -138,7 +143,10 @@ def chain(*edits: Callable) -> Callable:
 
 # ------------------------------------------------------------------------------ cells
 def cells() -> Dict[str, Tuple[str, dict]]:
-    """name -> (description, prepare_model keyword arguments)."""
+    """name -> (description, prepare_model keyword arguments; ``push``: the cell's
+    ``sim2sim.Push``, passed to the rollout instead)."""
+    from mcarl.sim2sim import Push
+
     out = {"nominal": ("the project's model, full-body collisions", {})}
     for v in (0, 1, 2, 3):
         out[f"damping_{v}"] = (f"joint damping {v} N m s/rad", dict(model_edit=set_damping(v)))
@@ -167,6 +175,9 @@ def cells() -> Dict[str, Tuple[str, dict]]:
         dict(options=dict(IMPRATIO100, timestep=0.005),
              model_edit=chain(set_damping(3.0), set_frictionloss(0.4), scale_armature(2.5),
                               scale_foot_radius(0.85), scale_leg_masses(1.1))))
+    for v in (0.5, 1.0):
+        out[f"push_{v:.1f}"] = (f"nominal model, a {v:g} m/s push at {PUSH_TIME_S:g} s from 4 "
+                              "directions", dict(push=Push(PUSH_TIME_S, v)))
     return out
 
 
@@ -268,11 +279,13 @@ def main(argv=None):
 
     policy = mcarl.load_policy(args.run, seed=args.train_seed)
     keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
-    models = [s2s.prepare_model(r, name=f"{c}/{r}", **all_cells[c][1]) for c, r in keys]
+    kw = {c: {k: v for k, v in all_cells[c][1].items() if k != "push"} for c in names}
+    models = [s2s.prepare_model(r, name=f"{c}/{r}", **kw[c]) for c, r in keys]
+    pushes = [all_cells[c][1].get("push") for c, _ in keys]
     t_sim = time.time()
     results = s2s.evaluate(policy, models, commands, num_envs=args.num_envs,
                            seconds=args.seconds, settle_seconds=args.settle_seconds,
-                           seed=args.seed, threads=args.threads)
+                           seed=args.seed, threads=args.threads, push=pushes)
     sim_s = time.time() - t_sim
     grid = dict(run=os.path.abspath(args.run), policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,

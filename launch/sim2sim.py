@@ -7,6 +7,7 @@
         --impratio=100                                                   # vendor-like solver
     python launch/sim2sim.py --run=runs/quickstart --robot=go1 \\
         --mjcf=mujoco_menagerie/unitree_go1/scene.xml                   # any quadruped MJCF
+    python launch/sim2sim.py --run=runs/quickstart --push_speed=1.0 --push_time=4  # shoves
     python launch/sim2sim.py --run=runs/quickstart --mjcf=my_robot.xml --joint_map=map.json \\
         --out=runs/quickstart/sim2sim --video=runs/quickstart/sim2sim/go1.mp4
 
@@ -58,6 +59,11 @@ _THREADS = flags.DEFINE_integer("threads", 2, "physics worker threads")
 _VIDEO = flags.DEFINE_string("video", None, "MP4 of env 0 of --video_command")
 _VIDEO_CMD = flags.DEFINE_integer("video_command", -1, "index into --commands for the video")
 _OUT = flags.DEFINE_string("out", None, "output dir for sim2sim.json / sim2sim.md")
+_PUSH_SPEED = flags.DEFINE_float("push_speed", None, "push: the base's horizontal velocity "
+                                 "jumps by this much (m/s) at --push_time")
+_PUSH_TIME = flags.DEFINE_float("push_time", 4.0, "push time (s)")
+_PUSH_ANGLE = flags.DEFINE_float("push_angle", None, "push direction (deg from the heading, 90 "
+                                 "= left); default: the envs of a command spread over 360 deg")
 
 
 def parse_command(text: str):
@@ -82,6 +88,10 @@ def main(argv):
                                  ("impratio", _IMPRATIO.value),
                                  ("iterations", _ITERATIONS.value),
                                  ("ls_iterations", _LS_ITERATIONS.value)) if v is not None}
+    push = None
+    if _PUSH_SPEED.value is not None:
+        push = s2s.Push(_PUSH_TIME.value, _PUSH_SPEED.value, _PUSH_ANGLE.value)
+        push.check(_SECONDS.value)  # before anything is built
     # the model first: a bad MJCF / joint map fails before the policy is loaded
     model = s2s.prepare_model(_ROBOT.value, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
                               options=options or None, collisions=_COLLISIONS.value)
@@ -89,7 +99,7 @@ def main(argv):
     (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
                           threads=_THREADS.value, joint_noise=_JOINT_NOISE.value,
-                          video=_VIDEO.value, video_command=_VIDEO_CMD.value)
+                          video=_VIDEO.value, video_command=_VIDEO_CMD.value, push=push)
     md = res.markdown()
     print(md)
     print(f"wall time {res.settings['wall_s']:.1f} s")

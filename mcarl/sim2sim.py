@@ -87,6 +87,11 @@ fell before: it counts as standing), lateral drift = mean body-frame vy, yaw-rat
 (deg, + = left). Per command: mean +- std (population) over envs, fall rate, mean time to fall
 (s, of the envs that fell; None if none fell).
 
+Pushes (``push=Push(time_s, speed, angle_deg=None)``): at ``time_s`` the base's horizontal
+velocity jumps by ``speed`` m/s, the envs of a command pushed from spread directions (n = 4:
+forward, left, back, right) unless ``angle_deg`` fixes one; the metrics are the same (a fall
+after the push is a fall; the speeds include the recovery).
+
 Speed: every env has its own MjData; ``threads`` workers step chunks of envs in a
 ``ThreadPoolExecutor`` (``mj_step`` releases the GIL). Optional MP4 of one env (``video=``) via
 mcarl/render.py (needs EGL or OSMesa; skipped with a message otherwise).
@@ -119,7 +124,7 @@ import numpy as np
 from mcarl.systems.specs import JOINTS, LEGS
 
 __all__ = ["sim2sim", "evaluate", "prepare_model", "Sim2SimModel", "Sim2SimResult",
-           "CommandStats", "JointRef", "parse_joint_map", "load_joint_map", "initial_obs",
+           "CommandStats", "JointRef", "Push", "parse_joint_map", "load_joint_map", "initial_obs",
            "parse_commands", "LEG_JOINTS", "DEFAULT_COMMANDS", "OPTION_FIELDS"]
 
 LEG_JOINTS: Tuple[str, ...] = tuple(f"{leg}_{j}_joint" for leg in LEGS for j in JOINTS)
@@ -667,6 +672,14 @@ class _Batch:
                     qdot=self.raw[:, _QD].astype(np.float32),
                     last_action=np.asarray(last_action, np.float32))
 
+    def push(self, i: int, angle: float, speed: float) -> None:
+        """Add ``speed`` m/s to env i's base velocity, ``angle`` rad from its heading."""
+        mm, d = self.models[self.model_of[i]], self.datas[i]
+        q = d.qpos[mm.free_qpos + 3:mm.free_qpos + 7]
+        yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+        d.qvel[mm.free_dof] += speed * math.cos(yaw + angle)
+        d.qvel[mm.free_dof + 1] += speed * math.sin(yaw + angle)
+
     def step_envs(self, idx, targets, bad) -> None:
         """Advance envs ``idx`` one policy step with the model's actuator inputs ``targets``
         [N, 12] (PD position targets, written to ``data.ctrl``); marks divergence in ``bad``
@@ -698,6 +711,68 @@ def _per_env(x, name, size, c, e, C, n, default):
 
 def _chunks(idx: np.ndarray, k: int) -> List[np.ndarray]:
     return [c for c in np.array_split(idx, k) if len(c)]
+
+
+# --------------------------------------------------------------------------------------------
+# Pushes
+
+
+@dataclasses.dataclass(frozen=True)
+class Push:
+    """A shove: at ``time_s`` the base's horizontal velocity changes by ``speed`` m/s.
+
+    Direction: ``angle_deg`` (0 = the base's forward axis, 90 = its left, in the heading frame
+    at that moment) for every env, or with ``angle_deg=None`` spread over the envs of a command:
+    env e of n is pushed at 360 e / n deg (n = 4: forward, left, back, right), so a fall rate
+    covers every direction. The change is added to the free joint's world-frame linear
+    velocity, as legged_gym's ``_push_robots`` writes the root velocity (it sets it; adding
+    keeps the commanded motion, so a push is a disturbance on top of the gait).
+    """
+
+    time_s: float
+    speed: float
+    angle_deg: Optional[float] = None
+
+    def check(self, seconds: float) -> None:
+        for f in ("time_s", "speed"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"push.{f} must be a finite number, got {v!r}")
+        if not 0 < self.time_s < seconds:
+            raise ValueError(f"push.time_s must be in (0, seconds={seconds:g}), got "
+                             f"{self.time_s!r}")
+        if self.speed < 0:
+            raise ValueError(f"push.speed must be >= 0 (m/s), got {self.speed!r}")
+        if self.angle_deg is not None and not (isinstance(self.angle_deg, (int, float))
+                                               and math.isfinite(self.angle_deg)):
+            raise ValueError(f"push.angle_deg must be None or a finite number, got "
+                             f"{self.angle_deg!r}")
+
+    def angles(self, n: int) -> np.ndarray:
+        """[n] push directions (rad, heading frame) of the n envs of a command."""
+        if self.angle_deg is not None:
+            return np.full(n, math.radians(self.angle_deg))
+        return 2.0 * np.pi * np.arange(n) / n
+
+
+def _pushes(push, n_models: int, seconds: float) -> List[Optional[Push]]:
+    """One ``Push`` or None per model from evaluate's ``push`` argument."""
+    if push is None or isinstance(push, Push):
+        out = [push] * n_models
+    elif isinstance(push, Sequence) and not isinstance(push, str):
+        out = list(push)
+        if len(out) != n_models:
+            raise ValueError(f"push: a list needs one Push or None per model ({n_models}), got "
+                             f"{len(out)}")
+    else:
+        raise ValueError(f"push must be None, a Push or a list of them (one per model); got "
+                         f"{type(push).__name__}")
+    for p in out:
+        if p is not None:
+            if not isinstance(p, Push):
+                raise ValueError(f"push: expected Push or None, got {type(p).__name__}")
+            p.check(seconds)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -831,14 +906,15 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
              init_qpos=None, init_qvel=None, min_height: float = MIN_HEIGHT,
              max_tilt_deg: float = MAX_TILT_DEG, video: Optional[str] = None,
              video_model: int = 0, video_command: int = -1,
-             record: bool = False) -> List[Sim2SimResult]:
+             record: bool = False, push=None) -> List[Sim2SimResult]:
     """Run ``policy`` on every model x command x env in one batch; one result per model.
 
     The policy is applied once per policy step to all ``len(models) * len(commands) *
     num_envs`` envs; physics runs in ``threads`` worker threads. ``video``: MP4 path of env 0
     of ``models[video_model]`` under ``commands[video_command]``. ``record``: keep the model
     qpos of every env after every step in ``Sim2SimResult.qpos`` ([T + 1, commands, num_envs,
-    nq], row 0 the initial state; a fallen env's last state repeats).
+    nq], row 0 the initial state; a fallen env's last state repeats). ``push``: a ``Push``
+    (every model), a list of ``Push`` / None (one per model), or None.
     """
     from mcarl import evaluate as ev
 
@@ -850,6 +926,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     if not (math.isfinite(seconds) and math.isfinite(settle_seconds)
             and 0 <= settle_seconds < seconds):
         raise ValueError(f"need 0 <= settle_seconds < seconds; got {settle_seconds}, {seconds}")
+    pushes = _pushes(push, len(models), seconds)
     io = _PolicyIO(policy)
     jn = float(io.cfg.init.joint_noise) if joint_noise is None else float(joint_noise)
     if jn < 0:
@@ -860,6 +937,17 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     T = int(round(seconds / dt))
     cos_tilt = math.cos(math.radians(max_tilt_deg))
     floor_z = np.array([models[k].floor_z for k in B.model_of])
+    # pushes: the policy step before which each env's base velocity jumps (-1: never)
+    push_step = np.full(N, -1)
+    push_angle = np.zeros(N)
+    push_speed = np.zeros(N)
+    for k, p in enumerate(pushes):
+        if p is None:
+            continue
+        sl = slice(k * B.C * B.n, (k + 1) * B.C * B.n)
+        push_step[sl] = int(round(p.time_s / dt))
+        push_angle[sl] = np.tile(p.angles(B.n), B.C)
+        push_speed[sl] = p.speed
     vid = None
     if video is not None:
         vid = (video_model * B.C + (video_command % B.C)) * B.n
@@ -885,6 +973,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             target = B.q_default + B.scale * a
             model_targets = B.signs * target.astype(np.float64) + B.offsets
             run = np.flatnonzero(alive & ~bad)
+            for i in run[push_step[run] == t]:
+                B.push(i, push_angle[i], push_speed[i])
             if pool is None:
                 B.step_envs(run, model_targets, bad)
             else:
@@ -939,6 +1029,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                         seconds=float(seconds), settle_seconds=float(settle_seconds),
                         seed=int(seed), joint_noise=jn, min_height=float(min_height),
                         max_tilt_deg=float(max_tilt_deg), policy_step=int(policy.step),
+                        push=None if pushes[k] is None else dataclasses.asdict(pushes[k]),
                         batch_envs=N, threads=int(threads), wall_s=round(wall, 2))
         qpos = None
         if record:
@@ -986,7 +1077,8 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
             collisions: str = "all", frictionloss: bool = True, model_edit=None, video: Optional[str] = None,
             video_command: int = -1, threads: int = 2, init_qpos=None, init_qvel=None,
             joint_noise: Optional[float] = None, min_height: float = MIN_HEIGHT,
-            max_tilt_deg: float = MAX_TILT_DEG, record: bool = False) -> Sim2SimResult:
+            max_tilt_deg: float = MAX_TILT_DEG, record: bool = False,
+            push: Optional[Push] = None) -> Sim2SimResult:
     """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
 
     ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
@@ -1000,7 +1092,7 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
                     joint_noise=joint_noise, init_qpos=init_qpos, init_qvel=init_qvel,
                     min_height=min_height,
                     max_tilt_deg=max_tilt_deg, video=video, video_command=video_command,
-                    record=record)[0]
+                    record=record, push=push)[0]
 
 
 class _CallableModule(types.ModuleType):

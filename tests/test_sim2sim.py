@@ -205,3 +205,42 @@ def test_divergence_is_a_fall(policy):
         assert c.fall_rate == 1.0 and c.time_to_fall_s == pytest.approx(DT)
         assert c.speed_mean == 0.0 and c.per_env["diverged"] == [True]
     json.dumps(res.to_dict(), allow_nan=False)
+
+
+# ------------------------------------------------------------------------------ pushes
+def test_push_adds_the_velocity_in_the_heading_frame(policy):
+    m = s2s.prepare_model("go1")
+    io = s2s._PolicyIO(policy)
+    qpos = m.standing_qpos.copy()
+    yaw = 0.7
+    qpos[3:7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+    B = s2s._Batch(io, [m], s2s.parse_commands([0.0]), 2, 0, 0.0, init_qpos=qpos)
+    v0 = B.datas[1].qvel[:3].copy()
+    B.push(1, np.pi / 2, 0.8)  # to the robot's left
+    np.testing.assert_allclose(B.datas[1].qvel[:3] - v0,
+                               [0.8 * np.cos(yaw + np.pi / 2), 0.8 * np.sin(yaw + np.pi / 2), 0],
+                               atol=1e-12)
+    np.testing.assert_allclose(s2s.Push(1.0, 0.5).angles(4), [0, np.pi / 2, np.pi, 1.5 * np.pi])
+    np.testing.assert_allclose(s2s.Push(1.0, 0.5, 90.0).angles(3), np.pi / 2)
+
+
+def test_push_in_a_rollout(policy):
+    m = s2s.prepare_model("go1")
+    cmds = COMMANDS[:1]
+    none, zero, hard = s2s.evaluate(policy, [m, m, m], cmds, num_envs=4, seconds=SECONDS,
+                                    settle_seconds=SETTLE,
+                                    push=[None, s2s.Push(1.0, 0.0), s2s.Push(1.0, 8.0)])
+    a, b, c = none.commands[0], zero.commands[0], hard.commands[0]
+    assert b.per_env == a.per_env  # a zero push changes nothing
+    assert a.fall_rate == 0.0  # (the tiny policy stands for 2 s)
+    assert c.fall_rate == 1.0 and min(c.per_env["fall_time_s"]) > 1.0  # falls after the shove
+    assert hard.settings["push"] == dict(time_s=1.0, speed=8.0, angle_deg=None)
+    assert none.settings["push"] is None
+    with pytest.raises(ValueError, match=r"push.time_s must be in \(0, seconds=2\)"):
+        s2s.evaluate(policy, [m], cmds, num_envs=1, seconds=SECONDS, settle_seconds=SETTLE,
+                     push=s2s.Push(2.5, 1.0))
+    with pytest.raises(ValueError, match="one Push or None per model"):
+        s2s.evaluate(policy, [m], cmds, num_envs=1, seconds=SECONDS, settle_seconds=SETTLE,
+                     push=[None, None])
+    with pytest.raises(ValueError, match="push.speed must be >= 0"):
+        s2s.Push(1.0, -1.0).check(2.0)

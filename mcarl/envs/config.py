@@ -120,6 +120,14 @@ def default_config() -> ml_collections.ConfigDict:
     # foot-contact softness: 0 = MuJoCo's default solimp (the generated models), 1 = the soft
     # vendor-grade foot of menagerie's Unitree models (factors.py); the whole range
     c.factors.contact_softness = (0.0, 1.0)
+    # Pushes (not in the paper; off by default): every `interval_s` of an episode the base's
+    # world-frame horizontal velocity gets a uniform random change in [-max_vel_xy, max_vel_xy]
+    # per axis. legged_gym (LeggedRobotCfg.domain_rand: push_robots True, push_interval_s 15,
+    # max_push_vel_xy 1.0) *sets* the velocity to such a draw; adding it keeps the gait's own
+    # motion, as bench/robustness.py's push cells (sim2sim.Push) do. 0 = off.
+    c.push = ml_collections.ConfigDict()
+    c.push.interval_s = 0.0
+    c.push.max_vel_xy = 1.0          # m/s per axis (legged_gym max_push_vel_xy)
     # Initial state.
     c.init = ml_collections.ConfigDict()
     c.init.joint_noise = 0.05        # rad, uniform +- around the default pose
@@ -235,6 +243,11 @@ def validate(c: ml_collections.ConfigDict) -> None:
         _number(f"obs.{f}", c.obs[f], low=0)
     if not c.clip_actions > 0:  # +inf allowed: no clipping
         raise ValueError(f"clip_actions: must be > 0, got {c.clip_actions}")
+    _number("push.interval_s", c.push.interval_s, low=0)
+    if 0 < c.push.interval_s < c.decimation * c.sim_dt:
+        raise ValueError(f"push.interval_s: must be 0 (off) or at least one policy step "
+                         f"({c.decimation * c.sim_dt:g} s), got {c.push.interval_s}")
+    _number("push.max_vel_xy", c.push.max_vel_xy, low=0)
     for f in ("low", "high", "bins"):
         if len(c.command[f]) != 3:
             raise ValueError(f"command.{f}: need 3 values (vx, vy, wz), got {c.command[f]!r}")

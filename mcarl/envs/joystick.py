@@ -15,6 +15,10 @@ actuator forcerange (the control vector's torque limits). ``decimation`` mjx.ste
 policy step. Then: observations (observations.py), reward terms (rewards.py, scaled by
 ``config.rewards.scales`` x dt), termination, and the auto-reset.
 
+Pushes (``push.interval_s`` > 0): before the physics of every step whose episode step count is
+a positive multiple of the interval, the base's world xy velocity gets a uniform random change
+in [-push.max_vel_xy, push.max_vel_xy] per axis.
+
 Done and reset. ``done`` = terminated | time-out | physics blow-up:
 * terminated: trunk/hip (``termination.contact_bodies``) geom lowest point below the floor,
   tilt above ``termination.max_tilt`` or base height below ``termination.min_base_height``;
@@ -115,6 +119,7 @@ class JoystickEnv(Env):
         self.episode_steps = int(round(cfg.episode_length_s / self.dt))
         self.resample_steps = int(round(cfg.command.resample_s / self.dt))
         self.zero_prob = float(cfg.command.get("zero_prob", 0.0))
+        self.push_steps = int(round(cfg.push.interval_s / self.dt))  # 0: no pushes
         self.random_morph = cfg.morph_mode == "random"
         self.robot_index = cfglib.ROBOTS.index(cfg.robot)
         self.command_sampler = command_sampler or cmdlib.make_uniform_sampler(
@@ -433,6 +438,13 @@ class JoystickEnv(Env):
         info = state.info
         rng, k_reset, k_obs, k_cmd = jax.random.split(info["rng"], 4)
         sys = self.sysb.build(info["sys"])
+        data = state.pipeline_state
+        if self.push_steps > 0:  # (the split only then: no pushes keep the key stream)
+            k_obs, k_push = jax.random.split(k_obs)
+            vmax = float(cfg.push.max_vel_xy)
+            dv = jax.random.uniform(k_push, (2,), minval=-vmax, maxval=vmax)
+            do = (info["step"] > 0) & (info["step"] % self.push_steps == 0)
+            data = data.replace(qvel=data.qvel.at[0:2].add(jnp.where(do, dv, 0.0)))
         ctrl_vec = info["ctrl"]
         a = jnp.clip(action.astype(jnp.float32), -cfg.clip_actions, cfg.clip_actions)
         scale = ctrl_vec[2] * (1.0 + HIP_MASK * (ctrl_vec[3] - 1.0))
@@ -444,7 +456,7 @@ class JoystickEnv(Env):
         def substep(i, d):
             return mjx.step(sys, d.replace(ctrl=jnp.where(i < hold, prev_target, target)))
 
-        data = jax.lax.fori_loop(0, cfg.decimation, substep, state.pipeline_state)
+        data = jax.lax.fori_loop(0, cfg.decimation, substep, data)
 
         qpos, qvel = data.qpos, data.qvel
         bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
