@@ -146,12 +146,18 @@ def hacl_frontier(cfg: dict, metrics: List[Dict[str, str]],
             f"m/s): {'PASS' if ok else 'FAIL'} (target < 10 %).", ""]
 
 
+def _is_push(name: str) -> bool:
+    return name.startswith("push_")
+
+
 def grid_targets(grid: dict) -> List[str]:
-    """Target lines for the MuJoCo C robustness grid: every cell, per robot."""
+    """Target lines for the MuJoCo C robustness grid: every model cell, per robot (the issue-10
+    targets), then one line per push cell (not a target: falls after a shove, per robot)."""
     lines = []
+    model_cells = {n: c for n, c in grid["cells"].items() if not _is_push(n)}
     for robot in grid["robots"]:
         worst_ratio, worst_fall, fails, drift = 1e9, 0.0, [], []
-        for name, cell in grid["cells"].items():
+        for name, cell in model_cells.items():
             for c in cell["robots"][robot]["commands"]:
                 v = float(c["command"][0])
                 if v in TARGET_SPEEDS:
@@ -166,7 +172,7 @@ def grid_targets(grid: dict) -> List[str]:
                     hd = max(abs(x) for x in pe["heading_change_deg"])
                     if vy >= MAX_VY0 or hd >= MAX_HEADING0:
                         drift.append(f"{name} (|vy| {vy:.2f}, {hd:.0f} deg)")
-        n_cells = len(grid["cells"])
+        n_cells = len(model_cells)
         status = "PASS" if not fails and not drift else "FAIL"
         txt = (f"- {robot}: {status}; worst speed/command {worst_ratio:.2f}, worst fall rate "
                f"{worst_fall:.0%} over {n_cells} cells x {len(TARGET_SPEEDS)} speeds")
@@ -176,6 +182,17 @@ def grid_targets(grid: dict) -> List[str]:
         if drift:
             txt += "; zero-command drift over target in: " + ", ".join(drift[:6])
         lines.append(txt)
+    for name, cell in grid["cells"].items():
+        if not _is_push(name):
+            continue
+        per = []
+        for robot in grid["robots"]:
+            cs = cell["robots"][robot]["commands"]
+            per.append(f"{robot} " + " / ".join(f"{c['fall_rate']:.0%}" for c in cs))
+        speeds = " / ".join(f"{float(c['command'][0]):g}" for c in
+                            cell["robots"][grid["robots"][0]]["commands"])
+        lines.append(f"- {name} ({cell['description']}): fall rate at {speeds} m/s: "
+                     + "; ".join(per))
     return lines
 
 

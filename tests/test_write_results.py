@@ -1,5 +1,6 @@
-"""launch/write_results.py's issue-11 HACL line: the evaluation's fall rate at the commands the
-curriculum opened beyond its initial box (no compile: hand-made rows)."""
+"""launch/write_results.py's target lines from hand-made rows (no compile): the issue-11 HACL line
+(the evaluation's fall rate at the commands the curriculum opened beyond its initial box) and
+the robustness grid's lines (push cells reported apart from the model cells' targets)."""
 import os
 import sys
 
@@ -36,3 +37,24 @@ def test_nothing_opened_is_said_to_hold_vacuously():
     assert "No bin beyond the initial box" in line and "vacuously" in line
     # not a HACL run: no line
     assert wr.hacl_frontier({"curriculum": {"kind": "grid"}}, _metrics(2.0), SWEEP) == []
+
+
+def _cmd(vx, speed, fall, vy=0.0, hd=0.0):
+    return dict(command=[vx, 0.0, 0.0], speed_mean=speed, fall_rate=fall,
+                per_env=dict(vy=[vy], heading_change_deg=[hd]))
+
+
+def test_push_cells_are_reported_apart_from_the_model_targets():
+    good = [_cmd(0.0, 0.0, 0.0), _cmd(0.5, 0.5, 0.0), _cmd(1.0, 1.0, 0.0), _cmd(1.5, 1.5, 0.0)]
+    shoved = [_cmd(0.0, 0.0, 0.25, vy=0.3, hd=40.0), _cmd(0.5, 0.5, 0.5), _cmd(1.0, 1.0, 0.0),
+              _cmd(1.5, 1.5, 1.0)]
+    grid = dict(robots=["go1"], cells={
+        "nominal": dict(description="-", robots={"go1": dict(commands=good)}),
+        "push_1.0": dict(description="a 1 m/s push", robots={"go1": dict(commands=shoved)})})
+    robot_line, push_line = wr.grid_targets(grid)
+    # the shove's falls and its heading change are not the model cells' failures
+    assert robot_line.startswith("- go1: PASS") and "over 1 cells" in robot_line
+    assert push_line == ("- push_1.0 (a 1 m/s push): fall rate at 0 / 0.5 / 1 / 1.5 m/s: "
+                         "go1 25% / 50% / 0% / 100%")
+    grid["cells"]["nominal"]["robots"]["go1"]["commands"][1] = _cmd(0.5, 0.3, 0.0)
+    assert "FAIL" in wr.grid_targets(grid)[0] and "nominal@0.5" in wr.grid_targets(grid)[0]
