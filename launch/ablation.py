@@ -47,7 +47,7 @@ PAPER_TABLE3 = {
     "p4": ("state + morph + ctrl", "HACL", ((6.0, 0.18), (3.47, 0.1), (0.5, 0.45), (0.35, 0.1))),
     "p5": ("state + ctrl", "HACL", ((5.71, 0.1), (3.4, 0.25), (1.18, 0.5), (0.3, 0.2))),
 }
-DEFAULT_GRID_CELLS = "nominal,vendor_feet,hardware,hardest"
+DEFAULT_GRID_CELLS = "nominal,vendor_feet,hardware,hardest,push_1.0"
 GRID_SPEEDS = (0.5, 1.0, 1.5)
 
 
