@@ -169,7 +169,11 @@ def default_config() -> ml_collections.ConfigDict:
     c.rewards.collision_bodies = ("thigh", "calf")  # WTW go1_config penalize_contacts_on
     # heading term (rewards.heading): exp(-e^2 / heading_sigma) of the integrated yaw-rate error
     # e, clipped at +-heading_clip. 0.05 rad^2: 0.56 at 10 deg (the issue-10 heading target
-    # over 8 s), 0.95 at 3 deg; its gradient peaks at 9 deg. Our choice, no source.
+    # over 8 s), 0.95 at 3 deg; its gradient peaks at 9 deg. Our choice, no source. Tried once
+    # with `drift`, both at scale 2.0 on the quickstart (runs/qs10, docs/results_notes.md): the
+    # policy stopped following the command (0.16-0.41 m/s at every command, 16-36 deg of
+    # heading change at zero command); neither the teacher nor the student observes the
+    # integrated errors, so the terms are rewards of a state no input shows. Off by default.
     c.rewards.heading_sigma = 0.05           # rad^2
     c.rewards.heading_clip = 0.5             # rad
     # drift term (rewards.drift): the same for the body-frame xy velocity error (m): 0.05 m^2
