@@ -256,6 +256,8 @@ def main(argv=None):
     ap.add_argument("--cells", default=None, help="subset of cells, comma separated")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0, help="seed of the initial-state draws")
+    ap.add_argument("--heading_hold", type=float, default=None,
+                    help="gain (1/s) of an operator's heading loop (sim2sim.heading_hold)")
     ap.add_argument("--train_seed", type=int, default=0,
                     help="which seed of a num_seeds > 1 run to load")
     args = ap.parse_args(argv)
@@ -285,11 +287,13 @@ def main(argv=None):
     t_sim = time.time()
     results = s2s.evaluate(policy, models, commands, num_envs=args.num_envs,
                            seconds=args.seconds, settle_seconds=args.settle_seconds,
-                           seed=args.seed, threads=args.threads, push=pushes)
+                           seed=args.seed, threads=args.threads, push=pushes,
+                           heading_hold=args.heading_hold)
     sim_s = time.time() - t_sim
     grid = dict(run=os.path.abspath(args.run), policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,
                 settle_seconds=args.settle_seconds, seed=args.seed, train_seed=args.train_seed,
+                heading_hold=args.heading_hold,
                 threads=args.threads,
                 batch_envs=len(models) * len(commands) * args.num_envs,
                 simulate_s=round(sim_s, 1), cells={})

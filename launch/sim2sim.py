@@ -8,6 +8,7 @@
     python launch/sim2sim.py --run=runs/quickstart --robot=go1 \\
         --mjcf=mujoco_menagerie/unitree_go1/scene.xml                   # any quadruped MJCF
     python launch/sim2sim.py --run=runs/quickstart --push_speed=1.0 --push_time=4  # shoves
+    python launch/sim2sim.py --run=runs/quickstart --heading_hold=1.0   # with a heading loop
     python launch/sim2sim.py --run=runs/quickstart --mjcf=my_robot.xml --joint_map=map.json \\
         --out=runs/quickstart/sim2sim --video=runs/quickstart/sim2sim/go1.mp4
 
@@ -62,6 +63,8 @@ _OUT = flags.DEFINE_string("out", None, "output dir for sim2sim.json / sim2sim.m
 _PUSH_SPEED = flags.DEFINE_float("push_speed", None, "push: the base's horizontal velocity "
                                  "jumps by this much (m/s) at --push_time")
 _PUSH_TIME = flags.DEFINE_float("push_time", 4.0, "push time (s)")
+_HOLD = flags.DEFINE_float("heading_hold", None, "gain (1/s) of an operator's heading loop "
+                           "added to the yaw-rate command (sim2sim.heading_hold_commands)")
 _PUSH_ANGLE = flags.DEFINE_float("push_angle", None, "push direction (deg from the heading, 90 "
                                  "= left); default: the envs of a command spread over 360 deg")
 
@@ -99,7 +102,8 @@ def main(argv):
     (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
                           threads=_THREADS.value, joint_noise=_JOINT_NOISE.value,
-                          video=_VIDEO.value, video_command=_VIDEO_CMD.value, push=push)
+                          video=_VIDEO.value, video_command=_VIDEO_CMD.value, push=push,
+                          heading_hold=_HOLD.value)
     md = res.markdown()
     print(md)
     print(f"wall time {res.settings['wall_s']:.1f} s")

@@ -92,6 +92,13 @@ velocity jumps by ``speed`` m/s, the envs of a command pushed from spread direct
 forward, left, back, right) unless ``angle_deg`` fixes one; the metrics are the same (a fall
 after the push is a fall; the speeds include the recovery).
 
+Heading hold (``heading_hold=gain``): the deployed stack's outer loop, as an operator runs it:
+the policy observes the yaw-rate command plus ``gain * wrap(heading asked for - heading
+measured)`` (clipped at +-1 rad/s; the heading from the base quaternion, an IMU's yaw), the
+heading asked for being the start heading plus the yaw-rate command times the time. The
+metrics still compare with the command given, so a policy's own yaw bias shows without it
+and what is left of it with it.
+
 Speed: every env has its own MjData; ``threads`` workers step chunks of envs in a
 ``ThreadPoolExecutor`` (``mj_step`` releases the GIL). Optional MP4 of one env (``video=``) via
 mcarl/render.py (needs EGL or OSMesa; skipped with a message otherwise).
@@ -663,11 +670,13 @@ class _Batch:
         self.fixed = io.fixed_obs([self.models[k].morph for k in self.model_of], ctrl_vecs,
                                   [self.models[k].robot for k in self.model_of])
 
-    def raw_obs(self, last_action) -> Dict[str, np.ndarray]:
-        """The policy's state inputs of every env (float32) from the raw rows."""
+    def raw_obs(self, last_action, commands=None) -> Dict[str, np.ndarray]:
+        """The policy's state inputs of every env (float32) from the raw rows; ``commands``
+        [N, 3] replaces the envs' commands (heading hold)."""
         v_base, w_base, gravity, _ = _kinematics(self.raw)
+        cmd = self.commands if commands is None else np.asarray(commands, np.float32)
         return dict(w_base=w_base.astype(np.float32), gravity=gravity.astype(np.float32),
-                    command=self.commands,
+                    command=cmd,
                     q_rel=self.raw[:, _Q].astype(np.float32) - self.q_default,
                     qdot=self.raw[:, _QD].astype(np.float32),
                     last_action=np.asarray(last_action, np.float32))
@@ -753,6 +762,27 @@ class Push:
         if self.angle_deg is not None:
             return np.full(n, math.radians(self.angle_deg))
         return 2.0 * np.pi * np.arange(n) / n
+
+
+HEADING_HOLD_MAX = 1.0  # rad/s, the largest yaw-rate correction of the heading hold
+
+
+def _yaw(quat) -> np.ndarray:
+    """World yaw (rad) of [N, 4] unit quaternions (w, x, y, z)."""
+    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def heading_hold_commands(commands, yaw, yaw_start, t: float, gain: float) -> np.ndarray:
+    """The commands a heading-holding operator sends: the yaw-rate command plus
+    ``clip(gain * wrap(yaw_start + cmd_wz t - yaw), +-HEADING_HOLD_MAX)``, the heading the
+    command asks for since the start against the measured one (an IMU's yaw), as legged_gym's
+    ``heading_command`` mode turns a heading into a yaw-rate command (gain 0.5, clip +-1)."""
+    out = np.array(commands, np.float32, copy=True)
+    err = yaw_start + out[:, 2] * t - yaw
+    err = np.mod(err + np.pi, 2.0 * np.pi) - np.pi
+    out[:, 2] += np.clip(gain * err, -HEADING_HOLD_MAX, HEADING_HOLD_MAX)
+    return out
 
 
 def _pushes(push, n_models: int, seconds: float) -> List[Optional[Push]]:
@@ -906,7 +936,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
              init_qpos=None, init_qvel=None, min_height: float = MIN_HEIGHT,
              max_tilt_deg: float = MAX_TILT_DEG, video: Optional[str] = None,
              video_model: int = 0, video_command: int = -1,
-             record: bool = False, push=None) -> List[Sim2SimResult]:
+             record: bool = False, push=None,
+             heading_hold: Optional[float] = None) -> List[Sim2SimResult]:
     """Run ``policy`` on every model x command x env in one batch; one result per model.
 
     The policy is applied once per policy step to all ``len(models) * len(commands) *
@@ -914,7 +945,10 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     of ``models[video_model]`` under ``commands[video_command]``. ``record``: keep the model
     qpos of every env after every step in ``Sim2SimResult.qpos`` ([T + 1, commands, num_envs,
     nq], row 0 the initial state; a fallen env's last state repeats). ``push``: a ``Push``
-    (every model), a list of ``Push`` / None (one per model), or None.
+    (every model), a list of ``Push`` / None (one per model), or None. ``heading_hold``: a
+    gain (1/s) of the operator's heading loop (``heading_hold_commands``): the policy then
+    observes the yaw-rate command plus the correction; the metrics still compare with the
+    command given. None: the policy observes the command as given.
     """
     from mcarl import evaluate as ev
 
@@ -927,6 +961,10 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             and 0 <= settle_seconds < seconds):
         raise ValueError(f"need 0 <= settle_seconds < seconds; got {settle_seconds}, {seconds}")
     pushes = _pushes(push, len(models), seconds)
+    if heading_hold is not None and not (isinstance(heading_hold, (int, float))
+                                         and not isinstance(heading_hold, bool)
+                                         and math.isfinite(heading_hold) and heading_hold > 0):
+        raise ValueError(f"heading_hold must be None or a gain > 0 (1/s), got {heading_hold!r}")
     io = _PolicyIO(policy)
     jn = float(io.cfg.init.joint_noise) if joint_noise is None else float(joint_noise)
     if jn < 0:
@@ -964,8 +1002,17 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     last_a = np.zeros((N, 12), np.float32)
     history = np.zeros((N, io.history_len, io.state_size), np.float32)
     pool = concurrent.futures.ThreadPoolExecutor(threads) if threads > 1 else None
+    yaw0 = _yaw(_kinematics(B.raw)[3])
+
+    def commands_at(t):  # the commands the policy observes before policy step t
+        if heading_hold is None:
+            return None
+        return heading_hold_commands(B.commands, _yaw(_kinematics(B.raw)[3]), yaw0, t * dt,
+                                     float(heading_hold))
+
     try:
-        obs, act = io.fn(policy, B.raw_obs(last_a), history, True, phase, B.fixed)
+        obs, act = io.fn(policy, B.raw_obs(last_a, commands_at(0)), history, True, phase,
+                         B.fixed)
         for t in range(T):
             a = np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions)
             bad = alive & ~np.all(np.isfinite(a), axis=1)
@@ -1006,7 +1053,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                 break
             last_a = a
             phase = np.mod(phase + dphase, np.float32(1.0)).astype(np.float32)
-            obs, act = io.fn(policy, B.raw_obs(last_a), obs["history"], False, phase, B.fixed)
+            obs, act = io.fn(policy, B.raw_obs(last_a, commands_at(t + 1)), obs["history"], False,
+                             phase, B.fixed)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -1030,6 +1078,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                         seed=int(seed), joint_noise=jn, min_height=float(min_height),
                         max_tilt_deg=float(max_tilt_deg), policy_step=int(policy.step),
                         push=None if pushes[k] is None else dataclasses.asdict(pushes[k]),
+                        heading_hold=None if heading_hold is None else float(heading_hold),
                         batch_envs=N, threads=int(threads), wall_s=round(wall, 2))
         qpos = None
         if record:
@@ -1078,7 +1127,8 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
             video_command: int = -1, threads: int = 2, init_qpos=None, init_qvel=None,
             joint_noise: Optional[float] = None, min_height: float = MIN_HEIGHT,
             max_tilt_deg: float = MAX_TILT_DEG, record: bool = False,
-            push: Optional[Push] = None) -> Sim2SimResult:
+            push: Optional[Push] = None,
+            heading_hold: Optional[float] = None) -> Sim2SimResult:
     """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
 
     ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
@@ -1092,7 +1142,7 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
                     joint_noise=joint_noise, init_qpos=init_qpos, init_qvel=init_qvel,
                     min_height=min_height,
                     max_tilt_deg=max_tilt_deg, video=video, video_command=video_command,
-                    record=record, push=push)[0]
+                    record=record, push=push, heading_hold=heading_hold)[0]
 
 
 class _CallableModule(types.ModuleType):
