@@ -56,6 +56,8 @@ _PATH = flags.DEFINE_enum("policy_path", "student", ["student", "teacher"],
                           "env factors (sim-only diagnostic, written to <run>/eval_teacher)")
 _OUT = flags.DEFINE_string("out", None, "output dir of the comparison files")
 _WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (default 1)")
+_HOLD = flags.DEFINE_float("heading_hold", None, "gain (1/s) of an operator's heading loop on "
+                           "the yaw-rate command (default config.eval.heading_hold: none)")
 _PER_CALL = flags.DEFINE_integer("speeds_per_call", None, "speeds per compiled call; the sweep "
                                  "stops after the call in which every robot failed (0 = all "
                                  "speeds in one call; default config.eval.speeds_per_call)")
@@ -88,7 +90,7 @@ def _quiet_imports():
 def _eval_dir():
     from mcarl import evaluate as ev
 
-    return ev.EVAL_DIRS[_PATH.value]
+    return ev.eval_dir_name(_PATH.value, _HOLD.value)
 
 
 def _table_of(run):
@@ -113,7 +115,7 @@ def _table_of(run):
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
         noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value,
         collisions=_COLLISIONS.value, per_robot=_PER_ROBOT.value,
-        speeds_per_call=_PER_CALL.value)
+        speeds_per_call=_PER_CALL.value, heading_hold=_HOLD.value)
     print(f"{run}: wrote {res.out_dir}")
     return res.table, res.sweep
 

@@ -61,6 +61,7 @@ import dataclasses
 import functools
 import json
 import logging
+import math
 import os
 from typing import Any, Dict, Optional, Sequence, Tuple
 
@@ -550,11 +551,41 @@ def _env_keys(key, num_envs: int, who: str):
     return key
 
 
+def _check_heading_hold(v, who: str) -> Optional[float]:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (
+            math.isfinite(float(v)) and float(v) > 0):
+        raise ValueError(f"{who}: heading_hold must be None or a gain > 0 (1/s), got {v!r}")
+    return float(v)
+
+
+def _yaw_jnp(quat):
+    """World yaw (rad) of [..., 4] unit quaternions (w, x, y, z)."""
+    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _heading_hold_jnp(cmd, yaw, yaw0, t, gain: float):
+    """``sim2sim.heading_hold_commands`` in JAX: cmd [n, 3] with wz += clip(gain *
+    wrap(yaw0 + cmd_wz t - yaw), +-1 rad/s)."""
+    from mcarl.sim2sim import HEADING_HOLD_MAX
+
+    err = yaw0 + cmd[:, 2] * t - yaw
+    err = jnp.mod(err + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+    corr = jnp.clip(gain * err, -HEADING_HOLD_MAX, HEADING_HOLD_MAX)
+    return cmd.at[:, 2].add(corr.astype(cmd.dtype))
+
+
 def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ...],
-                  params, normalizer, commands, key) -> Trajectory:
+                  params, normalizer, commands, key,
+                  heading_hold: Optional[float] = None) -> Trajectory:
     """The rollout of ``n`` envs of env ``e`` (traceable): reset from the per-env keys ``key``
     [n, 2] (``_env_keys``), then one ``lax.scan`` over ``commands`` [T, n, 3] (written into the
-    state before every step)."""
+    state before every step). ``heading_hold``: the gain of an operator's heading loop
+    (``sim2sim.heading_hold_commands``): the command written before step t has the correction
+    for the heading after t steps against the start heading plus cmd_wz t dt; the trajectory
+    keeps the commands given."""
     has_policy = spec is not None
     policy = Policy(params=params, normalizer=normalizer, spec=spec) if has_policy else None
     reset = jax.vmap(e.reset)
@@ -563,9 +594,15 @@ def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ..
     bins = jnp.zeros((n,), jnp.int32)
     mask = jnp.ones((n,), bool)
     s0 = reset(key)
+    yaw0 = _yaw_jnp(s0.pipeline_state.qpos[:, 3:7])
 
-    def body(s, cmd):
-        s = setc(s, cmd, bins, mask)
+    def body(s, xs):
+        cmd, t = xs
+        obs_cmd = cmd
+        if heading_hold is not None:
+            obs_cmd = _heading_hold_jnp(cmd, _yaw_jnp(s.pipeline_state.qpos[:, 3:7]), yaw0,
+                                        t.astype(jnp.float32) * float(e.dt), heading_hold)
+        s = setc(s, obs_cmd, bins, mask)
         obs = s.obs
         if has_policy:
             a = policy.apply(obs)
@@ -582,21 +619,23 @@ def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ..
             terminated=nxt.metrics["terminated"], commands=cmd)
         return nxt, out
 
-    _, tr = jax.lax.scan(body, s0, commands)
+    _, tr = jax.lax.scan(body, s0, (commands, jnp.arange(commands.shape[0])))
     return Trajectory(qpos0=s0.pipeline_state.qpos, morph=s0.info["morph"],
                       ctrl=s0.info["ctrl"], dt=float(e.dt), robot=str(e.cfg.robot), **tr)
 
 
 @functools.lru_cache(maxsize=16)
 def _rollout_fn(env_json: str, num_envs: int, steps: int, edited: bool,
-                spec: Optional[PolicySpec], obs_keys: Tuple[str, ...]):
+                spec: Optional[PolicySpec], obs_keys: Tuple[str, ...],
+                heading_hold: Optional[float] = None):
     """jit(run(params, normalizer, morph, ctrl, commands, key) -> Trajectory) for one env
     config, policy structure (``spec``; None = zero actions) and shape."""
     env = _env_cached(env_json)
 
     def run(params, normalizer, morph, ctrl, commands, key):
         e = _edited_view(env, morph, ctrl) if edited else env
-        return _scan_rollout(e, spec, num_envs, obs_keys, params, normalizer, commands, key)
+        return _scan_rollout(e, spec, num_envs, obs_keys, params, normalizer, commands, key,
+                             heading_hold)
 
     return jax.jit(run)
 
@@ -763,7 +802,8 @@ def _robots_setup(env_jsons: Tuple[str, ...]):
 
 @functools.lru_cache(maxsize=8)
 def _robots_rollout_fn(env_jsons: Tuple[str, ...], num_envs: int, steps: int,
-                       spec: Optional[PolicySpec], obs_keys: Tuple[str, ...]):
+                       spec: Optional[PolicySpec], obs_keys: Tuple[str, ...],
+                       heading_hold: Optional[float] = None):
     """run(params, normalizer, commands, key) -> [Trajectory per robot].
 
     ONE compiled program -- the rollout of one robot whose arrays (differing System leaves,
@@ -773,7 +813,7 @@ def _robots_rollout_fn(env_jsons: Tuple[str, ...], num_envs: int, steps: int,
     envs, names, stacked = _robots_setup(env_jsons)
     fn = jax.jit(lambda x, params, normalizer, commands, key: _scan_rollout(
         _multi_robot_view(envs, names, x["r"], x["leaves"], x["q_default"], x["robot_index"]),
-        spec, num_envs, obs_keys, params, normalizer, commands, key))
+        spec, num_envs, obs_keys, params, normalizer, commands, key, heading_hold))
     robots = [jax.tree.map(lambda v, i=i: v[i], stacked) for i in range(len(envs))]
 
     def run(params, normalizer, commands, key):
@@ -786,7 +826,8 @@ def _robots_rollout_fn(env_jsons: Tuple[str, ...], num_envs: int, steps: int,
 def rollout_robots(policy: Optional[Policy], robots: Sequence[str], *,
                    commands=(1.0, 0.0, 0.0), num_envs: int = 1, steps: int = 100, key=None,
                    env_config=None, noisy: bool = False,
-                   obs_keys: Sequence[str] = DEFAULT_OBS_KEYS) -> Dict[str, Trajectory]:
+                   obs_keys: Sequence[str] = DEFAULT_OBS_KEYS,
+                   heading_hold: Optional[float] = None) -> Dict[str, Trajectory]:
     """``rollout`` of the same policy, commands and key on several robots of one MJCF topology
     with ONE compiled program (see "Several robots in one program" above).
 
@@ -794,6 +835,7 @@ def rollout_robots(policy: Optional[Policy], robots: Sequence[str], *,
     arguments up to float round-off (the robots' model numbers are data here, compile-time
     constants there). No ``morph`` / ``ctrl`` edits.
     """
+    heading_hold = _check_heading_hold(heading_hold, "rollout_robots")
     robots = tuple(robots)
     if not robots:
         raise ValueError("rollout_robots: need at least one robot")
@@ -817,7 +859,8 @@ def rollout_robots(policy: Optional[Policy], robots: Sequence[str], *,
     cmds = _commands_array(commands, int(steps), int(num_envs))
     env_jsons = tuple(json.dumps(_jsonable(c.to_dict()), sort_keys=True) for c in cfgs)
     spec = None if policy is None else policy.spec
-    fn = _robots_rollout_fn(env_jsons, int(num_envs), int(steps), spec, tuple(obs_keys))
+    fn = _robots_rollout_fn(env_jsons, int(num_envs), int(steps), spec, tuple(obs_keys),
+                            heading_hold)
     params = None if policy is None else policy.params
     nstate = None if policy is None else policy.normalizer
     trs = fn(params, nstate, jnp.asarray(cmds), key)
@@ -826,8 +869,8 @@ def rollout_robots(policy: Optional[Policy], robots: Sequence[str], *,
 
 def rollout(policy: Optional[Policy], robot: str = "go1", *, morph=None, ctrl=None,
             commands=(1.0, 0.0, 0.0), num_envs: int = 1, steps: int = 100, key=None,
-            env_config=None, noisy: bool = False, obs_keys: Sequence[str] = DEFAULT_OBS_KEYS
-            ) -> Trajectory:
+            env_config=None, noisy: bool = False, obs_keys: Sequence[str] = DEFAULT_OBS_KEYS,
+            heading_hold: Optional[float] = None) -> Trajectory:
     """Roll ``policy`` (or zero actions for ``policy=None``) out on ``robot`` in one jitted scan.
 
     Args:
@@ -842,9 +885,12 @@ def rollout(policy: Optional[Policy], robot: str = "go1", *, morph=None, ctrl=No
       noisy: keep the env-factor randomisation and the observation noise of the config.
       obs_keys: observation parts recorded in ``Trajectory.obs`` (``"history"`` is large:
         [T, N, H, 45]; not recorded by default).
+      heading_hold: None, or the gain (1/s) of an operator's heading loop on the yaw-rate
+        command (``sim2sim.heading_hold_commands``; ``Trajectory.commands`` stays the given).
     """
     from mcarl.systems import morphology
 
+    heading_hold = _check_heading_hold(heading_hold, "rollout")
     for name, v in (("num_envs", num_envs), ("steps", steps)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"rollout: {name} must be an int >= 1; got {v!r}")
@@ -868,7 +914,7 @@ def rollout(policy: Optional[Policy], robot: str = "go1", *, morph=None, ctrl=No
     cmds = _commands_array(commands, int(steps), int(num_envs))
     env_json = json.dumps(_jsonable(cfg.to_dict()), sort_keys=True)
     spec = None if policy is None else policy.spec
-    fn = _rollout_fn(env_json, int(num_envs), int(steps), edited, spec, keys)
+    fn = _rollout_fn(env_json, int(num_envs), int(steps), edited, spec, keys, heading_hold)
     params = None if policy is None else policy.params
     nstate = None if policy is None else policy.normalizer
     return fn(params, nstate, jnp.asarray(m, jnp.float32), jnp.asarray(c, jnp.float32),

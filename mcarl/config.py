@@ -271,6 +271,9 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         # speeds per compiled call: the sweep stops after the call in which every robot
         # reached a failing command (mcarl/evaluate.py); 0 = all speeds in one call
         speeds_per_call=3,
+        # gain (1/s) of an operator's heading loop on the yaw-rate command (None: the policy
+        # alone; 1.0: launch/evaluate.py --heading_hold=1, see mcarl/sim2sim.py)
+        heading_hold=None,
     ))
     _apply_scale(c, scale)
     return c

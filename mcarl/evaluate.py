@@ -106,6 +106,9 @@ class Settings:
     # speeds per compiled call; the sweep stops after the call in which every robot failed
     # (module doc); 0 = every speed in one call, no early stop
     speeds_per_call: int = 0
+    # gain (1/s) of an operator's heading loop on the yaw-rate command (api.rollout
+    # heading_hold, sim2sim.heading_hold_commands); None = the policy alone
+    heading_hold: Optional[float] = None
 
     def validate(self) -> "Settings":
         from mcarl.envs.config import ROBOTS
@@ -133,6 +136,10 @@ class Settings:
                              f"call), got {self.speeds_per_call!r}")
         if self.collisions not in COLLISIONS:
             raise ValueError(f"collisions: {self.collisions!r}; allowed {COLLISIONS}")
+        h = self.heading_hold
+        if h is not None and (isinstance(h, bool) or not isinstance(h, (int, float))
+                              or not (np.isfinite(h) and h > 0)):
+            raise ValueError(f"eval.heading_hold: must be None or a gain > 0 (1/s), got {h!r}")
         return self
 
 
@@ -150,6 +157,8 @@ def settings_from_config(config, **overrides) -> Settings:
         kw["max_fall_rate"] = float(e.max_fall_rate)
     if "speeds_per_call" in e:
         kw["speeds_per_call"] = e.speeds_per_call  # validate() checks it is an int
+    if e.get("heading_hold") is not None:
+        kw["heading_hold"] = e.heading_hold
     for k, v in overrides.items():
         if v is not None:
             kw[k] = tuple(v) if k in ("robots", "speeds") else v
@@ -386,12 +395,14 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
         if per_robot:
             trajs = {robot: api.rollout(policy, robot, commands=cmd, num_envs=len(cmd),
                                         steps=steps, key=k, env_config=cfgs[robot],
-                                        noisy=settings.noisy, obs_keys=())
+                                        noisy=settings.noisy, obs_keys=(),
+                                        heading_hold=settings.heading_hold)
                      for robot in settings.robots}
         else:
             trajs = api.rollout_robots(policy, settings.robots, commands=cmd,
                                        num_envs=len(cmd), steps=steps, key=k, env_config=c0,
-                                       noisy=settings.noisy, obs_keys=())
+                                       noisy=settings.noisy, obs_keys=(),
+                                       heading_hold=settings.heading_hold)
         return {robot: _robot_rows(robot, trajs[robot], cmd, speeds, settings)
                 for robot in settings.robots}
 
@@ -507,6 +518,12 @@ def read_csv(path) -> List[Dict[str, Any]]:
 
 # output dir of an evaluation inside its run dir, per policy path
 EVAL_DIRS = {"student": "eval", "teacher": "eval_teacher"}
+HOLD_SUFFIX = "_heading_hold"  # <run>/eval_heading_hold: the evaluation with a heading loop
+
+
+def eval_dir_name(policy_path: str, heading_hold=None) -> str:
+    """The default output dir name (in the run dir) of an evaluation."""
+    return EVAL_DIRS[policy_path] + ("" if heading_hold is None else HOLD_SUFFIX)
 
 
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
@@ -516,7 +533,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate,
-    speeds_per_call
+    speeds_per_call, heading_hold
     (None = the run's ``config.eval`` value). ``collisions``: the evaluation env's collisions,
     "all" (full body, default) or "feet", whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a
@@ -547,7 +564,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     if write:
         if out_dir is None:
             base = run_dir if run_dir is not None else os.path.abspath(run)
-            out_dir = os.path.join(base, EVAL_DIRS[policy_path])
+            out_dir = os.path.join(base, eval_dir_name(policy_path, settings.heading_hold))
         os.makedirs(out_dir, exist_ok=True)
         _write_csv(os.path.join(out_dir, "sweep.csv"), sweep, SWEEP_FIELDS)
         _write_csv(os.path.join(out_dir, "table.csv"), table, TABLE_FIELDS)

@@ -88,7 +88,7 @@ def test_rollout_deterministic_no_recompile(zero_go2):
     assert not np.allclose(other.qpos0[:, 7:], tr.qpos0[:, 7:])  # init joint noise per key
     cfg = api.env_config_for("go2")
     fn = api._rollout_fn(api.json.dumps(api._jsonable(cfg.to_dict()), sort_keys=True), N, T,
-                         False, None, api.DEFAULT_OBS_KEYS)
+                         False, None, api.DEFAULT_OBS_KEYS, None)
     assert fn._cache_size() == 1  # three calls (two keys, new commands), one compile
 
 

@@ -181,7 +181,7 @@ def test_single_program_matches_per_robot_path(evaluated):
     c0 = ev.eval_env_config(s.robots[0], pol.config.env, s)
     jss = tuple(json.dumps(api._jsonable(api.env_config_for(r, c0).to_dict()), sort_keys=True)
                 for r in s.robots)
-    fn = api._robots_rollout_fn(jss, PER_CALL * s.num_envs, 50, pol.spec, ())
+    fn = api._robots_rollout_fn(jss, PER_CALL * s.num_envs, 50, pol.spec, (), None)
     assert fn.jitted._cache_size() == 1  # four robots, every call: one compiled program
     assert again == res.sweep  # deterministic
     # the former path, one call, for one robot that is not the stack's first (one compile per
@@ -404,6 +404,13 @@ def test_bad_eval_settings():
             ev.Settings(("go1",), (1.0,), 2, 1.0, 0.2, speeds_per_call=bad).validate()
     with pytest.raises(ValueError, match="settle_seconds"):
         ev.Settings(("go1",), (1.0,), 2, 1.0, 1.0).validate()
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="eval.heading_hold"):
+            ev.Settings(("go1",), (1.0,), 2, 1.0, 0.2, heading_hold=bad).validate()
+        with pytest.raises(ValueError, match="heading_hold"):  # before any env or compile
+            api.rollout(None, "go1", heading_hold=bad)
+    assert ev.eval_dir_name("student", 1.0) == "eval_heading_hold"
+    assert ev.eval_dir_name("student") == "eval"
 
 
 def test_default_eval_speeds():

@@ -33,6 +33,7 @@ from test_api import tiny_run  # noqa: E402  (shared 3-iteration training run)
 COMMANDS = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.3, 0.0], [0.0, 0.0, 1.0]],
                     np.float32)
 SECONDS, SETTLE, DT = 2.0, 0.5, 0.02
+HOLD = 1.0  # the MJX vs MuJoCo C comparison runs with an operator's heading loop in both
 OBS_KEYS = ("state", "history", "clock", "morph", "ctrl", "robot_id", "privileged")
 
 
@@ -52,7 +53,7 @@ def mjx(policy):
     steps = int(round(SECONDS / DT))
     tr = jax.device_get(api.rollout(policy, robot="go1", commands=COMMANDS, num_envs=4,
                                     steps=steps, env_config=cfg, obs_keys=OBS_KEYS,
-                                    key=jax.random.PRNGKey(3)))
+                                    key=jax.random.PRNGKey(3), heading_hold=HOLD))
     # the reset's velocities: level base, so world = body frame; obs noise is off
     obs_cfg = cfg.obs
     qvel0 = np.zeros((4, 18))
@@ -69,7 +70,9 @@ def test_matches_mjx_env(policy, mjx):
     fl = bool(policy.config.env.get("frictionloss", True))  # the env's joint model
     res = s2s.sim2sim(policy, "go1", collisions="feet", frictionloss=fl, commands=COMMANDS,
                       num_envs=1, seconds=SECONDS, settle_seconds=SETTLE, joint_noise=0.0,
-                      init_qpos=qpos0[:, None], init_qvel=qvel0[:, None], record=True)
+                      init_qpos=qpos0[:, None], init_qvel=qvel0[:, None], record=True,
+                      heading_hold=HOLD)
+    assert res.settings["heading_hold"] == HOLD
     want = ev.per_env_stats(tr.base_lin_vel[..., 0], tr.dones, tr.terminated, COMMANDS[:, 0],
                             DT, SETTLE, vy=tr.base_lin_vel[..., 1], wz=tr.base_ang_vel[..., 2],
                             cmd_wz=COMMANDS[:, 2], quat=tr.qpos[..., 3:7])
@@ -90,6 +93,23 @@ def test_matches_mjx_env(policy, mjx):
     json.dumps(d, allow_nan=False)
     assert [c["command"] for c in d["commands"]] == COMMANDS.tolist()
     assert res.markdown().count("\n| (") == 4
+
+
+def test_mjx_heading_hold_observes_the_numpy_commands(mjx):
+    """The commands the MJX rollout wrote before each step are sim2sim.heading_hold_commands
+    (numpy) of the heading after the previous step; the trajectory keeps the given ones."""
+    tr, qpos0, _ = mjx
+    qpos = np.concatenate([qpos0[None], tr.qpos[:-1]])  # the state before each step
+    yaw = np.arctan2(2 * (qpos[..., 3] * qpos[..., 6] + qpos[..., 4] * qpos[..., 5]),
+                     1 - 2 * (qpos[..., 5] ** 2 + qpos[..., 6] ** 2))
+    seen = tr.obs["state"][..., 6:9] / np.array([2.0, 2.0, 0.25])
+    moved = 0.0
+    for t in range(len(tr.commands)):  # (an auto-reset's state is the next step's, in both)
+        want = s2s.heading_hold_commands(COMMANDS, yaw[t], yaw[0], t * DT, HOLD)
+        np.testing.assert_allclose(seen[t], want, atol=1e-4, err_msg=f"step {t}")
+        moved = max(moved, float(np.abs(want[:, 2] - COMMANDS[:, 2]).max()))
+    assert moved > 0.01  # the loop did correct
+    np.testing.assert_array_equal(tr.commands[0], COMMANDS)
 
 
 def test_initial_obs_equals_env_reset(policy, mjx):
