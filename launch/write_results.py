@@ -229,27 +229,67 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
     if not os.path.isdir(ev) and os.path.isdir(os.path.join(run, "eval_seed0")):
         ev = os.path.join(run, "eval_seed0")  # a launch/ablation.py run: seed 0
         out += ["(A `launch/ablation.py` run: seed 0's evaluation and grid.)", ""]
+    rob = os.path.join(run, "robustness")
+    if not os.path.isdir(rob) and os.path.isdir(os.path.join(run, "robustness_seed0")):
+        rob = os.path.join(run, "robustness_seed0")
+    out += _eval_block(ev, run, cfg, metrics, tag, docs_dir, "")
+    out += _grid_block(rob, run, tag, docs_dir, "")
+    # the same with an operator's heading loop (launch/evaluate.py / bench/robustness.py
+    # --heading_hold), where it was run
+    hold = _hold_gain(os.path.join(run, "eval_heading_hold"),
+                      os.path.join(run, "robustness_heading_hold"))
+    if hold is not None:
+        title = f" with an operator's heading loop (gain {hold:g} 1/s)"
+        out += _eval_block(os.path.join(run, "eval_heading_hold"), run, cfg, [], tag + "_hold",
+                           docs_dir, title, f" --heading_hold={hold:g}")
+        out += _grid_block(os.path.join(run, "robustness_heading_hold"), run, tag + "_hold",
+                           docs_dir, title, f" --heading_hold={hold:g} "
+                           "--out=<run>/robustness_heading_hold")
+    return out
+
+
+def _hold_gain(ev_dir: str, rob_dir: str) -> Optional[float]:
+    """The heading-hold gain of a run's heading-hold evaluation or grid (None: neither)."""
+    for path, key in ((os.path.join(ev_dir, "eval.json"), ("settings", "heading_hold")),
+                      (os.path.join(rob_dir, "grid.json"), ("heading_hold",))):
+        if os.path.isfile(path):
+            d = json.load(open(path))
+            for k in key:
+                d = d.get(k) if isinstance(d, dict) else None
+            if d is not None:
+                return float(d)
+    return None
+
+
+def _eval_block(ev: str, run: str, cfg: dict, metrics, tag: str, docs_dir: str, title: str,
+                flags: str = "") -> List[str]:
+    out = []
     table = _read(os.path.join(ev, "table.md"))
     if table:
-        out += ["### MJX evaluation (deterministic student, full-body collisions)", "",
-                "`python launch/evaluate.py --run=" + run + "`", "", table.strip(), ""]
+        out += [f"### MJX evaluation (deterministic student, full-body collisions){title}", "",
+                f"`python launch/evaluate.py --run={run}{flags}`", "", table.strip(), ""]
         sweep_csv = os.path.join(ev, "sweep.csv")
         if os.path.isfile(sweep_csv):
             shutil.copyfile(sweep_csv, os.path.join(docs_dir, "results", f"{tag}_sweep.csv"))
             out += ["Targets (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % falls; at 0 "
                     "m/s |vy| < 0.05 m/s, heading change < 10 deg):", ""]
             sweep = _read_csv(sweep_csv)
-            out += eval_targets(sweep) + [""] + hacl_frontier(cfg, metrics, sweep)
-    rob = os.path.join(run, "robustness")
-    if not os.path.isdir(rob) and os.path.isdir(os.path.join(run, "robustness_seed0")):
-        rob = os.path.join(run, "robustness_seed0")
+            out += eval_targets(sweep) + [""]
+            if metrics:
+                out += hacl_frontier(cfg, metrics, sweep)
+    return out
+
+
+def _grid_block(rob: str, run: str, tag: str, docs_dir: str, title: str,
+                flags: str = "") -> List[str]:
+    out = []
     grid_json = os.path.join(rob, "grid.json")
     if os.path.isfile(grid_json):
         grid = json.load(open(grid_json))
-        out += ["### MuJoCo C robustness grid (sim-to-sim, deterministic student)", "",
-                f"`python bench/robustness.py --run={run}` ({grid['num_envs']} envs per cell, "
-                f"robot and command, {grid['seconds']:g} s; simulate {grid['simulate_s']} s for "
-                f"{grid['batch_envs']} envs on {grid['threads']} threads)", "",
+        out += [f"### MuJoCo C robustness grid (sim-to-sim, deterministic student){title}", "",
+                f"`python bench/robustness.py --run={run}{flags}` ({grid['num_envs']} envs per "
+                f"cell, robot and command, {grid['seconds']:g} s; simulate {grid['simulate_s']} "
+                f"s for {grid['batch_envs']} envs on {grid['threads']} threads)", "",
                 (_read(os.path.join(rob, "grid.md")) or "").strip(), "",
                 "Targets in every cell (0.5 / 1.0 / 1.5 m/s: >= 85 % of the command, <= 5 % "
                 "falls; at 0 m/s |vy| < 0.05 m/s and heading change < 10 deg in every env):", ""]
