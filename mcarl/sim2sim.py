@@ -684,8 +684,7 @@ class _Batch:
     def push(self, i: int, angle: float, speed: float) -> None:
         """Add ``speed`` m/s to env i's base velocity, ``angle`` rad from its heading."""
         mm, d = self.models[self.model_of[i]], self.datas[i]
-        q = d.qpos[mm.free_qpos + 3:mm.free_qpos + 7]
-        yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+        yaw = float(_yaw(d.qpos[None, mm.free_qpos + 3:mm.free_qpos + 7])[0])
         d.qvel[mm.free_dof] += speed * math.cos(yaw + angle)
         d.qvel[mm.free_dof + 1] += speed * math.sin(yaw + angle)
 
@@ -768,9 +767,10 @@ HEADING_HOLD_MAX = 1.0  # rad/s, the largest yaw-rate correction of the heading 
 
 
 def _yaw(quat) -> np.ndarray:
-    """World yaw (rad) of [N, 4] unit quaternions (w, x, y, z)."""
-    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    """World yaw (rad) of [N, 4] unit quaternions (w, x, y, z): mcarl/evaluate.py's."""
+    from mcarl.evaluate import yaw_of_quat
+
+    return yaw_of_quat(quat)
 
 
 def heading_hold_commands(commands, yaw, yaw_start, t: float, gain: float) -> np.ndarray:
