@@ -236,37 +236,6 @@ def test_heading_and_drift_errors_integrate_the_physics_velocities(rand):
     assert peak > 1e-3  # random actions do turn the robots
 
 
-def test_pushes_hit_at_the_interval_only(rand):
-    """push.interval_s 0.04 s (2 policy steps): from the same states, the push env's step equals
-    the no-push env's except at episode steps 2 and 4, where the base's xy velocity jumps by a
-    draw within +-max_vel_xy per axis (obs noise is off, so nothing else differs)."""
-    env0, _, _, traj, actions = rand
-    cfg = env0.cfg.copy_and_resolve_references()
-    cfg.push.interval_s = 0.04
-    cfg.push.max_vel_xy = 2.0
-    env = JoystickEnv(cfg)
-    step = jax.jit(jax.vmap(env.step))
-    hits = 0
-    for t in range(1, len(traj)):
-        out, ref = step(traj[t - 1], actions[t - 1]), traj[t]
-        k = np.asarray(traj[t - 1].info["step"])
-        for i in range(N):
-            if float(ref.done[i]):
-                continue
-            dv = np.asarray(out.pipeline_state.qvel[i, :2] - ref.pipeline_state.qvel[i, :2])
-            if k[i] > 0 and k[i] % 2 == 0:
-                hits += 1
-                assert 0.05 < np.abs(dv).max() < 2.0 * 2.0, (t, i, dv)
-            else:
-                np.testing.assert_allclose(out.pipeline_state.qvel[i], ref.pipeline_state.qvel[i],
-                                           atol=1e-4)
-    assert hits >= 4
-    bad = cfg.copy_and_resolve_references()
-    bad.push.interval_s = 0.01
-    with pytest.raises(ValueError, match="push.interval_s"):
-        cfglib.validate(bad)
-
-
 def test_determinism(rand):
     _, reset, step, traj, actions = rand
     s = reset(jax.random.split(jax.random.PRNGKey(0), N))

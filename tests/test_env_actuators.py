@@ -1,6 +1,7 @@
-"""The actuator / joint factors (damping, dry friction, armature scales, action latency) against
-MuJoCo C: the env's MJX step with fixed factor values equals ``mj_step`` on the same MJCF whose
-joint arrays were scaled by hand and whose PD target is held for the latency.
+"""The actuator / joint factors (damping, dry friction, armature scales, action latency) and the
+pushes against MuJoCo C: the env's MJX step with fixed factor values equals ``mj_step`` on the
+same MJCF whose joint arrays were scaled by hand, whose PD target is held for the latency and
+whose base velocity gets the env's push at the push steps.
 
 Each factor's range is set to a single value (low == high), so sampling returns exactly it.
 """
@@ -16,6 +17,7 @@ from mcarl.envs import JoystickEnv, default_config
 SCALES = {"damping": (0.5, 1.5, 0.25), "frictionloss": (2.0, 0.5, 1.0),
           "armature": (1.0, 2.5, 0.3)}
 LATENCY = 0.01  # s: 2 of the 4 physics steps of a policy step keep the previous target
+PUSH_S = 0.04   # a push every 2 policy steps (episode steps 2 and 4 of the 6 stepped)
 
 
 def _config():
@@ -30,6 +32,8 @@ def _config():
         c.factors[name] = (v, v)
     for name in SCALES:  # one range for the three joint types: set per type below
         c.factors[name] = (0.0, 2.5)
+    c.push.interval_s = PUSH_S
+    c.push.max_vel_xy = 0.3  # (1 m/s shoves make feet slip: float32 vs 64 part at the slips)
     return c
 
 
@@ -54,11 +58,13 @@ def stepped():
     states = [state]
     for a in actions:
         states.append(step(states[-1], a))
-    return env, states, np.asarray(actions)
+    assert not any(float(s.done) for s in states)
+    pushes = np.asarray([jax.jit(env.push_velocity)(s.info) for s in states[:-1]], np.float64)
+    return env, states, np.asarray(actions), pushes
 
 
 def test_joint_arrays_scaled(stepped):
-    env, states, _ = stepped
+    env, states, _, _ = stepped
     sys = env.system(states[0])
     spec = systems.get_spec("go1")
     d = np.asarray(env.leg_dofs)
@@ -68,8 +74,12 @@ def test_joint_arrays_scaled(stepped):
         np.testing.assert_allclose(np.asarray(getattr(sys, leaf))[d], want, rtol=1e-6)
 
 
-def test_step_matches_mujoco_c_with_latency(stepped):
-    env, states, actions = stepped
+def test_step_matches_mujoco_c_with_latency_and_pushes(stepped):
+    env, states, actions, pushes = stepped
+    # pushes before the physics of episode steps 2 and 4 only, within +-max_vel_xy
+    hit = np.abs(pushes).max(axis=1) > 0
+    np.testing.assert_array_equal(hit, [False, False, True, False, True, False])
+    assert 0.05 < np.abs(pushes).max() <= 0.3
     m = systems.load_mj_model("go1")
     spec = systems.get_spec("go1")
     for name, leaf in (("damping", "dof_damping"), ("frictionloss", "dof_frictionloss"),
@@ -87,6 +97,7 @@ def test_step_matches_mujoco_c_with_latency(stepped):
     prev = q0.copy()
     for t, a in enumerate(actions):
         target = q0 + scale * a
+        d.qvel[0:2] += pushes[t]
         for i in range(env.cfg.decimation):
             d.ctrl[:] = prev if i < hold else target
             mujoco.mj_step(m, d)
@@ -99,10 +110,23 @@ def test_step_matches_mujoco_c_with_latency(stepped):
     d2 = mujoco.MjData(m)
     d2.qpos[:] = np.asarray(s0.qpos, np.float64)
     d2.qvel[:] = np.asarray(s0.qvel, np.float64)
-    for a in actions:
+    for t, a in enumerate(actions):
+        d2.qvel[0:2] += pushes[t]
         d2.ctrl[:] = q0 + scale * a
         mujoco.mj_step(m, d2, env.cfg.decimation)
     assert np.max(np.abs(d2.qpos - d.qpos)) > 3e-2
+    # without the pushes too
+    d3 = mujoco.MjData(m)
+    d3.qpos[:] = np.asarray(s0.qpos, np.float64)
+    d3.qvel[:] = np.asarray(s0.qvel, np.float64)
+    prev = q0.copy()
+    for t, a in enumerate(actions):
+        target = q0 + scale * a
+        for i in range(env.cfg.decimation):
+            d3.ctrl[:] = prev if i < hold else target
+            mujoco.mj_step(m, d3)
+        prev = target
+    assert np.max(np.abs(d3.qpos[:3] - d.qpos[:3])) > 1e-2, np.abs(d3.qpos[:3] - d.qpos[:3])
 
 
 def test_latency_range_validated():
@@ -115,4 +139,12 @@ def test_latency_range_validated():
     c = default_config()
     c.factors.damping = (-0.1, 1.0)
     with pytest.raises(ValueError, match="factors.damping"):
+        cfglib.validate(c)
+    c = default_config()
+    c.push.interval_s = 0.01  # shorter than a policy step
+    with pytest.raises(ValueError, match="push.interval_s"):
+        cfglib.validate(c)
+    c = default_config()
+    c.push.max_vel_xy = -1.0
+    with pytest.raises(ValueError, match="push.max_vel_xy"):
         cfglib.validate(c)

@@ -439,12 +439,9 @@ class JoystickEnv(Env):
         rng, k_reset, k_obs, k_cmd = jax.random.split(info["rng"], 4)
         sys = self.sysb.build(info["sys"])
         data = state.pipeline_state
-        if self.push_steps > 0:  # (the split only then: no pushes keep the key stream)
-            k_obs, k_push = jax.random.split(k_obs)
-            vmax = float(cfg.push.max_vel_xy)
-            dv = jax.random.uniform(k_push, (2,), minval=-vmax, maxval=vmax)
-            do = (info["step"] > 0) & (info["step"] % self.push_steps == 0)
-            data = data.replace(qvel=data.qvel.at[0:2].add(jnp.where(do, dv, 0.0)))
+        if self.push_steps > 0:
+            k_obs, dv = self._push(info["step"], k_obs)
+            data = data.replace(qvel=data.qvel.at[0:2].add(dv))
         ctrl_vec = info["ctrl"]
         a = jnp.clip(action.astype(jnp.float32), -cfg.clip_actions, cfg.clip_actions)
         scale = ctrl_vec[2] * (1.0 + HIP_MASK * (ctrl_vec[3] - 1.0))
@@ -568,6 +565,25 @@ class JoystickEnv(Env):
         nxt = State(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32), done=dn,
                     metrics=metrics, info=cont_info)
         return nxt, (k_reset, rng, info["bin_id"], timeout)
+
+    def _push(self, step, k_obs):
+        """(the observation key left, the base's world xy velocity change [2]) of a step with
+        episode step count ``step``: a uniform draw in +-push.max_vel_xy where ``step`` is a
+        positive multiple of the push interval, else 0. The draw comes from a split of the
+        observation key (only with pushes on: without them the key stream is unchanged)."""
+        k_obs, k_push = jax.random.split(k_obs)
+        vmax = float(self.cfg.push.max_vel_xy)
+        dv = jax.random.uniform(k_push, (2,), minval=-vmax, maxval=vmax)
+        do = (step > 0) & (step % self.push_steps == 0)
+        return k_obs, jnp.where(do, dv, 0.0)
+
+    def push_velocity(self, info) -> jax.Array:
+        """The xy velocity change (m/s, world frame) the next ``step`` of the env with this
+        ``State.info`` applies before its physics (zeros without pushes), for references."""
+        if self.push_steps == 0:
+            return jnp.zeros(2, jnp.float32)
+        _, _, k_obs, _ = jax.random.split(info["rng"], 4)
+        return self._push(info["step"], k_obs)[1]
 
     def set_commands(self, state: State, commands, bin_ids, mask) -> State:
         """Replace the command (and bin id) of this env where ``mask``, except in a
