@@ -560,30 +560,13 @@ def _check_heading_hold(v, who: str) -> Optional[float]:
     return float(v)
 
 
-def _yaw_jnp(quat):
-    """World yaw (rad) of [..., 4] unit quaternions (w, x, y, z)."""
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def _heading_hold_jnp(cmd, yaw, yaw0, t, gain: float):
-    """``sim2sim.heading_hold_commands`` in JAX: cmd [n, 3] with wz += clip(gain *
-    wrap(yaw0 + cmd_wz t - yaw), +-1 rad/s)."""
-    from mcarl.sim2sim import HEADING_HOLD_MAX
-
-    err = yaw0 + cmd[:, 2] * t - yaw
-    err = jnp.mod(err + jnp.pi, 2.0 * jnp.pi) - jnp.pi
-    corr = jnp.clip(gain * err, -HEADING_HOLD_MAX, HEADING_HOLD_MAX)
-    return cmd.at[:, 2].add(corr.astype(cmd.dtype))
-
-
 def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ...],
                   params, normalizer, commands, key,
                   heading_hold: Optional[float] = None) -> Trajectory:
     """The rollout of ``n`` envs of env ``e`` (traceable): reset from the per-env keys ``key``
     [n, 2] (``_env_keys``), then one ``lax.scan`` over ``commands`` [T, n, 3] (written into the
     state before every step). ``heading_hold``: the gain of an operator's heading loop
-    (``sim2sim.heading_hold_commands``): the command written before step t has the correction
+    (``sim2sim.heading_hold_commands`` with ``xp=jnp``): the command written before step t has the correction
     for the heading after t steps against the start heading plus cmd_wz t dt; the trajectory
     keeps the commands given."""
     has_policy = spec is not None
@@ -593,15 +576,19 @@ def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ..
     setc = jax.vmap(e.set_commands)
     bins = jnp.zeros((n,), jnp.int32)
     mask = jnp.ones((n,), bool)
+    from mcarl.evaluate import yaw_of_quat
+    from mcarl.sim2sim import heading_hold_commands
+
     s0 = reset(key)
-    yaw0 = _yaw_jnp(s0.pipeline_state.qpos[:, 3:7])
+    yaw0 = yaw_of_quat(s0.pipeline_state.qpos[:, 3:7], jnp)
 
     def body(s, xs):
         cmd, t = xs
         obs_cmd = cmd
         if heading_hold is not None:
-            obs_cmd = _heading_hold_jnp(cmd, _yaw_jnp(s.pipeline_state.qpos[:, 3:7]), yaw0,
-                                        t.astype(jnp.float32) * float(e.dt), heading_hold)
+            obs_cmd = heading_hold_commands(cmd, yaw_of_quat(s.pipeline_state.qpos[:, 3:7], jnp),
+                                            yaw0, t.astype(jnp.float32) * float(e.dt),
+                                            heading_hold, xp=jnp)
         s = setc(s, obs_cmd, bins, mask)
         obs = s.obs
         if has_policy:

@@ -171,12 +171,13 @@ def settings_from_config(config, **overrides) -> Settings:
 # Statistics (NumPy; the rollout's arrays in, per-env numbers out)
 
 
-def yaw_of_quat(quat):
+def yaw_of_quat(quat, xp=np):
     """World-frame yaw (rad, in (-pi, pi]) of unit quaternions ``[..., 4]`` = (w, x, y, z): the
-    heading of the body x axis projected on the ground plane."""
-    q = np.asarray(quat, np.float64)
+    heading of the body x axis projected on the ground plane. ``xp``: numpy (float64) or
+    ``jax.numpy`` (traced, in the input's dtype)."""
+    q = np.asarray(quat, np.float64) if xp is np else quat
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return xp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def valid_steps(dones, dt: float, settle_seconds: float):

@@ -773,16 +773,18 @@ def _yaw(quat) -> np.ndarray:
     return yaw_of_quat(quat)
 
 
-def heading_hold_commands(commands, yaw, yaw_start, t: float, gain: float) -> np.ndarray:
+def heading_hold_commands(commands, yaw, yaw_start, t: float, gain: float, xp=np):
     """The commands a heading-holding operator sends: the yaw-rate command plus
     ``clip(gain * wrap(yaw_start + cmd_wz t - yaw), +-HEADING_HOLD_MAX)``, the heading the
     command asks for since the start against the measured one (an IMU's yaw), as legged_gym's
-    ``heading_command`` mode turns a heading into a yaw-rate command (gain 0.5, clip +-1)."""
-    out = np.array(commands, np.float32, copy=True)
-    err = yaw_start + out[:, 2] * t - yaw
-    err = np.mod(err + np.pi, 2.0 * np.pi) - np.pi
-    out[:, 2] += np.clip(gain * err, -HEADING_HOLD_MAX, HEADING_HOLD_MAX)
-    return out
+    ``heading_command`` mode turns a heading into a yaw-rate command (gain 0.5, clip +-1).
+    ``xp``: the array namespace (numpy here; ``jax.numpy`` in ``api.rollout``'s scan)."""
+    cmd = xp.asarray(commands, xp.float32)
+    err = yaw_start + cmd[:, 2] * t - yaw
+    err = xp.mod(err + xp.pi, 2.0 * xp.pi) - xp.pi
+    corr = xp.clip(gain * err, -HEADING_HOLD_MAX, HEADING_HOLD_MAX)
+    wz = (cmd[:, 2:] + corr[:, None]).astype(cmd.dtype)
+    return xp.concatenate([cmd[:, :2], wz], axis=1)
 
 
 def _pushes(push, n_models: int, seconds: float) -> List[Optional[Push]]:
