@@ -224,8 +224,11 @@ def write_table(root: str, variants, args=None) -> str:
     data = collect(root, variants)
     desc = ""
     if args is not None:
-        rel = os.path.relpath(root)  # as typed from the current directory where it is below it
-        shown = root if rel.startswith("..") else rel
+        # as typed from the current directory where it is below it; args.root: the root the
+        # table was made for (write_results re-makes it from an archived copy elsewhere)
+        typed = getattr(args, "root", None) or root
+        rel = os.path.relpath(typed)
+        shown = typed if rel.startswith("..") else rel
         desc = (f"`python launch/ablation.py --root={shown} --variants={','.join(variants)} "
                 f"--scale={args.scale} --num_seeds={args.num_seeds}"
                 + (f" --total_env_steps={args.total_env_steps}" if args.total_env_steps else "")

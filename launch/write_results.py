@@ -204,13 +204,78 @@ def _copy(src: str, dst_dir: str, name: str) -> Optional[str]:
     return f"results/{name}"
 
 
+# What a run directory holds besides its checkpoints and TensorBoard events: the summaries this
+# script reads, small enough to keep in the repository (docs/results/runs/<tag>/), so that
+# docs/results.md can be re-made on a checkout that does not have the runs (runs/ is not
+# committed, and a fresh checkout starts without it).
+ARCHIVE_FILES = frozenset((
+    "config.json", "code.json", "metrics.csv", "timings.json", "train_done.json",
+    "table.json", "table.md", "eval.json", "sweep.csv", "grid.json", "grid.md", "grid.png",
+    "training.png"))
+ARCHIVE_SKIP_DIRS = frozenset(("checkpoints", "tb"))
+ARCHIVE_SOURCE = "archived_from.json"
+
+
+def archive(run: str, dst: str) -> str:
+    """Copy ``run``'s summaries (``ARCHIVE_FILES``, in their sub-directories; no checkpoints)
+    into ``dst``, replacing what was there, and return ``dst``. ``run`` already an archive (it
+    has ``archived_from.json``): returned as it is, so a re-make reads the archive."""
+    if os.path.isfile(os.path.join(run, ARCHIVE_SOURCE)):
+        return run
+    if not os.path.isdir(run):
+        raise FileNotFoundError(f"{run}: no such run directory")
+    if os.path.isdir(dst):
+        shutil.rmtree(dst)
+    for dirpath, dirnames, filenames in os.walk(run):
+        dirnames[:] = sorted(d for d in dirnames if d not in ARCHIVE_SKIP_DIRS)
+        for name in filenames:
+            if name in ARCHIVE_FILES:
+                rel = os.path.relpath(os.path.join(dirpath, name), run)
+                os.makedirs(os.path.dirname(os.path.join(dst, rel)), exist_ok=True)
+                shutil.copyfile(os.path.join(dirpath, name), os.path.join(dst, rel))
+    os.makedirs(dst, exist_ok=True)
+    with open(os.path.join(dst, ARCHIVE_SOURCE), "w") as f:
+        json.dump(dict(run=os.path.relpath(run) if not os.path.relpath(run).startswith("..")
+                       else os.path.abspath(run),
+                       archived=datetime.date.today().isoformat()), f, indent=1)
+    return dst
+
+
+def shown_path(run: str) -> str:
+    """The run directory as its commands were typed: the source of an archive."""
+    src = os.path.join(run, ARCHIVE_SOURCE)
+    if os.path.isfile(src):
+        with open(src) as f:
+            return json.load(f)["run"]
+    return run
+
+
+def code_line(run: str) -> Optional[str]:
+    """'Trained with code at commit X' from the run's ``code.json`` (mcarl/run.py)."""
+    rec = _read(os.path.join(run, "code.json"))
+    if not rec:
+        return None
+    starts = json.loads(rec)
+    commits = []
+    for r in starts:
+        c = (r.get("commit") or "?")[:7] + (" (with uncommitted changes)" if r.get("dirty") else "")
+        if c not in commits:
+            commits.append(c)
+    return ("Trained with the code at commit " + ", then ".join(f"`{c}`" for c in commits)
+            + (f" ({len(starts)} starts)" if len(starts) > 1 else "") + ".")
+
+
 def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
     out = [f"## {title}", ""]
     cfg = json.load(open(os.path.join(run, "config.json")))
     timings = json.loads(_read(os.path.join(run, "timings.json")) or "{}")
-    out.append(f"Run `{run}`: variant {cfg['variant']}, scale {cfg['scale']}, "
+    shown = shown_path(run)
+    out.append(f"Run `{shown}`: variant {cfg['variant']}, scale {cfg['scale']}, "
                f"{cfg['ppo']['num_envs']} envs, {cfg['total_env_steps']:,} env steps, "
                f"base robot {cfg['env']['robot']}, morph preset {cfg['env']['morph_preset']}.")
+    code = code_line(run)
+    if code:
+        out.append(code)
     if timings:
         out.append("Wall times (2 cores): " + ", ".join(f"{k} {v:.0f} s"
                                                       for k, v in timings.items()) + ".")
@@ -267,7 +332,7 @@ def _eval_block(ev: str, run: str, cfg: dict, metrics, tag: str, docs_dir: str, 
     table = _read(os.path.join(ev, "table.md"))
     if table:
         out += [f"### MJX evaluation (deterministic student, full-body collisions){title}", "",
-                f"`python launch/evaluate.py --run={run}{flags}`", "", table.strip(), ""]
+                f"`python launch/evaluate.py --run={shown_path(run)}{flags}`", "", table.strip(), ""]
         sweep_csv = os.path.join(ev, "sweep.csv")
         if os.path.isfile(sweep_csv):
             shutil.copyfile(sweep_csv, os.path.join(docs_dir, "results", f"{tag}_sweep.csv"))
@@ -287,7 +352,7 @@ def _grid_block(rob: str, run: str, tag: str, docs_dir: str, title: str,
     if os.path.isfile(grid_json):
         grid = json.load(open(grid_json))
         out += [f"### MuJoCo C robustness grid (sim-to-sim, deterministic student){title}", "",
-                f"`python bench/robustness.py --run={run}{flags}` ({grid['num_envs']} envs per "
+                f"`python bench/robustness.py --run={shown_path(run)}{flags}` ({grid['num_envs']} envs per "
                 f"cell, robot and command, {grid['seconds']:g} s; simulate {grid['simulate_s']} "
                 f"s for {grid['batch_envs']} envs on {grid['threads']} threads)", "",
                 (_read(os.path.join(rob, "grid.md")) or "").strip(), "",
@@ -314,6 +379,8 @@ def ablation_section(title: str, root: str) -> List[str]:
     with open(meta_path) as f:
         meta = json.load(f)
     args = argparse.Namespace(**meta["args"]) if meta.get("args") else None
+    if args is not None and os.path.isfile(os.path.join(root, ARCHIVE_SOURCE)):
+        args.root = shown_path(root)  # the command as it was typed, not the archive's path
     md = ablation.write_table(root, meta["variants"], args)
     return [f"## {title}", "", md.strip(), ""]
 
@@ -333,6 +400,9 @@ def main(argv=None):
                     help="markdown printed by bench/eval_time.py (evaluation wall time)")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
+    ap.add_argument("--archive", default="results/runs",
+                    help="where each run's summaries are kept, relative to --out's directory "
+                         "(a run given from there is read as it is; '' = keep none)")
     ap.add_argument("--code_commit", default=None,
                     help="commit the runs were trained with (default: HEAD)")
     args = ap.parse_args(argv)
@@ -344,18 +414,25 @@ def main(argv=None):
              f"`{args.code_commit or _git('rev-parse', '--short', 'HEAD')}`. Re-run it after "
              "re-running them; "
              "nothing here is typed by hand.", ""]
-    lines += run_section("Quickstart (README main command)", args.quickstart, "quickstart",
-                         docs_dir)
+    def kept(run: str, tag: str) -> str:
+        if not args.archive:
+            return run
+        return archive(run, os.path.join(docs_dir, args.archive, tag))
+
+    lines += run_section("Quickstart (README main command)", kept(args.quickstart, "quickstart"),
+                         "quickstart", docs_dir)
     if args.long:
-        lines += run_section("Long CPU run", args.long, "long", docs_dir)
+        lines += run_section("Long CPU run", kept(args.long, "long"), "long", docs_dir)
     for spec in args.also:
         try:
             tag, title, run = spec.split("=", 2)
         except ValueError:
             ap.error(f"--also: need TAG=TITLE=RUN_DIR, got {spec!r}")
-        lines += run_section(title, run, tag, docs_dir)
+        lines += run_section(title, kept(run, tag), tag, docs_dir)
     for spec in args.ablation:
         title, _, root = spec.rpartition("=")
+        if os.path.isdir(root):
+            root = kept(root, os.path.basename(os.path.normpath(root)))
         lines += ablation_section(title or "Ablation (paper Table 3)", root)
     if args.bench and os.path.isfile(args.bench):
         lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024 --repeats 9`",

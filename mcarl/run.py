@@ -40,6 +40,7 @@ import collections
 import csv
 import json
 import os
+import subprocess
 import time
 from typing import Any, Dict, List, Optional
 
@@ -245,6 +246,39 @@ def _keys(config):
     return key if config.num_seeds == 1 else jax.random.split(key, config.num_seeds)
 
 
+def _code_record() -> Dict[str, Any]:
+    """The code a run trains with: the git commit of this package's checkout and whether its
+    tracked files had uncommitted changes (None where it is not a git checkout)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def git(*args):
+        try:
+            return subprocess.check_output(("git", "-C", here) + args, text=True,
+                                           stderr=subprocess.DEVNULL).strip()
+        except (OSError, subprocess.CalledProcessError):
+            return None
+
+    commit = git("rev-parse", "HEAD")
+    dirty = git("status", "--porcelain", "--untracked-files=no")
+    return dict(commit=commit, dirty=None if dirty is None else bool(dirty),
+                started=time.strftime("%Y-%m-%dT%H:%M:%S"))
+
+
+def _write_code_record(workdir: str, resume: bool) -> None:
+    """``<workdir>/code.json``: one record per start (a resumed run appends one), so the results
+    written from a run name the code that trained it (launch/write_results.py)."""
+    path = os.path.join(workdir, "code.json")
+    records = []
+    if resume and os.path.isfile(path):
+        try:
+            with open(path) as f:
+                records = json.load(f)
+        except (OSError, ValueError):
+            records = []
+    with open(path, "w") as f:
+        json.dump(records + [_code_record()], f, indent=1)
+
+
 def train(config, workdir: Optional[str] = None, *, resume: bool = False,
           max_iterations: Optional[int] = None, progress: bool = True) -> Dict[str, Any]:
     """Train per ``config``; returns {"state", "history", "workdir", "iterations", "wall_s"}.
@@ -257,6 +291,7 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
     os.makedirs(workdir, exist_ok=True)
     with open(os.path.join(workdir, "config.json"), "w") as f:
         json.dump(ckpt.to_jsonable(config.to_dict()), f, indent=1)
+    _write_code_record(workdir, resume)
 
     total = mcfg.num_iterations(config)
     k = config.run.iterations_per_call

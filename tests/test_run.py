@@ -5,6 +5,7 @@ parameters (and env/curriculum state) of an uninterrupted 3-iteration run. Two s
 in one program, so the seed axis goes through checkpoint and resume too.
 """
 import csv
+import json
 import os
 
 import jax
@@ -52,6 +53,11 @@ def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
         rows = list(csv.DictReader(f))
     assert [(int(r["iteration"]), int(r["seed"])) for r in rows] == [
         (i, s) for i in (1, 2, 3) for s in (0, 1)]
+    # each start records the code it ran (the checkout's commit; None outside git)
+    with open(os.path.join(wd, "code.json")) as f:
+        starts = json.load(f)
+    assert len(starts) == 2 and starts[0]["commit"] == starts[1]["commit"] == run._code_record()[
+        "commit"]
 
 
 def test_seeds_differ_and_metrics_logged(uninterrupted):

@@ -58,3 +58,36 @@ def test_push_cells_are_reported_apart_from_the_model_targets():
                          "go1 25% / 50% / 0% / 100%")
     grid["cells"]["nominal"]["robots"]["go1"]["commands"][1] = _cmd(0.5, 0.3, 0.0)
     assert "FAIL" in wr.grid_targets(grid)[0] and "nominal@0.5" in wr.grid_targets(grid)[0]
+
+
+def test_archive_keeps_the_summaries_not_the_checkpoints(tmp_path):
+    run = tmp_path / "runs" / "qs"
+    for rel in ("config.json", "code.json", "metrics.csv", "eval/table.md", "eval/sweep.csv",
+                "eval_heading_hold/eval.json", "robustness/grid.json", "v/p0/eval_seed1/eval.json",
+                "checkpoints/10/state.bin", "tb/seed0/events", "eval/notes.txt"):
+        (run / rel).parent.mkdir(parents=True, exist_ok=True)
+        (run / rel).write_text(rel)
+    dst = tmp_path / "docs" / "results" / "runs" / "qs"
+    (dst / "stale.json").parent.mkdir(parents=True)
+    (dst / "stale.json").write_text("from an earlier archive")
+    assert wr.archive(str(run), str(dst)) == str(dst)
+    kept = sorted(str(p.relative_to(dst)) for p in dst.rglob("*") if p.is_file())
+    assert kept == sorted(["archived_from.json", "code.json", "config.json", "eval/sweep.csv",
+                           "eval/table.md", "eval_heading_hold/eval.json", "metrics.csv",
+                           "robustness/grid.json", "v/p0/eval_seed1/eval.json"])
+    assert (dst / "eval" / "table.md").read_text() == "eval/table.md"
+    # an archive given again is read where it is; its commands name the run it came from
+    assert wr.archive(str(dst), str(tmp_path / "elsewhere")) == str(dst)
+    assert not (tmp_path / "elsewhere").exists()
+    assert wr.shown_path(str(dst)) == os.path.abspath(run)  # not below the cwd: absolute
+    assert wr.shown_path(str(run)) == str(run)
+
+
+def test_code_line_names_each_commit_once(tmp_path):
+    (tmp_path / "code.json").write_text(
+        '[{"commit": "74495e1aaaa", "dirty": false}, {"commit": "74495e1aaaa", "dirty": false},'
+        ' {"commit": "b68554bcccc", "dirty": true}]')
+    assert wr.code_line(str(tmp_path)) == (
+        "Trained with the code at commit `74495e1`, then `b68554b (with uncommitted changes)` "
+        "(3 starts).")
+    assert wr.code_line(str(tmp_path / "none")) is None
