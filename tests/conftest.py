@@ -13,6 +13,9 @@
   removed at the end.
   ``MCARL_JAX_CACHE=<dir>`` keeps a cache across runs (``=1``: a per-machine default under
   ~/.cache/mcarl), ``MCARL_JAX_CACHE=0`` turns it off.
+* ``MCARL_TEST_COMPILE_LOG=<prefix>``: every XLA compile and persistent-cache hit or write,
+  with its time and the test that caused it, goes to ``<prefix>.<pid>`` (one file per xdist
+  worker) -- where the suite's time goes, as it is compile-bound.
 """
 import hashlib
 import os
@@ -64,9 +67,29 @@ else:
     os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
 import gc  # noqa: E402
+import logging  # noqa: E402
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
+
+if os.environ.get("MCARL_TEST_COMPILE_LOG"):
+    jax.config.update("jax_log_compiles", True)
+
+    class _CompileRecords(logging.Filter):
+        """Compile and cache records only, tagged with the running test."""
+
+        def filter(self, record):
+            msg = record.getMessage()
+            record.test = os.environ.get("PYTEST_CURRENT_TEST", "-").split(" ")[0]
+            return ("Finished XLA compilation" in msg or "compilation cache" in msg
+                    or "Finished tracing" in msg)
+
+    _handler = logging.FileHandler(f"{os.environ['MCARL_TEST_COMPILE_LOG']}.{os.getpid()}")
+    _handler.setFormatter(logging.Formatter("%(created).2f\t%(test)s\t%(message)s"))
+    _handler.addFilter(_CompileRecords())
+    _handler.setLevel(logging.DEBUG)
+    logging.getLogger("jax").addHandler(_handler)
+    logging.getLogger("jax").setLevel(logging.DEBUG)
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -7,7 +7,9 @@
 * ``load_policy`` on a checkpoint of a real 3-iteration training run reproduces the trainer's
   ``deploy_policy`` actions on the final TrainState (run dir and step dir), jits and vmaps.
 
-The tiny training run is shared with tests/test_evaluate.py through ``tiny_run()``.
+The tiny training run is shared with tests/test_evaluate.py and tests/test_sim2sim.py: this
+process's run through ``tiny_run()``, its directory across xdist workers through
+``tiny_workdir()``.
 """
 import atexit
 import functools
@@ -40,6 +42,30 @@ def tiny_run():
     workdir = tempfile.mkdtemp(prefix="mcarl_tiny_run_")
     atexit.register(shutil.rmtree, workdir, ignore_errors=True)
     return run.train(mcfg.make("p3", "test"), workdir, progress=False)
+
+
+def tiny_workdir() -> str:
+    """The tiny run's directory, trained once per test session for all xdist workers.
+
+    Modules that need only the directory (evaluate, sim2sim: ``load_policy`` reads the
+    checkpoint) take it from here: the first worker to ask trains it (``tiny_run``, or reuses
+    its own) and copies it into the session's cache directory (tests/conftest.py); the other
+    workers wait on the lock and read the copy instead of tracing and running the trainer
+    again. Without a per-session directory (``MCARL_JAX_CACHE`` set): this process's run.
+    """
+    import fcntl
+
+    base = os.environ.get("MCARL_TEST_RUN_CACHE")
+    if not base or not os.path.isdir(base):
+        return tiny_run()["workdir"]
+    shared = os.path.join(base, "tiny_run")
+    with open(shared + ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not os.path.isfile(os.path.join(shared, "config.json")):
+            tmp = shared + f".tmp{os.getpid()}"
+            shutil.copytree(tiny_run()["workdir"], tmp)
+            os.rename(tmp, shared)  # complete or absent
+    return shared
 
 
 def _commands():

@@ -15,6 +15,7 @@ import csv
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -27,7 +28,7 @@ from mcarl import analysis, api
 from mcarl import evaluate as ev
 from mcarl.systems import morphology
 
-from test_api import tiny_run  # noqa: E402  (shared 3-iteration training run)
+from test_api import tiny_workdir  # noqa: E402  (shared 3-iteration training run)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SPEEDS = (0.0, 0.5, 1.0)
@@ -39,8 +40,11 @@ ROBOTS = ("go1", "go2", "mini_cheetah", "a1")
 
 
 @pytest.fixture(scope="module")
-def evaluated():
-    run = tiny_run()
+def evaluated(tmp_path_factory):
+    # a copy of the shared run's directory: this module writes eval/ and plots/ into it
+    wd = os.path.join(tmp_path_factory.mktemp("tiny"), "run")
+    shutil.copytree(tiny_workdir(), wd)
+    run = dict(workdir=wd)
     return run, ev.evaluate(run["workdir"], **TINY)
 
 

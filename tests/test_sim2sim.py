@@ -28,7 +28,7 @@ from mcarl import api, systems
 from mcarl import evaluate as ev
 from mcarl import sim2sim as s2s
 
-from test_api import tiny_run  # noqa: E402  (shared 3-iteration training run)
+from test_api import tiny_workdir  # noqa: E402  (shared 3-iteration training run)
 
 COMMANDS = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.3, 0.0], [0.0, 0.0, 1.0]],
                     np.float32)
@@ -39,9 +39,7 @@ OBS_KEYS = ("state", "history", "clock", "morph", "ctrl", "robot_id", "privilege
 
 @pytest.fixture(scope="module")
 def policy():
-    run = tiny_run()
-    config = api.read_config(run["workdir"])
-    return api.policy_from_train_state(run["state"], run["trainer"], run["env"], config)
+    return api.load_policy(tiny_workdir())
 
 
 @pytest.fixture(scope="module")
