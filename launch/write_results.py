@@ -410,15 +410,29 @@ def main(argv=None):
     os.makedirs(os.path.join(docs_dir, "results"), exist_ok=True)
     lines = ["# Results (measured on this project's 2-core CPU machine)", "",
              f"Written by `launch/write_results.py` on "
-             f"{datetime.date.today().isoformat()} from the runs below, code at commit "
-             f"`{args.code_commit or _git('rev-parse', '--short', 'HEAD')}`. Re-run it after "
-             "re-running them; "
+             f"{datetime.date.today().isoformat()} from the runs below, "
+             + (f"code at commit `{args.code_commit}`" if args.code_commit else
+                f"at commit `{_git('rev-parse', '--short', 'HEAD')}`; each run names the code "
+                "it was trained with (its `code.json`)")
+             + ". Re-run it after re-running them (`bash launch/make_results.sh`); "
              "nothing here is typed by hand.", ""]
     def kept(run: str, tag: str) -> str:
         if not args.archive:
             return run
         return archive(run, os.path.join(docs_dir, args.archive, tag))
 
+    def kept_file(path: Optional[str]) -> Optional[str]:
+        """A benchmark's markdown, kept beside the runs (read from there if given there)."""
+        if not path or not args.archive or not os.path.isfile(path):
+            return path
+        dst = os.path.join(docs_dir, args.archive, os.path.basename(path))
+        if os.path.abspath(path) != os.path.abspath(dst):
+            os.makedirs(os.path.dirname(dst), exist_ok=True)
+            shutil.copyfile(path, dst)
+        return dst
+
+    args.bench, args.bench_sharded, args.bench_eval = (
+        kept_file(args.bench), kept_file(args.bench_sharded), kept_file(args.bench_eval))
     lines += run_section("Quickstart (README main command)", kept(args.quickstart, "quickstart"),
                          "quickstart", docs_dir)
     if args.long:
