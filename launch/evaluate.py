@@ -23,10 +23,7 @@ D_weighted matrix of the four robots), ``transfer.csv`` and ``transfer_loss.png`
 and, when the runs were trained on several robots, ``transfer_heatmap.png`` (train x test
 robot, mean forward speed; the last run per train robot wins).
 """
-import contextlib
 import csv
-import io
-import logging
 import os
 import sys
 
@@ -65,28 +62,6 @@ _PER_ROBOT = flags.DEFINE_bool("per_robot", False, "compile one rollout per robo
                                "path) instead of all robots in one program")
 
 
-class _MjxInfoToDebug(logging.Filter):
-    """MJX logs "Using JAX default device" (INFO, root logger) for every model / data it puts
-    on the device; absl shows INFO. Demote it to DEBUG."""
-
-    def filter(self, record):
-        if record.levelno == logging.INFO and record.getMessage().startswith(
-                "Using JAX default device"):
-            record.levelno, record.levelname = logging.DEBUG, "DEBUG"
-            return logging.getLogger().isEnabledFor(logging.DEBUG)
-        return True
-
-
-def _quiet_imports():
-    """Import mujoco.mjx with its "Failed to import warp" prints (stdout; the optional
-    GPU backend, irrelevant here) logged at DEBUG instead."""
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        import mujoco.mjx  # noqa: F401
-    for line in buf.getvalue().splitlines():
-        logging.debug("%s", line)
-
-
 def _eval_dir():
     from mcarl import evaluate as ev
 
@@ -122,8 +97,10 @@ def _table_of(run):
 
 def main(argv):
     del argv
-    logging.getLogger().addFilter(_MjxInfoToDebug())
-    _quiet_imports()
+    from mcarl._quiet import import_mjx, quiet_logs
+
+    quiet_logs()
+    import_mjx()
     import numpy as np
 
     from mcarl import analysis

@@ -40,6 +40,9 @@ _H = flags.DEFINE_integer("height", 480, "pixels")
 
 def main(argv):
     del argv
+    from mcarl._quiet import quiet_logs
+
+    quiet_logs()
     if not (_OUT.value or _FRAME.value):
         raise app.UsageError("give --out=VIDEO.mp4 and/or --frame=FRAME.png")
     import jax

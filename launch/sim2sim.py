@@ -81,6 +81,9 @@ def parse_command(text: str):
 
 def main(argv):
     del argv
+    from mcarl._quiet import quiet_logs
+
+    quiet_logs()
     import mcarl
     from mcarl import sim2sim as s2s
 
