@@ -92,6 +92,31 @@ if os.environ.get("MCARL_TEST_COMPILE_LOG"):
     logging.getLogger("jax").setLevel(logging.DEBUG)
 
 
+# The order in which the xdist workers take the modules (the README command runs with
+# --dist loadfile --no-loadscope-reorder, which keeps this order): longest first, so that no
+# long module starts last while the other worker runs out of work (xdist's own order is by
+# test count, which puts the single-test ppo_sharding and paper_recipe modules last; the
+# fresh-clone .ci/run before this kept 1.77 of the 2 cores busy on average, pip included:
+# user + sys 1509 s over 853 s). Measured with --durations=0 on
+# 2 cores; tests/test_evaluate.py first, as it trains the tiny run the sim2sim module reads
+# (tests/test_api.py: tiny_workdir) and compiles the program test_safety.py then loads from
+# the persistent cache; test_run.py's two-seed program beside it shares nothing with it.
+# Modules not listed run after these, in collection order.
+MODULE_ORDER = (
+    "test_evaluate.py", "test_run.py", "test_safety.py", "test_ppo_sharding.py",
+    "test_ppo_train.py", "test_api.py", "test_env.py", "test_paper_recipe.py",
+    "test_sim2sim.py", "test_systems_physics.py", "test_curriculum_in_learner.py",
+    "test_curriculum.py", "test_systems_edit.py", "test_env_actuators.py",
+    "test_env_contacts.py", "test_networks.py", "test_checkpoint.py", "test_ppo_losses.py",
+    "test_render.py", "test_rewards.py", "test_systems_specs.py", "test_env_config.py",
+    "test_ablation.py", "test_write_results.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(MODULE_ORDER)}
+    items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))
+
+
 def pytest_sessionfinish(session, exitstatus):
     """The process that made the run's cache directory (the controller) removes it."""
     if _RUN_CACHE and not hasattr(session.config, "workerinput"):
