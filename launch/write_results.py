@@ -438,9 +438,10 @@ def main(argv=None):
     if args.long:
         lines += run_section("Long CPU run", kept(args.long, "long"), "long", docs_dir)
     for spec in args.also:
-        try:
-            tag, title, run = spec.split("=", 2)
-        except ValueError:
+        # the tag is up to the first '=', the run directory after the last: a title may hold '='
+        tag, _, rest = spec.partition("=")
+        title, _, run = rest.rpartition("=")
+        if not (tag and title and run):
             ap.error(f"--also: need TAG=TITLE=RUN_DIR, got {spec!r}")
         lines += run_section(title, kept(run, tag), tag, docs_dir)
     for spec in args.ablation:

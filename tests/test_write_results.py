@@ -91,3 +91,40 @@ def test_code_line_names_each_commit_once(tmp_path):
         "Trained with the code at commit `74495e1`, then `b68554b (with uncommitted changes)` "
         "(3 starts).")
     assert wr.code_line(str(tmp_path / "none")) is None
+
+
+def _fake_run(root):
+    """A run directory as write_results reads it: config, code record, one eval table."""
+    import json
+
+    (root / "eval").mkdir(parents=True)
+    (root / "config.json").write_text(json.dumps(dict(
+        variant="p3", scale="quickstart", total_env_steps=3_000_000,
+        ppo=dict(num_envs=256), env=dict(robot="go1", morph_preset="span"))))
+    (root / "code.json").write_text('[{"commit": "74495e1aaaa", "dirty": false}]')
+    (root / "eval" / "table.md").write_text("| P3 | 0.80 |\n")
+    (root / "checkpoints").mkdir()
+    (root / "checkpoints" / "big.bin").write_text("not kept")
+    return root
+
+
+def test_document_is_remade_from_the_kept_summaries(tmp_path, monkeypatch):
+    """A section's title may hold '='; the document written from the runs and the one re-made
+    from docs/results/runs/ alone (the runs deleted) are the same below the header."""
+    monkeypatch.chdir(tmp_path)
+    _fake_run(tmp_path / "runs" / "qs")
+    _fake_run(tmp_path / "runs" / "s1")
+    out = tmp_path / "docs" / "results.md"
+    wr.main(["--quickstart=runs/qs", "--also", "s1=Seed 1 (--config.seed=1)=runs/s1",
+             f"--out={out}"])
+    first = out.read_text()
+    assert "## Seed 1 (--config.seed=1)" in first and "Run `runs/s1`" in first
+    assert "Trained with the code at commit `74495e1`." in first
+    assert (tmp_path / "docs" / "results" / "runs" / "s1" / "eval" / "table.md").is_file()
+    assert not (tmp_path / "docs" / "results" / "runs" / "s1" / "checkpoints").exists()
+    import shutil
+    shutil.rmtree(tmp_path / "runs")
+    wr.main(["--quickstart=docs/results/runs/quickstart", "--also",
+             "s1=Seed 1 (--config.seed=1)=docs/results/runs/s1", f"--out={out}"])
+    again = out.read_text()
+    assert again.split("\n", 3)[3] == first.split("\n", 3)[3]  # all but the dated header
