@@ -12,7 +12,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
+from mcarl._quiet import import_mjx
+
+import_mjx()  # before mujoco.mjx's own import: its "Failed to import warp" lines go to DEBUG
+from mujoco import mjx  # noqa: E402
 
 from mcarl import systems as S
 from mcarl.systems import edit

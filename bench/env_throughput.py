@@ -32,7 +32,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx, rollout
+from mcarl._quiet import import_mjx
+
+import_mjx()  # before mujoco.mjx's own import: its "Failed to import warp" lines go to DEBUG
+from mujoco import mjx, rollout  # noqa: E402
 
 from mcarl import systems
 from mcarl.envs import JoystickEnv, default_config
