@@ -388,6 +388,8 @@ def ablation_section(title: str, root: str) -> List[str]:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quickstart", required=True)
+    ap.add_argument("--quickstart_title", default="Quickstart (README main command)",
+                    help="the title of --quickstart's section")
     ap.add_argument("--long", default=None)
     ap.add_argument("--also", action="append", default=[],
                     help="TAG=TITLE=RUN_DIR: another run's section (e.g. an earlier recipe)")
@@ -433,7 +435,7 @@ def main(argv=None):
 
     args.bench, args.bench_sharded, args.bench_eval = (
         kept_file(args.bench), kept_file(args.bench_sharded), kept_file(args.bench_eval))
-    lines += run_section("Quickstart (README main command)", kept(args.quickstart, "quickstart"),
+    lines += run_section(args.quickstart_title, kept(args.quickstart, "quickstart"),
                          "quickstart", docs_dir)
     if args.long:
         lines += run_section("Long CPU run", kept(args.long, "long"), "long", docs_dir)

@@ -179,9 +179,25 @@ def _cpu_curriculum(c: ml_collections.ConfigDict) -> None:
         cur.n_bins = (20, 1, 20)
 
 
+def _cpu_pushes(c: ml_collections.ConfigDict) -> None:
+    """Pushes during training at the CPU run scales (quickstart, long; not the paper's recipe,
+    which has none, and not the test scale): every 10 s of an episode the base's horizontal
+    velocity changes by up to 1 m/s per axis (legged_gym's push_robots: 15 s, 1.0 m/s; 10 s
+    here so a 20 s episode sees one). Measured on the MuJoCo C robustness grid (entries that
+    meet >= 85 % of 0.5 / 1.0 / 1.5 m/s with <= 5 % falls, of 228), three draws each of the
+    quickstart recipe: without pushes 43 (qs7), 19 and 72 (the seed-0 rerun and seed 1 of
+    session 10); with pushes 99, 81 (qs11, qs12) and 63 (seed 2). 8 of the 9 pairs favour
+    pushes, and they fall less after a 1 m/s shove; the spread of the draws is as large as
+    the gain (docs/results_notes.md)."""
+    c.env.push.interval_s = 10.0
+    c.env.push.max_vel_xy = 1.0
+
+
 def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
     if scale in ("quickstart", "long", "test"):
         _cpu_env(c)
+    if scale in ("quickstart", "long"):
+        _cpu_pushes(c)
     if scale in ("quickstart", "long"):
         _cpu_curriculum(c)
     if scale in ("quickstart", "long"):

@@ -123,3 +123,17 @@ def test_restitution_mapping():
         z = float(factors.restitution_to_dampratio(e))
         np.testing.assert_allclose(np.exp(-z * np.pi / np.sqrt(1 - z * z)), e, rtol=1e-4)
     assert float(factors.restitution_to_dampratio(0.0)) == 1.0
+
+
+def test_pushes_on_at_the_cpu_run_scales_only():
+    """Pushes are trained at the quickstart and long scales (mcarl/config.py: _cpu_pushes), not
+    in the paper's recipe, the test scale or the env's own default."""
+    from mcarl import config as mcfg
+
+    for variant in mcfg.VARIANTS:
+        for scale, on in (("quickstart", True), ("long", True), ("paper", False),
+                          ("test", False)):
+            c = mcfg.make(variant, scale)
+            assert (c.env.push.interval_s, c.env.push.max_vel_xy) == (
+                (10.0, 1.0) if on else (0.0, 1.0)), (variant, scale)
+    assert default_config().push.interval_s == 0.0

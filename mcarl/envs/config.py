@@ -120,7 +120,8 @@ def default_config() -> ml_collections.ConfigDict:
     # foot-contact softness: 0 = MuJoCo's default solimp (the generated models), 1 = the soft
     # vendor-grade foot of menagerie's Unitree models (factors.py); the whole range
     c.factors.contact_softness = (0.0, 1.0)
-    # Pushes (not in the paper; off by default): every `interval_s` of an episode the base's
+    # Pushes (not in the paper; off in the env's and the paper scale's defaults, on at the CPU
+    # run scales, mcarl/config.py: _cpu_pushes): every `interval_s` of an episode the base's
     # world-frame horizontal velocity gets a uniform random change in [-max_vel_xy, max_vel_xy]
     # per axis. legged_gym (LeggedRobotCfg.domain_rand: push_robots True, push_interval_s 15,
     # max_push_vel_xy 1.0) *sets* the velocity to such a draw; adding it keeps the gait's own
