@@ -220,7 +220,8 @@ def archive(run: str, dst: str) -> str:
     """Copy ``run``'s summaries (``ARCHIVE_FILES``, in their sub-directories; no checkpoints)
     into ``dst``, replacing what was there, and return ``dst``. ``run`` already an archive (it
     has ``archived_from.json``): returned as it is, so a re-make reads the archive."""
-    if os.path.isfile(os.path.join(run, ARCHIVE_SOURCE)):
+    if os.path.isfile(os.path.join(run, ARCHIVE_SOURCE)) or \
+            os.path.abspath(run) == os.path.abspath(dst):  # never replace a run with itself
         return run
     if not os.path.isdir(run):
         raise FileNotFoundError(f"{run}: no such run directory")
@@ -234,9 +235,9 @@ def archive(run: str, dst: str) -> str:
                 os.makedirs(os.path.dirname(os.path.join(dst, rel)), exist_ok=True)
                 shutil.copyfile(os.path.join(dirpath, name), os.path.join(dst, rel))
     os.makedirs(dst, exist_ok=True)
+    rel = os.path.relpath(run)  # as typed from the current directory where it is below it
     with open(os.path.join(dst, ARCHIVE_SOURCE), "w") as f:
-        json.dump(dict(run=os.path.relpath(run) if not os.path.relpath(run).startswith("..")
-                       else os.path.abspath(run),
+        json.dump(dict(run=os.path.abspath(run) if rel.startswith("..") else rel,
                        archived=datetime.date.today().isoformat()), f, indent=1)
     return dst
 

@@ -81,6 +81,8 @@ def test_archive_keeps_the_summaries_not_the_checkpoints(tmp_path):
     assert not (tmp_path / "elsewhere").exists()
     assert wr.shown_path(str(dst)) == os.path.abspath(run)  # not below the cwd: absolute
     assert wr.shown_path(str(run)) == str(run)
+    # a run given at the archive's own path (no archived_from.json) is read, not replaced
+    assert wr.archive(str(run), str(run)) == str(run) and (run / "checkpoints").is_dir()
 
 
 def test_code_line_names_each_commit_once(tmp_path):
