@@ -193,6 +193,21 @@ def grid_targets(grid: dict) -> List[str]:
                             cell["robots"][grid["robots"][0]]["commands"])
         lines.append(f"- {name} ({cell['description']}): fall rate at {speeds} m/s: "
                      + "; ".join(per))
+    # one number per grid, to compare runs: the (cell, robot, speed) entries at the target
+    # speeds that meet the speed and fall targets, model cells and all cells (pushes too)
+    met = {False: [0, 0], True: [0, 0]}
+    for name, cell in grid["cells"].items():
+        for robot in grid["robots"]:
+            for c in cell["robots"][robot]["commands"]:
+                v = float(c["command"][0])
+                if v in TARGET_SPEEDS:
+                    ok = c["speed_mean"] >= MIN_SPEED_RATIO * v and c["fall_rate"] <= MAX_FALL
+                    for push_too in ((True,) if _is_push(name) else (False, True)):
+                        met[push_too][0] += ok
+                        met[push_too][1] += 1
+    lines.append(f"- entries meeting the speed and fall targets: {met[False][0]} of "
+                 f"{met[False][1]} in the model cells, {met[True][0]} of {met[True][1]} with "
+                 "the push cells")
     return lines
 
 

@@ -51,7 +51,10 @@ def test_push_cells_are_reported_apart_from_the_model_targets():
     grid = dict(robots=["go1"], cells={
         "nominal": dict(description="-", robots={"go1": dict(commands=good)}),
         "push_1.0": dict(description="a 1 m/s push", robots={"go1": dict(commands=shoved)})})
-    robot_line, push_line = wr.grid_targets(grid)
+    robot_line, push_line, count = wr.grid_targets(grid)
+    # 3 model entries met; the push cell meets 1 of its 3 (1.0 m/s: 0 % falls)
+    assert count == ("- entries meeting the speed and fall targets: 3 of 3 in the model cells, "
+                     "4 of 6 with the push cells")
     # the shove's falls and its heading change are not the model cells' failures
     assert robot_line.startswith("- go1: PASS") and "over 1 cells" in robot_line
     assert push_line == ("- push_1.0 (a 1 m/s push): fall rate at 0 / 0.5 / 1 / 1.5 m/s: "
