@@ -29,6 +29,11 @@ from typing import Dict, List, Optional
 TARGET_SPEEDS = (0.5, 1.0, 1.5)
 MIN_SPEED_RATIO = 0.85
 MAX_FALL = 0.05
+
+
+def meets_target(speed: float, command: float, fall_rate: float) -> bool:
+    """The issue-10 speed and fall targets at one commanded speed."""
+    return speed >= MIN_SPEED_RATIO * command and fall_rate <= MAX_FALL
 MAX_VY0 = 0.05       # m/s at zero command
 MAX_HEADING0 = 10.0  # deg over the evaluation at zero command
 CURVE_COLUMNS = (
@@ -106,7 +111,7 @@ def eval_targets(sweep: List[Dict[str, str]]) -> List[str]:
                 bad.append(f"{v:g} m/s not evaluated")
                 continue
             sp, fr = float(r["speed_mean"]), float(r["fall_rate"])
-            if sp < MIN_SPEED_RATIO * v or fr > MAX_FALL:
+            if not meets_target(sp, v, fr):
                 bad.append(f"{v:g} m/s: {sp:.2f} m/s, {fr:.0%} falls")
         r0 = rows.get(0.0)
         if r0 is not None and "vy_mean" in r0:
@@ -164,7 +169,7 @@ def grid_targets(grid: dict) -> List[str]:
                     ratio = c["speed_mean"] / v
                     worst_ratio = min(worst_ratio, ratio)
                     worst_fall = max(worst_fall, c["fall_rate"])
-                    if ratio < MIN_SPEED_RATIO or c["fall_rate"] > MAX_FALL:
+                    if not meets_target(c["speed_mean"], v, c["fall_rate"]):
                         fails.append(f"{name}@{v:g}")
                 elif v == 0.0:
                     pe = c["per_env"]
@@ -195,19 +200,13 @@ def grid_targets(grid: dict) -> List[str]:
                      + "; ".join(per))
     # one number per grid, to compare runs: the (cell, robot, speed) entries at the target
     # speeds that meet the speed and fall targets, model cells and all cells (pushes too)
-    met = {False: [0, 0], True: [0, 0]}
-    for name, cell in grid["cells"].items():
-        for robot in grid["robots"]:
-            for c in cell["robots"][robot]["commands"]:
-                v = float(c["command"][0])
-                if v in TARGET_SPEEDS:
-                    ok = c["speed_mean"] >= MIN_SPEED_RATIO * v and c["fall_rate"] <= MAX_FALL
-                    for push_too in ((True,) if _is_push(name) else (False, True)):
-                        met[push_too][0] += ok
-                        met[push_too][1] += 1
-    lines.append(f"- entries meeting the speed and fall targets: {met[False][0]} of "
-                 f"{met[False][1]} in the model cells, {met[True][0]} of {met[True][1]} with "
-                 "the push cells")
+    met = [(name, meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"]))
+           for name, cell in grid["cells"].items() for robot in grid["robots"]
+           for c in cell["robots"][robot]["commands"] if float(c["command"][0]) in TARGET_SPEEDS]
+    model = [ok for name, ok in met if not _is_push(name)]
+    lines.append(f"- entries meeting the speed and fall targets: {sum(model)} of {len(model)} "
+                 f"in the model cells, {sum(ok for _, ok in met)} of {len(met)} with the push "
+                 "cells")
     return lines
 
 
