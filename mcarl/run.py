@@ -29,6 +29,9 @@ A run that cannot silently go bad
   whose parameters are finite (:func:`mcarl.checkpoint.restore_newest`, a warning naming each
   skipped path); the skipped newer steps are moved to ``checkpoints/.unreadable/`` so that the
   resumed run saves those steps again; if none can be read the run fails listing every path.
+* Resume under another recipe: ``resume=True`` first compares the config with the workdir's
+  ``config.json`` and refuses (naming each field) when anything but the ``run`` / ``eval``
+  sections differs (:func:`check_resume_config`), so a resumed run is the run it continues.
 * ``kill -9``: checkpoints are atomic (see :mod:`mcarl.checkpoint`); metrics.csv rows a killed
   run had logged after its last checkpoint are dropped on resume (the resumed run logs those
   iterations again), so every (iteration, seed) row appears once. TensorBoard event files are
@@ -279,6 +282,46 @@ def _write_code_record(workdir: str, resume: bool) -> None:
         json.dump(records + [_code_record()], f, indent=1)
 
 
+def _flat(d: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
+    out: Dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_resume_config(config, workdir: str) -> None:
+    """Refuse to resume ``workdir`` with a config that trains differently from the one it started
+    with (its ``config.json``): a resumed run would otherwise silently continue the saved state
+    under another recipe, and its results would name a config no iteration before the resume ran.
+
+    Only what cannot change the computation may differ: the ``eval`` and ``run`` sections
+    (logging and checkpoint cadence, workdir). A workdir without checkpoints or without a saved
+    config is a fresh start and passes. Raises ValueError naming every differing field with its
+    saved and new value, before anything compiles.
+    """
+    saved_path = os.path.join(workdir, "config.json")
+    ck = os.path.join(workdir, "checkpoints")
+    has_ckpt = os.path.isdir(ck) and any(d.isdigit() for d in os.listdir(ck))
+    if not (has_ckpt and os.path.isfile(saved_path)):
+        return
+    with open(saved_path) as f:
+        saved = _flat(json.load(f))
+    new = _flat(ckpt.to_jsonable(config.to_dict()))
+    free = ("run.", "eval.")
+    diff = sorted(k for k in set(saved) | set(new)
+                  if not k.startswith(free) and saved.get(k, "<absent>") != new.get(k, "<absent>"))
+    if diff:
+        lines = "\n".join(f"  {k}: started with {saved.get(k, '<absent>')!r}, now "
+                          f"{new.get(k, '<absent>')!r}" for k in diff)
+        raise ValueError(
+            f"resume: the config differs from the one {workdir} was started with "
+            f"({saved_path}):\n{lines}\nPass --config.<field>=<started value> for each to "
+            "continue the run as it was started, or train into a new workdir.")
+
+
 def train(config, workdir: Optional[str] = None, *, resume: bool = False,
           max_iterations: Optional[int] = None, progress: bool = True) -> Dict[str, Any]:
     """Train per ``config``; returns {"state", "history", "workdir", "iterations", "wall_s"}.
@@ -288,6 +331,8 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
     """
     mcfg.validate(config)
     workdir = os.path.abspath(workdir or config.run.workdir)
+    if resume:
+        check_resume_config(config, workdir)
     os.makedirs(workdir, exist_ok=True)
     with open(os.path.join(workdir, "config.json"), "w") as f:
         json.dump(ckpt.to_jsonable(config.to_dict()), f, indent=1)

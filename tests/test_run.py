@@ -12,6 +12,7 @@ import jax
 import numpy as np
 import pytest
 
+from mcarl import checkpoint as ckpt
 from mcarl import config as mcfg
 from mcarl import run
 
@@ -110,3 +111,29 @@ def test_resumed_csv_drops_rows_after_the_checkpoint(tmp_path):
     assert [float(r["wall_s"]) for r in rows] == [1.0, 2.0, 3.5]
     # a fresh (not resumed) run starts its clock at 0
     assert run._Logger(str(tmp_path), num_seeds=1, resume=False).wall_offset == 0.0
+
+
+def test_resume_refuses_another_recipe(tmp_path):
+    """Resuming a run under a config that trains differently (here: pushes switched on, another
+    seed) fails before anything compiles, naming each field with both values; run / eval fields
+    may change, and a workdir without checkpoints is a fresh start."""
+    wd = str(tmp_path)
+    c = _config()
+    with open(os.path.join(wd, "config.json"), "w") as f:
+        json.dump(ckpt.to_jsonable(c.to_dict()), f)
+    run.check_resume_config(_config(), wd)  # no checkpoints yet: nothing to continue
+    os.makedirs(os.path.join(wd, "checkpoints", "7"))
+    other = _config()
+    other.env.push.interval_s = 10.0
+    other.seed = 5
+    other.run.log_every = 3
+    other.eval.seconds = 9.0
+    with pytest.raises(ValueError) as e:
+        run.train(other, wd, resume=True, progress=False)
+    msg = str(e.value)
+    assert "env.push.interval_s: started with 0.0, now 10.0" in msg
+    assert "seed: started with 0, now 5" in msg
+    assert "run." not in msg and "eval." not in msg
+    same = _config()
+    same.run.log_every = 3
+    run.check_resume_config(same, wd)
