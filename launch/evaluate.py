@@ -6,11 +6,14 @@
     python launch/evaluate.py --runs=runs/p0,runs/p3,runs/p4 --out=runs/compare    # several runs
     python launch/evaluate.py --runs=runs/p3_go1,runs/p3_go2 --reuse   # reuse <run>/eval/ tables
     python launch/evaluate.py --run=runs/p3 --per_robot    # the former path: a compile per robot
+    python launch/evaluate.py --run=runs/quickstart --backend=mjx   # in MJX (MuJoCo C is the
+                                                                    # CPU scales' default)
 
 Each run is evaluated with mcarl/evaluate.py (the deterministic student policy on every robot
 of ``config.eval.robots`` with its true morphology / control vector, a forward-speed sweep from
 0.0 (standing) up, full-body collisions unless ``--collisions=feet``, factors and observation
-noise off unless ``--noisy``; all robots through one compiled rollout); the flags override
+noise off unless ``--noisy``; all robots through one compiled MJX rollout, or one MuJoCo C
+batch with ``--backend=mujoco``, the quickstart and long scales' default); the flags override
 ``config.eval``. Per (robot, command) the sweep holds forward speed, lateral drift vy,
 yaw-rate error, heading change and fall rate.
 Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}``.
@@ -58,6 +61,9 @@ _HOLD = flags.DEFINE_float("heading_hold", None, "gain (1/s) of an operator's he
 _PER_CALL = flags.DEFINE_integer("speeds_per_call", None, "speeds per compiled call; the sweep "
                                  "stops after the call in which every robot failed (0 = all "
                                  "speeds in one call; default config.eval.speeds_per_call)")
+_BACKEND = flags.DEFINE_enum("backend", None, ["mjx", "mujoco"], "simulator of the rollouts "
+                             "(default config.eval.backend: MuJoCo C at the CPU scales; "
+                             "mcarl/evaluate.py, Backends)")
 _PER_ROBOT = flags.DEFINE_bool("per_robot", False, "compile one rollout per robot (the former "
                                "path) instead of all robots in one program")
 
@@ -90,7 +96,7 @@ def _table_of(run):
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
         noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value,
         collisions=_COLLISIONS.value, per_robot=_PER_ROBOT.value,
-        speeds_per_call=_PER_CALL.value, heading_hold=_HOLD.value)
+        speeds_per_call=_PER_CALL.value, heading_hold=_HOLD.value, backend=_BACKEND.value)
     print(f"{run}: wrote {res.out_dir}")
     return res.table, res.sweep
 

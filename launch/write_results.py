@@ -98,7 +98,7 @@ def _read(path: str) -> Optional[str]:
 
 
 def eval_targets(sweep: List[Dict[str, str]]) -> List[str]:
-    """Target lines for the MJX evaluation's sweep.csv rows."""
+    """Target lines for the evaluation's sweep.csv rows (either backend)."""
     lines = []
     by_robot: Dict[str, Dict[float, Dict[str, str]]] = {}
     for r in sweep:
@@ -346,7 +346,13 @@ def _eval_block(ev: str, run: str, cfg: dict, metrics, tag: str, docs_dir: str, 
     out = []
     table = _read(os.path.join(ev, "table.md"))
     if table:
-        out += [f"### MJX evaluation (deterministic student, full-body collisions){title}", "",
+        meta = {}
+        if os.path.isfile(os.path.join(ev, "eval.json")):
+            with open(os.path.join(ev, "eval.json")) as f:
+                meta = json.load(f)
+        backend = {"mjx": "MJX", "mujoco": "MuJoCo C"}[meta.get("backend", "mjx")]
+        out += [f"### {backend} evaluation (deterministic student, full-body collisions){title}",
+                "",
                 f"`python launch/evaluate.py --run={shown_path(run)}{flags}`", "", table.strip(), ""]
         sweep_csv = os.path.join(ev, "sweep.csv")
         if os.path.isfile(sweep_csv):

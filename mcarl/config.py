@@ -198,6 +198,9 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         _cpu_env(c)
     if scale in ("quickstart", "long"):
         _cpu_pushes(c)
+        # on 2 CPU cores MuJoCo C runs the evaluation sweep ~7x faster than MJX (no compile,
+        # ~5x the throughput; bench/eval_time.py) with the same numbers (mcarl/evaluate.py)
+        c.eval.backend = "mujoco"
     if scale in ("quickstart", "long"):
         _cpu_curriculum(c)
     if scale in ("quickstart", "long"):
@@ -290,6 +293,9 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         # gain (1/s) of an operator's heading loop on the yaw-rate command (None: the policy
         # alone; 1.0: launch/evaluate.py --heading_hold=1, see mcarl/sim2sim.py)
         heading_hold=None,
+        # the simulator of the evaluation rollouts (mcarl/evaluate.py, "Backends"): "mjx" (the
+        # training env, one compiled program) or "mujoco" (MuJoCo C, same MJCF; the CPU scales)
+        backend="mjx",
     ))
     _apply_scale(c, scale)
     return c

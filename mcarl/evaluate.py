@@ -27,6 +27,25 @@ sweep computes are the one-call sweep's rows. Env-factor randomisation and obser
 are off (nominal friction, payload, motor strength, ...) unless ``noisy=True``; the initial
 joint-angle noise of the config stays, so the envs differ.
 
+Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
+-------------------------------------------------------------------
+* ``mjx`` (the paper and test scales): the rollouts above, in the training env (MJX, float32):
+  one compiled program for every robot -- the fast path on an accelerator, and the only one
+  with ``noisy=True``. On 2 CPU cores the program compiles in ~30 s and simulates ~5k env
+  steps/s, ~110 s for the quickstart sweep.
+* ``mujoco`` (the CPU scales, quickstart and long): the same sweep in MuJoCo C
+  (``mcarl.sim2sim.evaluate``: float64, the model's own solver, the PD law at every physics
+  step) on the same MJCF the MJX env builds (``mujoco_models``: the robot's project model,
+  ``collisions``, the env's frictionloss flag and ``sim_dt``), the deterministic student
+  jitted once and applied to the whole batch of robots x speeds x envs per policy step. No
+  physics compile, ~5x MJX's CPU throughput: ~15 s for the quickstart sweep on 2 cores
+  (``bench/eval_time.py``). Env ``j`` of every (robot, speed) starts from the default pose
+  plus the ``init.joint_noise`` draw ``j`` of ``seed`` (sim2sim's initial state), and a fall is
+  sim2sim's (base below 0.15 m above the floor, tilt above 60 deg, or a non-finite action)
+  rather than the env's termination (which also ends an episode on a trunk / hip floor
+  contact). Measured on runs/qs14: every sweep speed within 0.02 m/s of the MJX backend's and
+  the same failing commands (docs/results.md, "Evaluation wall time").
+
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
 steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
 
@@ -86,6 +105,8 @@ DEFINITION = ("mean forward speed = mean +- std over envs of each env's mean bod
               "speed v > 0 below the first command (in increasing order; the 0.0 standing "
               "command excluded) whose fall rate is >= max_fall_rate; commands above that first "
               "failing one do not count; 0 +- 0 if the lowest command already fails")
+BACKENDS = ("mjx", "mujoco")
+BACKEND_NAMES = {"mjx": "MJX", "mujoco": "MuJoCo C"}
 SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", "vy_mean",
                 "vy_std", "yaw_rate_error", "heading_change_deg", "heading_change_std_deg",
                 "fall_rate", "num_envs")
@@ -109,6 +130,9 @@ class Settings:
     # gain (1/s) of an operator's heading loop on the yaw-rate command (api.rollout
     # heading_hold, sim2sim.heading_hold_commands); None = the policy alone
     heading_hold: Optional[float] = None
+    # the simulator of the rollouts (module doc, "Backends"): "mjx" (the training env, one
+    # compiled program) or "mujoco" (MuJoCo C through mcarl.sim2sim on the same MJCF)
+    backend: str = "mjx"
 
     def validate(self) -> "Settings":
         from mcarl.envs.config import ROBOTS
@@ -136,6 +160,12 @@ class Settings:
                              f"call), got {self.speeds_per_call!r}")
         if self.collisions not in COLLISIONS:
             raise ValueError(f"collisions: {self.collisions!r}; allowed {COLLISIONS}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"eval.backend: {self.backend!r}; allowed {BACKENDS}")
+        if self.backend == "mujoco" and self.noisy:
+            raise ValueError("eval.backend: 'mujoco' simulates the nominal model without "
+                             "observation noise or env-factor randomisation; noisy=True needs "
+                             "backend='mjx' (launch/evaluate.py --backend=mjx)")
         h = self.heading_hold
         if h is not None and (isinstance(h, bool) or not isinstance(h, (int, float))
                               or not (np.isfinite(h) and h > 0)):
@@ -159,6 +189,8 @@ def settings_from_config(config, **overrides) -> Settings:
         kw["speeds_per_call"] = e.speeds_per_call  # validate() checks it is an int
     if e.get("heading_hold") is not None:
         kw["heading_hold"] = e.heading_hold
+    if "backend" in e:  # runs trained before the field existed evaluate in MJX
+        kw["backend"] = e.backend
     for k, v in overrides.items():
         if v is not None:
             kw[k] = tuple(v) if k in ("robots", "speeds") else v
@@ -374,6 +406,11 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
     from mcarl import api
 
     settings.validate()
+    if settings.backend == "mujoco":
+        if per_robot:
+            raise ValueError("per_robot: the one-program / per-robot choice is MJX's; "
+                             "backend='mujoco' runs every robot in one MuJoCo C batch")
+        return _evaluate_mujoco(policy, settings, key=key, env_config=env_config)
     key = jax.random.PRNGKey(0) if key is None else key
     n = settings.num_envs
     base_env = env_config if env_config is not None else (
@@ -406,6 +443,51 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
                                        heading_hold=settings.heading_hold)
         return {robot: _robot_rows(robot, trajs[robot], cmd, speeds, settings)
                 for robot in settings.robots}
+
+    return sweep_in_calls(settings, run_call)
+
+
+def mujoco_models(settings: Settings, env_config) -> list:
+    """The MuJoCo C models of the ``mujoco`` backend, one per robot: the project's MJCF of the
+    robot exactly as the MJX evaluation env builds it (``settings.collisions``, the env
+    config's joint frictionloss flag and physics timestep ``sim_dt``, the MJCF's solver
+    options), with the spec's PD actuators (``sim2sim.prepare_model``)."""
+    from mcarl import sim2sim
+
+    return [sim2sim.prepare_model(robot, collisions=settings.collisions,
+                                  frictionloss=bool(env_config.get("frictionloss", True)),
+                                  options=dict(timestep=float(env_config.sim_dt)))
+            for robot in settings.robots]
+
+
+def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
+                     threads: Optional[int] = None) -> List[Dict[str, Any]]:
+    """Sweep rows of the ``mujoco`` backend: every robot x speed x env in one MuJoCo C batch
+    per call of ``sweep_in_calls`` (``sim2sim.evaluate``: float64, PD at every physics step,
+    the deterministic student applied once per policy step to the whole batch). Env ``j`` of
+    every (robot, speed) starts from the same joint-noise draw (``seed``, from ``key``), so a
+    chunked sweep's rows are the one-call sweep's rows."""
+    from mcarl import sim2sim
+
+    if policy is None:
+        raise ValueError("backend='mujoco' needs a policy (the zero-action baseline runs in MJX)")
+    base_env = env_config if env_config is not None else policy.config.env
+    models = mujoco_models(settings, base_env)
+    seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
+    threads = threads or max(1, os.cpu_count() or 1)
+    keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
+
+    def run_call(speeds, index):
+        res = sim2sim.evaluate(policy, models, commands=list(speeds),
+                               num_envs=settings.num_envs, seconds=settings.seconds,
+                               settle_seconds=settings.settle_seconds, seed=seed,
+                               threads=threads, heading_hold=settings.heading_hold)
+        out = {}
+        for robot, r in zip(settings.robots, res):
+            stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
+                     for k in keys}
+            out[robot] = sweep_rows(robot, speeds, stats)
+        return out
 
     return sweep_in_calls(settings, run_call)
 
@@ -534,8 +616,9 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate,
-    speeds_per_call, heading_hold
-    (None = the run's ``config.eval`` value). ``collisions``: the evaluation env's collisions,
+    speeds_per_call, heading_hold, backend
+    (None = the run's ``config.eval`` value; the teacher path and ``noisy=True`` exist in MJX
+    only, so without a ``backend`` they evaluate there). ``collisions``: the evaluation env's collisions,
     "all" (full body, default) or "feet", whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a
     simulation-only diagnostic; written to ``<run>/eval_teacher`` by default).
@@ -545,7 +628,12 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
 
     policy = api.load_policy(run, seed=seed, step=step, policy_path=policy_path)
     config = policy.config
+    if overrides.get("backend") is None and (policy_path != "student" or overrides.get("noisy")):
+        overrides["backend"] = "mjx"  # what only the MJX env has, asked for without a backend
     settings = settings_from_config(config, collisions=collisions, **overrides)
+    if policy_path != "student" and settings.backend != "mjx":
+        raise ValueError(f"policy_path={policy_path!r} reads the env's privileged factors: "
+                         "it needs backend='mjx' (launch/evaluate.py --backend=mjx)")
     sweep = evaluate_policy(policy, settings, key=key, per_robot=per_robot)
     table = table_rows(sweep, settings, variant=str(config.variant),
                        inputs=INPUT_NAMES.get(config.network.input_set,
@@ -558,6 +646,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     meta = dict(run=os.path.abspath(run), checkpoint_step=policy.step, seed=seed,
                 policy_path=policy_path,
                 rollout="per_robot" if per_robot else "one_program",
+                backend=settings.backend,
                 variant=config.variant, train_robot=config.env.robot,
                 train_collisions=str(config.env.get("collisions", "feet")),
                 settings=dataclasses.asdict(settings), definition=DEFINITION)

@@ -826,7 +826,8 @@ class CommandStats:
     fall_rate: float
     time_to_fall_s: Optional[float]  # mean over the envs that fell; None if none fell
     num_envs: int
-    per_env: Dict[str, List[Any]]    # speed, vy, yaw_rate_error, heading_change_deg, fell,
+    per_env: Dict[str, List[Any]]    # speed, error (|vx - cmd vx|), vy, yaw_rate_error,
+    #                                  heading_change_deg, fell,
     #                                  fall_time_s (None: did not fall), diverged
 
 
@@ -902,7 +903,8 @@ def _command_stats(cmd, stats, fall_time, diverged) -> CommandStats:
         fall_rate=float(np.mean(fell)),
         time_to_fall_s=float(np.mean(fall_time[fell])) if fell.any() else None,
         num_envs=int(len(fell)),
-        per_env=dict(speed=stats["speed"].tolist(), vy=stats["vy"].tolist(),
+        per_env=dict(speed=stats["speed"].tolist(), error=stats["error"].tolist(),
+                     vy=stats["vy"].tolist(),
                      yaw_rate_error=stats["yaw_rate_error"].tolist(),
                      heading_change_deg=stats["heading_change_deg"].tolist(),
                      fell=fell.tolist(), fall_time_s=ft, diverged=list(map(bool, diverged))))

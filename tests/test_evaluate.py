@@ -546,3 +546,51 @@ def test_evaluate_script_compares_runs(evaluated, tmp_path):
     with open(tmp_path / "transfer.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 6 and {r["robot"] for r in rows} == {"go2", "mini_cheetah", "a1"}
+
+
+def test_mujoco_backend(evaluated, tmp_path):
+    """backend='mujoco': the same sweep in MuJoCo C. Its rows are the rows of one direct
+    sim2sim.evaluate call over every speed on the same models (the chunked sweep and the
+    per-env conversion lose nothing), in the MJX rows' format, with the backend recorded; the
+    zero-action policy, the noisy setting, the teacher path and the per-robot path are
+    refused by name; and on this (3-iteration) policy the two simulators give the same
+    standing speeds and falls at every command within the tolerances below."""
+    from mcarl import sim2sim
+
+    run, mjx_res = evaluated
+    out = str(tmp_path / "eval_c")
+    res = ev.evaluate(run["workdir"], backend="mujoco", out_dir=out, **TINY)
+    assert res.meta["backend"] == "mujoco" and res.settings.backend == "mujoco"
+    with open(os.path.join(out, "eval.json")) as f:
+        assert json.load(f)["backend"] == "mujoco"
+    assert [(r["robot"], r["cmd_vx"]) for r in res.sweep] == [
+        (rb, v) for rb in ROBOTS for v in SPEEDS]
+    assert all(set(ev.SWEEP_FIELDS) <= set(r) for r in res.sweep)
+    policy = api.load_policy(run["workdir"])
+    models = ev.mujoco_models(res.settings, policy.config.env)
+    direct = sim2sim.evaluate(policy, models, commands=list(SPEEDS), num_envs=2, seconds=1.0,
+                              settle_seconds=0.2, seed=0)
+    for robot, r in zip(ROBOTS, direct):
+        rows = [x for x in res.sweep if x["robot"] == robot]
+        for row, c in zip(rows, r.commands):
+            assert row["speed_mean"] == pytest.approx(c.speed_mean, abs=1e-12)
+            assert row["fall_rate"] == c.fall_rate
+            assert row["vy_mean"] == pytest.approx(c.vy_mean, abs=1e-12)
+            assert row["heading_change_deg"] == pytest.approx(c.heading_change_deg, abs=1e-9)
+            assert row["tracking_error"] == pytest.approx(np.mean(c.per_env["error"]),
+                                                          abs=1e-12)
+    # the same policy in the two simulators (different initial joint-noise draws)
+    for a, b in zip(res.sweep, mjx_res.sweep):
+        assert a["fall_rate"] == b["fall_rate"], (a, b)
+        assert abs(a["speed_mean"] - b["speed_mean"]) < 0.05, (a, b)
+    s = res.settings
+    with pytest.raises(ValueError, match="noisy=True needs backend='mjx'"):
+        dataclasses.replace(s, noisy=True).validate()
+    with pytest.raises(ValueError, match="eval.backend: 'bullet'"):
+        dataclasses.replace(s, backend="bullet").validate()
+    with pytest.raises(ValueError, match="needs a policy"):
+        ev.evaluate_policy(None, s)
+    with pytest.raises(ValueError, match="per_robot"):
+        ev.evaluate_policy(policy, s, per_robot=True)
+    with pytest.raises(ValueError, match="needs backend='mjx'"):
+        ev.evaluate(run["workdir"], backend="mujoco", policy_path="teacher", write=False, **TINY)
