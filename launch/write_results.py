@@ -483,8 +483,10 @@ def main(argv=None):
                   _read(args.bench_sharded).strip(), ""]
     if args.bench_eval and os.path.isfile(args.bench_eval):
         lines += ["## Evaluation wall time", "",
-                  "`python bench/eval_time.py --run=RUN --repeats 1` (each mode a fresh process: "
-                  "load, build, compile and roll out, as `launch/evaluate.py`)", "",
+                  "`python bench/eval_time.py --run=RUN --modes mjx:3 mujoco:3 --repeats 2` (each "
+                  "mode a fresh process: load, build, compile and roll out, as "
+                  "`launch/evaluate.py`; MJX against MuJoCo C, the CPU scales' default backend)",
+                  "",
                   _read(args.bench_eval).strip(), ""]
     if args.notes and os.path.isfile(args.notes):
         lines += [_read(args.notes).strip(), ""]

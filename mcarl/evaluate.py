@@ -31,20 +31,23 @@ Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
 -------------------------------------------------------------------
 * ``mjx`` (the paper and test scales): the rollouts above, in the training env (MJX, float32):
   one compiled program for every robot -- the fast path on an accelerator, and the only one
-  with ``noisy=True``. On 2 CPU cores the program compiles in ~30 s and simulates ~5k env
-  steps/s, ~110 s for the quickstart sweep.
+  with ``noisy=True``. On 2 CPU cores the program compiles in ~30-40 s and simulates ~5k env
+  steps/s.
 * ``mujoco`` (the CPU scales, quickstart and long): the same sweep in MuJoCo C
   (``mcarl.sim2sim.evaluate``: float64, the model's own solver, the PD law at every physics
   step) on the same MJCF the MJX env builds (``mujoco_models``: the robot's project model,
   ``collisions``, the env's frictionloss flag and ``sim_dt``), the deterministic student
   jitted once and applied to the whole batch of robots x speeds x envs per policy step. No
-  physics compile, ~5x MJX's CPU throughput: ~15 s for the quickstart sweep on 2 cores
-  (``bench/eval_time.py``). Env ``j`` of every (robot, speed) starts from the default pose
-  plus the ``init.joint_noise`` draw ``j`` of ``seed`` (sim2sim's initial state), and a fall is
+  physics compile and ~5x MJX's CPU throughput (``bench/eval_time.py``). Env ``j`` of every
+  (robot, speed) starts from the default pose plus the ``init.joint_noise`` draw ``j`` of
+  ``seed`` (sim2sim's initial state), and a fall is
   sim2sim's (base below 0.15 m above the floor, tilt above 60 deg, or a non-finite action)
   rather than the env's termination (which also ends an episode on a trunk / hip floor
-  contact). Measured on runs/qs14: every sweep speed within 0.02 m/s of the MJX backend's and
-  the same failing commands (docs/results.md, "Evaluation wall time").
+  contact). Measured on runs/qs14 (36 robot x speed rows): at the 21 commands where no env
+  fell, speeds within 0.025 m/s of the MJX backend's; the same Table 3 cells within 0.03 m/s
+  and the same first failing command per robot; where episodes fall the speeds differ by up
+  to 0.28 m/s (a fall comes at another time, and MJX also ends an episode on a trunk / hip
+  contact). Wall time 32 s against 228 s in MJX, contended (bench/eval_time.py).
 
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
 steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
