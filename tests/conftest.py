@@ -27,11 +27,17 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # Compile for the tests at XLA's backend optimisation level 0: the suite is compile-bound (tiny
 # batches, a few iterations), and level 0 cuts a training program's compile by ~40 % (p3 at the
 # test size: 56 s -> 41 s end to end, tracing included). The numbers are the same programs' (no
-# fast-math either way); ``MCARL_TEST_XLA_OPT=default`` compiles as users do.
+# fast-math either way); ``MCARL_TEST_XLA_OPT=default`` compiles as users do. LLVM's expensive
+# passes are skipped too (what jax_disable_most_optimizations sets besides the level):
+# tests/test_paper_recipe.py 102 / 106 s -> 83 / 90 s, two pairs alternated on a loaded
+# machine.
 if os.environ.get("MCARL_TEST_XLA_OPT", "0") != "default":
-    _flag = "--xla_backend_optimization_level=" + os.environ.get("MCARL_TEST_XLA_OPT", "0")
-    if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
+    _flags = {"xla_backend_optimization_level": os.environ.get("MCARL_TEST_XLA_OPT", "0"),
+              "xla_llvm_disable_expensive_passes": "true"}
+    for _name, _value in _flags.items():
+        if _name not in os.environ.get("XLA_FLAGS", ""):
+            os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                       f" --{_name}={_value}").strip()
 
 
 def _machine_key() -> str:
