@@ -12,7 +12,8 @@ can be killed and re-run at any point and continues where it stopped):
 1. train ``configs/<variant>.py:<scale>`` with ``--config.num_seeds=S`` (the S seeds in one
    compiled program) into ``<root>/<variant>``; an interrupted run is resumed from its newest
    checkpoint (``launch/train.py --resume``); ``train_done.json`` marks a finished one;
-2. evaluate every seed's deployed student in the project's MJX evaluation (``mcarl.evaluate``,
+2. evaluate every seed's deployed student in the project's evaluation (``mcarl.evaluate``, the
+   config's ``eval.backend``: MuJoCo C at the quickstart scale, MJX before that existed;
    full-body collisions) into ``<root>/<variant>/eval_seed<s>/``;
 3. run every seed through the MuJoCo C sim-to-sim robustness grid (``bench/robustness.py``,
    the ``--grid_cells`` subset) into ``<root>/<variant>/robustness_seed<s>/``;
@@ -128,6 +129,7 @@ def collect(root: str, variants) -> Dict[str, dict]:
         for s in seeds:
             with open(os.path.join(wd, f"eval_seed{s}", "eval.json")) as f:
                 ev = json.load(f)
+            rec.setdefault("backends", []).append(ev.get("backend", "mjx"))
             table = {row["robot"]: row for row in ev["table"]}
             for r in ROBOT_ORDER:
                 if r in table:
@@ -162,10 +164,15 @@ def table_markdown(data: Dict[str, dict], *, title: str = "") -> str:
     if title:
         lines += [title, ""]
     heads = ["Variant", "Inputs", "Curriculum", "seeds"] + [ROBOT_TITLES[r] for r in ROBOT_ORDER]
+    names = {"mjx": "MJX", "mujoco": "MuJoCo C"}
+    used = sorted({b for rec in data.values() for b in rec.get("backends", [])}) or ["mjx"]
+    where = (f"the project's {names[used[0]]} evaluation" if len(used) == 1 else
+             "the project's evaluation, in " + " and ".join(names[b] for b in used) +
+             " (mixed: compare within one backend)")
     lines += ["Table 3 cell (m/s, mean ± std over seeds of each seed's cell; paper's value "
               "in brackets). A cell is the mean forward speed at the highest command before "
               "the first one with >= 50 % falls (mcarl/evaluate.py), deterministic student "
-              "policy, the project's MJX evaluation with full-body collisions.", "",
+              f"policy, {where} with full-body collisions.", "",
               "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     for v, rec in data.items():
         inputs, cur, paper = PAPER_TABLE3[v]
