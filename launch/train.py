@@ -4,6 +4,7 @@
     python launch/train.py --config=configs/p3.py:long --config.env.robot=go2 \
         --config.ppo.num_envs=512 --workdir=runs/p3_go2
     python launch/train.py --config=configs/p3.py --workdir=runs/p3 --resume   # continue a run
+    python launch/train.py --config=configs/p3.py --workdir=runs/p3 --overwrite  # start over
 
 Writes ``<workdir>/config.json``, ``metrics.csv``, TensorBoard events under ``tb/`` and orbax
 checkpoints of the whole train state under ``checkpoints/``. Invalid configs fail before any
@@ -20,6 +21,8 @@ from ml_collections import config_flags  # noqa: E402
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/quickstart.py", "experiment config")
 _WORKDIR = flags.DEFINE_string("workdir", None, "run directory (default: config.run.workdir)")
 _RESUME = flags.DEFINE_bool("resume", False, "continue from the newest checkpoint in workdir")
+_OVERWRITE = flags.DEFINE_bool("overwrite", False, "move an earlier run in workdir to "
+                                "<workdir>/.replaced/<time>/ and start over")
 _MAX_IT = flags.DEFINE_integer("max_iterations", None, "stop after this many iterations")
 
 
@@ -31,7 +34,7 @@ def main(argv):
     from mcarl import run
 
     out = run.train(_CONFIG.value, _WORKDIR.value, resume=_RESUME.value,
-                    max_iterations=_MAX_IT.value)
+                    overwrite=_OVERWRITE.value, max_iterations=_MAX_IT.value)
     print(f"trained {out['iterations']} iterations in {out['wall_s']:.0f} s -> {out['workdir']}")
 
 

@@ -29,6 +29,9 @@ A run that cannot silently go bad
   whose parameters are finite (:func:`mcarl.checkpoint.restore_newest`, a warning naming each
   skipped path); the skipped newer steps are moved to ``checkpoints/.unreadable/`` so that the
   resumed run saves those steps again; if none can be read the run fails listing every path.
+* A fresh run in a workdir holding an earlier run's checkpoints is refused
+  (:func:`prepare_workdir`; ``overwrite=True`` moves the earlier run aside first): its saves
+  would be skipped at every existing step and the earlier policy would stay the newest.
 * Resume under another recipe: ``resume=True`` first compares the config with the workdir's
   ``config.json`` and refuses (naming each field) when anything but the ``run`` / ``eval``
   sections differs (:func:`check_resume_config`), so a resumed run is the run it continues.
@@ -322,17 +325,60 @@ def check_resume_config(config, workdir: str) -> None:
             "continue the run as it was started, or train into a new workdir.")
 
 
+def _checkpoint_steps(workdir: str) -> List[int]:
+    ck = os.path.join(workdir, "checkpoints")
+    return sorted(int(d) for d in os.listdir(ck) if d.isdigit()) if os.path.isdir(ck) else []
+
+
+def prepare_workdir(config, workdir: str, *, resume: bool = False,
+                    overwrite: bool = False) -> Optional[str]:
+    """Check (and with ``overwrite`` clear) ``workdir`` before a run starts; nothing compiles.
+
+    * ``resume``: :func:`check_resume_config`.
+    * A fresh start in a workdir that holds checkpoints of an earlier run is refused: its saves
+      would skip every step that already exists (checkpoints are never overwritten), so the
+      earlier run's last checkpoint would stay the newest and be the policy every evaluation
+      loads. ``overwrite=True`` moves everything in the workdir to
+      ``<workdir>/.replaced/<time>/`` first (nothing is deleted) and returns that path.
+    """
+    if resume and overwrite:
+        raise ValueError("resume and overwrite: choose one (continue the run in the workdir, or "
+                         "move it aside and start over)")
+    if resume:
+        check_resume_config(config, workdir)
+        return None
+    steps = _checkpoint_steps(workdir)
+    if not steps:
+        return None
+    if not overwrite:
+        raise ValueError(
+            f"workdir {workdir} already holds checkpoints of an earlier run (steps "
+            f"{steps[0]}..{steps[-1]}): a fresh run there would keep that run's newest "
+            "checkpoint as its own. Pass --resume to continue it, --overwrite to move it "
+            f"aside (to {os.path.join(workdir, '.replaced')}/) and start over, or another "
+            "--workdir.")
+    dest = os.path.join(workdir, ".replaced", time.strftime("%Y%m%dT%H%M%S"))
+    os.makedirs(dest)
+    for name in os.listdir(workdir):
+        if name != ".replaced":
+            os.replace(os.path.join(workdir, name), os.path.join(dest, name))
+    return dest
+
+
 def train(config, workdir: Optional[str] = None, *, resume: bool = False,
-          max_iterations: Optional[int] = None, progress: bool = True) -> Dict[str, Any]:
+          overwrite: bool = False, max_iterations: Optional[int] = None,
+          progress: bool = True) -> Dict[str, Any]:
     """Train per ``config``; returns {"state", "history", "workdir", "iterations", "wall_s"}.
 
     ``max_iterations`` stops early (after that many iterations in total, counting the ones a
     resumed run had already done) -- used to simulate an interrupted run in tests.
+    ``resume`` / ``overwrite``: what to do with a workdir that holds a run (``prepare_workdir``).
     """
     mcfg.validate(config)
     workdir = os.path.abspath(workdir or config.run.workdir)
-    if resume:
-        check_resume_config(config, workdir)
+    moved = prepare_workdir(config, workdir, resume=resume, overwrite=overwrite)
+    if moved and progress:
+        print(f"the earlier run in {workdir} was moved to {moved}")
     os.makedirs(workdir, exist_ok=True)
     with open(os.path.join(workdir, "config.json"), "w") as f:
         json.dump(ckpt.to_jsonable(config.to_dict()), f, indent=1)

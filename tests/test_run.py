@@ -137,3 +137,24 @@ def test_resume_refuses_another_recipe(tmp_path):
     same = _config()
     same.run.log_every = 3
     run.check_resume_config(same, wd)
+
+
+def test_fresh_run_refuses_a_workdir_with_checkpoints(tmp_path):
+    """A fresh run into a workdir holding an earlier run's checkpoints would skip its saves at
+    every existing step and leave the earlier policy as the newest checkpoint: refused before
+    anything compiles; ``overwrite`` moves the earlier run aside (nothing deleted)."""
+    wd = str(tmp_path)
+    os.makedirs(os.path.join(wd, "checkpoints", "25"))
+    with open(os.path.join(wd, "metrics.csv"), "w") as f:
+        f.write("iteration\n25\n")
+    with pytest.raises(ValueError, match=r"already holds checkpoints .*steps 25\.\.25.*--resume"
+                       r".*--overwrite"):
+        run.train(_config(), wd, progress=False)
+    with pytest.raises(ValueError, match="choose one"):
+        run.prepare_workdir(_config(), wd, resume=True, overwrite=True)
+    moved = run.prepare_workdir(_config(), wd, overwrite=True)
+    assert os.path.dirname(moved) == os.path.join(wd, ".replaced")
+    assert sorted(os.listdir(wd)) == [".replaced"]
+    assert sorted(os.listdir(moved)) == ["checkpoints", "metrics.csv"]
+    assert os.listdir(os.path.join(moved, "checkpoints")) == ["25"]
+    assert run.prepare_workdir(_config(), wd) is None  # nothing left to refuse
