@@ -12,9 +12,9 @@ can be killed and re-run at any point and continues where it stopped):
 1. train ``configs/<variant>.py:<scale>`` with ``--config.num_seeds=S`` (the S seeds in one
    compiled program) into ``<root>/<variant>``; an interrupted run is resumed from its newest
    checkpoint (``launch/train.py --resume``); ``train_done.json`` marks a finished one;
-2. evaluate every seed's deployed student in the project's evaluation (``mcarl.evaluate``, the
-   config's ``eval.backend``: MuJoCo C at the quickstart scale, MJX before that existed;
-   full-body collisions) into ``<root>/<variant>/eval_seed<s>/``;
+2. evaluate every seed's deployed student in the project's evaluation (``mcarl.evaluate``,
+   full-body collisions; ``--eval_backend``, one for every variant: MJX by default, as the
+   tables made so far, or MuJoCo C) into ``<root>/<variant>/eval_seed<s>/``;
 3. run every seed through the MuJoCo C sim-to-sim robustness grid (``bench/robustness.py``,
    the ``--grid_cells`` subset) into ``<root>/<variant>/robustness_seed<s>/``;
 4. write ``<root>/table.md`` (and ``table.json``): the Table 3 cells (mean +- std over seeds of
@@ -93,8 +93,9 @@ def evaluate(variant: str, wd: str, args) -> None:
             continue
         _run([sys.executable, "-c",
               "import sys; from mcarl import evaluate as ev; "
-              "ev.evaluate(sys.argv[1], seed=int(sys.argv[2]), out_dir=sys.argv[3])",
-              wd, str(s), out])
+              "ev.evaluate(sys.argv[1], seed=int(sys.argv[2]), out_dir=sys.argv[3], "
+              "backend=sys.argv[4])",
+              wd, str(s), out, args.eval_backend])
 
 
 def grid(variant: str, wd: str, args) -> None:
@@ -239,7 +240,9 @@ def write_table(root: str, variants, args=None) -> str:
         desc = (f"`python launch/ablation.py --root={shown} --variants={','.join(variants)} "
                 f"--scale={args.scale} --num_seeds={args.num_seeds}"
                 + (f" --total_env_steps={args.total_env_steps}" if args.total_env_steps else "")
-                + "".join(f" --override={o}" for o in args.override) + "`")
+                + "".join(f" --override={o}" for o in args.override)
+                + (f" --eval_backend={args.eval_backend}"
+                   if getattr(args, "eval_backend", "mjx") != "mjx" else "") + "`")
     md = table_markdown(data, title=desc)
     with open(os.path.join(root, "table.md"), "w") as f:
         f.write(md)
@@ -262,6 +265,9 @@ def main(argv: Optional[List[str]] = None) -> None:
                     help="extra config field, e.g. env.morph_preset=paper (repeatable)")
     ap.add_argument("--grid_cells", default=DEFAULT_GRID_CELLS,
                     help="bench/robustness.py cells per seed ('' = skip the grid)")
+    ap.add_argument("--eval_backend", default="mjx", choices=("mjx", "mujoco"),
+                    help="the evaluation's simulator, one for every variant so the table "
+                         "compares like with like (MJX: the runs/ablation2 table's)")
     ap.add_argument("--table_only", action="store_true")
     args = ap.parse_args(argv)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]

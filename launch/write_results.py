@@ -7,7 +7,8 @@
         [--out=docs/results.md]
 
 Reads, for each run given: ``metrics.csv`` (training curve), ``eval/`` (``launch/evaluate.py``:
-Table 3 and the vx / vy / yaw sweep in the project's MJX env, full-body collisions),
+Table 3 and the vx / vy / yaw sweep in the project's MJX env or in MuJoCo C on the same model,
+as ``eval.json`` says, full-body collisions),
 ``robustness/grid.json`` (``bench/robustness.py``: MuJoCo C sim-to-sim over model variations)
 and ``timings.json`` when present (wall times of the README steps in seconds, e.g.
 ``{"train_s": 1100, "evaluate_s": 200}``, measured by whoever ran them).
@@ -127,7 +128,7 @@ MAX_FALL_OPENED = 0.10  # issue 11: fall rate at the commands HACL has opened
 
 def hacl_frontier(cfg: dict, metrics: List[Dict[str, str]],
                   sweep: List[Dict[str, str]]) -> List[str]:
-    """Issue 11's HACL target: the MJX evaluation's fall rate at the forward commands the
+    """Issue 11's HACL target: the evaluation's fall rate at the forward commands the
     curriculum opened beyond its initial box (final ``curriculum/vx_max`` of the run, the
     largest over seeds) stays below 10 %."""
     cur = cfg.get("curriculum", {})
@@ -242,7 +243,9 @@ def archive(run: str, dst: str) -> str:
     if os.path.isdir(dst):
         shutil.rmtree(dst)
     for dirpath, dirnames, filenames in os.walk(run):
-        dirnames[:] = sorted(d for d in dirnames if d not in ARCHIVE_SKIP_DIRS)
+        # (dot directories: a run moved aside by train.py --overwrite, .replaced/)
+        dirnames[:] = sorted(d for d in dirnames
+                             if d not in ARCHIVE_SKIP_DIRS and not d.startswith("."))
         for name in filenames:
             if name in ARCHIVE_FILES:
                 rel = os.path.relpath(os.path.join(dirpath, name), run)

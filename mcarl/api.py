@@ -165,14 +165,23 @@ def _fill_missing(d: Dict[str, Any], default: Dict[str, Any]) -> Dict[str, Any]:
     return out
 
 
+# Fields added after runs were written whose value for those older runs is not today's
+# default: eval.backend (the CPU scales now evaluate in MuJoCo C; runs written before the field
+# existed were evaluated in MJX, and re-evaluating one keeps its numbers comparable).
+LEGACY_VALUES = {("eval", "backend"): "mjx"}
+
+
 def config_from_dict(d: Dict[str, Any]) -> ml_collections.ConfigDict:
     """A top-level config from its ``to_dict()`` / ``config.json`` form.
 
     Fields added to the config after the run was written (e.g. ``env.frictionloss``) take the
-    current defaults of the run's variant and scale, so older runs still load; a run whose
-    networks no longer fit the env's observation layout fails at restore with orbax's shape
-    error.
+    current defaults of the run's variant and scale (those of ``LEGACY_VALUES`` that value), so
+    older runs still load; a run whose networks no longer fit the env's observation layout
+    fails at restore with orbax's shape error.
     """
+    for (section, key), value in LEGACY_VALUES.items():
+        if isinstance(d.get(section), dict) and key not in d[section]:
+            d = dict(d, **{section: dict(d[section], **{key: value})})
     if "variant" in d and "scale" in d and "env" in d:
         from mcarl import config as mcfg
 
@@ -401,8 +410,8 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
 
     ``env_config``: a base env config (e.g. a trained run's ``config.env``; default: the env's
     defaults). Sets ``morph_mode = "fixed"``, ``robot``, no mid-episode command resampling; with
-    ``noisy=False`` also observation noise off and nominal env factors (no domain
-    randomisation). ``episode_seconds`` raises the episode length to at least that (so a rollout
+    ``noisy=False`` also observation noise off, nominal env factors (no domain
+    randomisation) and no pushes. ``episode_seconds`` raises the episode length to at least that (so a rollout
     of that length has no time-outs).
     """
     from mcarl.envs import config as ecfg
@@ -418,6 +427,8 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
     if not noisy:
         c.obs.add_noise = False
         c.factors.randomize = False
+        if "push" in c:
+            c.push.interval_s = 0.0  # no training shoves (a 10 s evaluation would meet one)
     if episode_seconds is not None:
         c.episode_length_s = float(max(c.episode_length_s, episode_seconds))
     ecfg.validate(c)

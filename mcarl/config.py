@@ -199,7 +199,8 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
     if scale in ("quickstart", "long"):
         _cpu_pushes(c)
         # on 2 CPU cores MuJoCo C runs the evaluation sweep ~7x faster than MJX (no compile,
-        # ~5x the throughput; bench/eval_time.py) with the same numbers (mcarl/evaluate.py)
+        # ~5x the throughput; bench/eval_time.py); where no episode falls the speeds agree
+        # within 0.025 m/s (mcarl/evaluate.py, "Backends")
         c.eval.backend = "mujoco"
     if scale in ("quickstart", "long"):
         _cpu_curriculum(c)

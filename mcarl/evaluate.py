@@ -40,10 +40,10 @@ Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
   jitted once and applied to the whole batch of robots x speeds x envs per policy step. No
   physics compile and ~5x MJX's CPU throughput (``bench/eval_time.py``). Env ``j`` of every
   (robot, speed) starts from the default pose plus the ``init.joint_noise`` draw ``j`` of
-  ``seed`` (sim2sim's initial state), and a fall is
-  sim2sim's (base below 0.15 m above the floor, tilt above 60 deg, or a non-finite action)
-  rather than the env's termination (which also ends an episode on a trunk / hip floor
-  contact). Measured on runs/qs14 (36 robot x speed rows): at the 21 commands where no env
+  ``seed`` (sim2sim's initial state), and a fall is the base below the env's
+  ``termination.min_base_height`` above the floor or tilted beyond its ``max_tilt`` (or a
+  non-finite action); the env's termination on a trunk / hip floor contact has no
+  counterpart here. Measured on runs/qs14 (36 robot x speed rows): at the 21 commands where no env
   fell, speeds within 0.025 m/s of the MJX backend's; the same Table 3 cells within 0.03 m/s
   and the same first failing command per robot; where episodes fall the speeds differ by up
   to 0.28 m/s (a fall comes at another time, and MJX also ends an episode on a trunk / hip
@@ -477,14 +477,19 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
     base_env = env_config if env_config is not None else policy.config.env
     models = mujoco_models(settings, base_env)
     seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
-    threads = threads or max(1, os.cpu_count() or 1)
+    threads = threads or max(1, len(os.sched_getaffinity(0)))
+    # the env's termination thresholds (its trunk / hip contact termination has no sim2sim
+    # counterpart)
+    min_height = float(base_env.termination.min_base_height)
+    max_tilt_deg = float(np.degrees(base_env.termination.max_tilt))
     keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
 
     def run_call(speeds, index):
         res = sim2sim.evaluate(policy, models, commands=list(speeds),
                                num_envs=settings.num_envs, seconds=settings.seconds,
                                settle_seconds=settings.settle_seconds, seed=seed,
-                               threads=threads, heading_hold=settings.heading_hold)
+                               threads=threads, heading_hold=settings.heading_hold,
+                               min_height=min_height, max_tilt_deg=max_tilt_deg)
         out = {}
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
@@ -620,8 +625,9 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate,
     speeds_per_call, heading_hold, backend
-    (None = the run's ``config.eval`` value; the teacher path and ``noisy=True`` exist in MJX
-    only, so without a ``backend`` they evaluate there). ``collisions``: the evaluation env's collisions,
+    (None = the run's ``config.eval`` value; the teacher path, ``noisy=True`` and
+    ``per_robot`` exist in MJX only, so without a ``backend`` they evaluate there). Both
+    backends write the same ``<run>/eval/`` (``eval.json`` names the backend). ``collisions``: the evaluation env's collisions,
     "all" (full body, default) or "feet", whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a
     simulation-only diagnostic; written to ``<run>/eval_teacher`` by default).
@@ -631,8 +637,9 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
 
     policy = api.load_policy(run, seed=seed, step=step, policy_path=policy_path)
     config = policy.config
-    if overrides.get("backend") is None and (policy_path != "student" or overrides.get("noisy")):
-        overrides["backend"] = "mjx"  # what only the MJX env has, asked for without a backend
+    if overrides.get("backend") is None and (policy_path != "student" or overrides.get("noisy")
+                                             or per_robot):
+        overrides["backend"] = "mjx"  # what only the MJX path has, asked for without a backend
     settings = settings_from_config(config, collisions=collisions, **overrides)
     if policy_path != "student" and settings.backend != "mjx":
         raise ValueError(f"policy_path={policy_path!r} reads the env's privileged factors: "
@@ -648,7 +655,8 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     run_dir, _, _ = api.resolve_checkpoint(run)
     meta = dict(run=os.path.abspath(run), checkpoint_step=policy.step, seed=seed,
                 policy_path=policy_path,
-                rollout="per_robot" if per_robot else "one_program",
+                rollout=("mujoco_batch" if settings.backend == "mujoco" else
+                         "per_robot" if per_robot else "one_program"),
                 backend=settings.backend,
                 variant=config.variant, train_robot=config.env.robot,
                 train_collisions=str(config.env.get("collisions", "feet")),

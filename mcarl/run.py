@@ -301,8 +301,10 @@ def check_resume_config(config, workdir: str) -> None:
     under another recipe, and its results would name a config no iteration before the resume ran.
 
     Only what cannot change the computation may differ: the ``eval`` and ``run`` sections
-    (logging and checkpoint cadence, workdir). A workdir without checkpoints or without a saved
-    config is a fresh start and passes. Raises ValueError naming every differing field with its
+    (logging and checkpoint cadence, workdir). A field the saved config lacks (added since) is
+    compared with its default for the run's variant and scale; one this code no longer has is
+    ignored. A workdir without checkpoints or without a saved config is a fresh start and
+    passes. Raises ValueError naming every differing field with its
     saved and new value, before anything compiles.
     """
     saved_path = os.path.join(workdir, "config.json")
@@ -311,11 +313,15 @@ def check_resume_config(config, workdir: str) -> None:
     if not (has_ckpt and os.path.isfile(saved_path)):
         return
     with open(saved_path) as f:
-        saved = _flat(json.load(f))
+        raw = json.load(f)
+    # the saved config as this code reads it (api.config_from_dict: fields added since take the
+    # variant's and scale's defaults, as load_policy assumes), so that a field added to the
+    # config does not block every run started before it; fields since removed are not compared
+    saved = _flat(ckpt.to_jsonable(api.config_from_dict(raw).to_dict()))
     new = _flat(ckpt.to_jsonable(config.to_dict()))
     free = ("run.", "eval.")
-    diff = sorted(k for k in set(saved) | set(new)
-                  if not k.startswith(free) and saved.get(k, "<absent>") != new.get(k, "<absent>"))
+    diff = sorted(k for k in new
+                  if not k.startswith(free) and saved.get(k, "<absent>") != new[k])
     if diff:
         lines = "\n".join(f"  {k}: started with {saved.get(k, '<absent>')!r}, now "
                           f"{new.get(k, '<absent>')!r}" for k in diff)
@@ -338,8 +344,9 @@ def prepare_workdir(config, workdir: str, *, resume: bool = False,
     * A fresh start in a workdir that holds checkpoints of an earlier run is refused: its saves
       would skip every step that already exists (checkpoints are never overwritten), so the
       earlier run's last checkpoint would stay the newest and be the policy every evaluation
-      loads. ``overwrite=True`` moves everything in the workdir to
-      ``<workdir>/.replaced/<time>/`` first (nothing is deleted) and returns that path.
+      loads. ``overwrite=True`` moves everything in the workdir (checkpoints or not) to
+      ``<workdir>/.replaced/<time>/`` first (nothing is deleted) and returns that path
+      (None if the workdir was empty).
     """
     if resume and overwrite:
         raise ValueError("resume and overwrite: choose one (continue the run in the workdir, or "
@@ -348,7 +355,7 @@ def prepare_workdir(config, workdir: str, *, resume: bool = False,
         check_resume_config(config, workdir)
         return None
     steps = _checkpoint_steps(workdir)
-    if not steps:
+    if not steps and not overwrite:
         return None
     if not overwrite:
         raise ValueError(
@@ -357,11 +364,16 @@ def prepare_workdir(config, workdir: str, *, resume: bool = False,
             "checkpoint as its own. Pass --resume to continue it, --overwrite to move it "
             f"aside (to {os.path.join(workdir, '.replaced')}/) and start over, or another "
             "--workdir.")
-    dest = os.path.join(workdir, ".replaced", time.strftime("%Y%m%dT%H%M%S"))
+    names = [n for n in os.listdir(workdir) if n != ".replaced"] if os.path.isdir(workdir) else []
+    if not names:
+        return None
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    dest, i = os.path.join(workdir, ".replaced", stamp), 1
+    while os.path.exists(dest):
+        dest, i = os.path.join(workdir, ".replaced", f"{stamp}-{i}"), i + 1
     os.makedirs(dest)
-    for name in os.listdir(workdir):
-        if name != ".replaced":
-            os.replace(os.path.join(workdir, name), os.path.join(dest, name))
+    for name in names:
+        os.replace(os.path.join(workdir, name), os.path.join(dest, name))
     return dest
 
 

@@ -137,3 +137,22 @@ def test_pushes_on_at_the_cpu_run_scales_only():
             assert (c.env.push.interval_s, c.env.push.max_vel_xy) == (
                 (10.0, 1.0) if on else (0.0, 1.0)), (variant, scale)
     assert default_config().push.interval_s == 0.0
+
+
+def test_evaluation_backend_per_scale_and_for_older_runs():
+    """The CPU scales evaluate in MuJoCo C, the paper and test scales in MJX; a run written
+    before eval.backend existed reads as MJX (what it was evaluated in), not today's default;
+    evaluation env configs have no training pushes."""
+    from mcarl import api
+    from mcarl import config as mcfg
+
+    assert {s: mcfg.make("p3", s).eval.backend for s in ("quickstart", "long", "paper", "test")} \
+        == {"quickstart": "mujoco", "long": "mujoco", "paper": "mjx", "test": "mjx"}
+    d = api._jsonable(mcfg.make("p3", "quickstart").to_dict())
+    assert api.config_from_dict(d).eval.backend == "mujoco"
+    del d["eval"]["backend"]
+    assert api.config_from_dict(d).eval.backend == "mjx"
+    qs = mcfg.make("p3", "quickstart")
+    assert qs.env.push.interval_s > 0
+    assert api.env_config_for("go2", qs.env).push.interval_s == 0.0
+    assert api.env_config_for("go2", qs.env, noisy=True).push.interval_s == qs.env.push.interval_s

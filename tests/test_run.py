@@ -158,3 +158,34 @@ def test_fresh_run_refuses_a_workdir_with_checkpoints(tmp_path):
     assert sorted(os.listdir(moved)) == ["checkpoints", "metrics.csv"]
     assert os.listdir(os.path.join(moved, "checkpoints")) == ["25"]
     assert run.prepare_workdir(_config(), wd) is None  # nothing left to refuse
+
+
+def test_resume_compares_fields_added_since_with_their_defaults(tmp_path):
+    """A run started before a field existed resumes: the saved config is read as load_policy
+    reads it (the variant's and scale's defaults fill what it lacks), and a field the code no
+    longer has is not compared; a changed value of an added field is still named."""
+    wd = str(tmp_path)
+    saved = ckpt.to_jsonable(_config().to_dict())
+    del saved["env"]["push"]["max_vel_xy"]  # "added since"
+    saved["ppo"]["num_iterations"] = 7  # "removed since"
+    with open(os.path.join(wd, "config.json"), "w") as f:
+        json.dump(saved, f)
+    os.makedirs(os.path.join(wd, "checkpoints", "3"))
+    run.check_resume_config(_config(), wd)
+    other = _config()
+    other.env.push.max_vel_xy = 0.25
+    with pytest.raises(ValueError, match=r"env.push.max_vel_xy: started with 1.0, now 0.25"):
+        run.check_resume_config(other, wd)
+
+
+def test_overwrite_moves_any_earlier_run_aside(tmp_path):
+    """--overwrite moves what the workdir holds even without checkpoints (a run killed before
+    its first save leaves metrics and TensorBoard events), and twice in one second too."""
+    wd = str(tmp_path)
+    first = []
+    for _ in range(2):
+        with open(os.path.join(wd, "metrics.csv"), "w") as f:
+            f.write("iteration\n1\n")
+        first.append(run.prepare_workdir(_config(), wd, overwrite=True))
+    assert first[0] != first[1] and all(os.listdir(m) == ["metrics.csv"] for m in first)
+    assert run.prepare_workdir(_config(), wd, overwrite=True) is None  # empty: nothing to move
