@@ -126,6 +126,7 @@ def collect(root: str, variants) -> Dict[str, dict]:
                                                            else []) if d.startswith("eval_seed")
                        and os.path.exists(os.path.join(wd, d, "eval.json")))
         rec = dict(seeds=seeds, cells={r: [] for r in ROBOT_ORDER},
+                   best={r: [] for r in ROBOT_ORDER},
                    falls={r: [] for r in ROBOT_ORDER}, grid={})
         for s in seeds:
             with open(os.path.join(wd, f"eval_seed{s}", "eval.json")) as f:
@@ -135,6 +136,8 @@ def collect(root: str, variants) -> Dict[str, dict]:
             for r in ROBOT_ORDER:
                 if r in table:
                     rec["cells"][r].append(float(table[r]["speed_mean"]))
+                    if table[r].get("max_speed_mean") is not None:
+                        rec["best"][r].append(float(table[r]["max_speed_mean"]))
             sweep = ev["sweep"]
             for r in ROBOT_ORDER:
                 fr = [float(x["fall_rate"]) for x in sweep if x["robot"] == r
@@ -188,6 +191,19 @@ def table_markdown(data: Dict[str, dict], *, title: str = "") -> str:
             else:
                 row.append(f"pending [{pm:g} ± {ps:g}]")
         lines.append("| " + " | ".join(row) + " |")
+    if any(rec.get("best", {}).get(r) for rec in data.values() for r in ROBOT_ORDER):
+        # the cell is the speed at the highest command that does not fail, which is low for a
+        # policy that stands safely at commands it cannot walk: the fastest it walked as well
+        lines += ["", "Fastest mean forward speed over the commands before the first failing "
+                  "one (m/s, mean ± std over seeds; evaluate.py's max_speed_mean):", "",
+                  "| Variant | " + " | ".join(ROBOT_TITLES[r] for r in ROBOT_ORDER) + " |",
+                  "|---|" + "---|" * len(ROBOT_ORDER)]
+        for v, rec in data.items():
+            cells = []
+            for r in ROBOT_ORDER:
+                xs = rec.get("best", {}).get(r, [])
+                cells.append("{:.2f} ± {:.2f}".format(*_mean_std(xs)) if xs else "pending")
+            lines.append(f"| {v.upper()} | " + " | ".join(cells) + " |")
     lines += ["", "Worst fall rate at 0.5 / 1.0 / 1.5 m/s per robot (mean over seeds):", "",
               "| Variant | " + " | ".join(ROBOT_TITLES[r] for r in ROBOT_ORDER) + " |",
               "|---|" + "---|" * len(ROBOT_ORDER)]

@@ -9,6 +9,9 @@ cd "$(dirname "$0")/.."
 pick() {  # pick RUN_NAME TAG: the run directory, or its kept summaries
   if [ -f "runs/$1/config.json" ]; then echo "runs/$1"; else echo "docs/results/runs/$2"; fi
 }
+pick_root() {  # pick_root ROOT: a launch/ablation.py root, or its kept summaries
+  if [ -f "runs/$1/table.json" ]; then echo "runs/$1"; else echo "docs/results/runs/$1"; fi
+}
 bench() {  # bench FILE: a benchmark's table, or its kept copy ('' where neither exists)
   if [ -f "runs/$1" ]; then echo "runs/$1"; elif [ -f "docs/results/runs/$1" ]; then
     echo "docs/results/runs/$1"; fi
@@ -17,6 +20,7 @@ python launch/write_results.py --quickstart="$(pick qs14 quickstart)" \
   --quickstart_title="Quickstart recipe with pushes (the README main command's recipe since pushes became the CPU scales' default), seed 2 (run qs14: --config.seed=2 --config.env.push.interval_s=10 --config.env.push.max_vel_xy=1.0)" \
   --also "qs_s0=Quickstart without pushes (the README main command before that), seed 0: the command and seed of the archived qs7=$(pick quickstart qs_s0)" \
   --also "qs13=Quickstart without pushes, seed 1 (--config.seed=1)=$(pick qs13 qs13)" \
+  --ablation "Ablation on the fixed code, quickstart scale without pushes (the recipe it was begun with), 2 seeds per variant=$(pick_root ablation2)" \
   --bench="$(bench bench_env.md)" --bench_sharded="$(bench bench_sharded.md)" \
   --bench_eval="$(bench bench_eval.md)" \
   --notes=docs/results_notes.md "$@"

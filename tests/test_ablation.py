@@ -20,7 +20,7 @@ ROBOTS = ("go1", "go2", "mini_cheetah", "a1")
 def _eval_json(path, cells, falls):
     """An eval.json with one Table 3 row per robot and a 0.5 / 1.0 / 1.5 m/s sweep."""
     os.makedirs(path)
-    table = [dict(robot=r, speed_mean=c) for r, c in zip(ROBOTS, cells)]
+    table = [dict(robot=r, speed_mean=c, max_speed_mean=c + 0.5) for r, c in zip(ROBOTS, cells)]
     sweep = [dict(robot=r, cmd_vx=v, fall_rate=f if v == 1.0 else 0.0)
              for r, f in zip(ROBOTS, falls) for v in (0.0, 0.5, 1.0, 1.5)]
     with open(os.path.join(path, "eval.json"), "w") as f:
@@ -55,6 +55,10 @@ def test_table_from_runs_on_disk(tmp_path, capsys):
     # worst fall rate at 0.5-1.5 m/s, mean over seeds: Mini Cheetah (0.5 + 1) / 2 under P3
     falls = [ln for ln in md.splitlines() if ln.startswith("| P3 | ") and "%" in ln][0]
     assert "| 75% |" in falls
+    # the fastest speed before the first failing command, mean ± std over seeds
+    best = [ln for ln in md.splitlines() if ln.startswith("| P3 | ") and "[" not in ln
+            and "%" not in ln][0]
+    assert best.split("|")[2].strip() == f"{np.mean([1.5, 1.1]):.2f} ± {np.std([1.5, 1.1]):.2f}"
     assert "P3 20 min" in md  # the training wall time from train_done.json
     assert "P0 10 min (from iteration 50, resumed" in md
     assert "P3" in capsys.readouterr().out
