@@ -411,8 +411,8 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
     ``env_config``: a base env config (e.g. a trained run's ``config.env``; default: the env's
     defaults). Sets ``morph_mode = "fixed"``, ``robot``, no mid-episode command resampling; with
     ``noisy=False`` also observation noise off, nominal env factors (no domain
-    randomisation) and no pushes. ``episode_seconds`` raises the episode length to at least that (so a rollout
-    of that length has no time-outs).
+    randomisation) and no pushes. ``episode_seconds`` raises the episode length to at least
+    that (so a rollout of that length has no time-outs).
     """
     from mcarl.envs import config as ecfg
 

@@ -43,11 +43,12 @@ Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
   ``seed`` (sim2sim's initial state), and a fall is the base below the env's
   ``termination.min_base_height`` above the floor or tilted beyond its ``max_tilt`` (or a
   non-finite action); the env's termination on a trunk / hip floor contact has no
-  counterpart here. Measured on runs/qs14 (36 robot x speed rows): at the 21 commands where no env
-  fell, speeds within 0.025 m/s of the MJX backend's; the same Table 3 cells within 0.03 m/s
-  and the same first failing command per robot; where episodes fall the speeds differ by up
-  to 0.28 m/s (a fall comes at another time, and MJX also ends an episode on a trunk / hip
-  contact). Wall time 32 s against 228 s in MJX, contended (bench/eval_time.py).
+  counterpart here. Measured on runs/qs14 (36 robot x speed rows, at commit 20689c3, with
+  sim2sim's own 0.15 m / 60 deg fall thresholds): at the 21 commands where no env fell,
+  speeds within 0.025 m/s of the MJX backend's; the same Table 3 cells within 0.03 m/s and the
+  same first failing command per robot; where episodes fall the speeds differ by up to 0.28
+  m/s (a fall comes at another time, and MJX also ends an episode on a trunk / hip contact).
+  Wall time 32 s against 228 s in MJX, contended (bench/eval_time.py).
 
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
 steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
@@ -627,8 +628,9 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     speeds_per_call, heading_hold, backend
     (None = the run's ``config.eval`` value; the teacher path, ``noisy=True`` and
     ``per_robot`` exist in MJX only, so without a ``backend`` they evaluate there). Both
-    backends write the same ``<run>/eval/`` (``eval.json`` names the backend). ``collisions``: the evaluation env's collisions,
-    "all" (full body, default) or "feet", whatever the run trained with.
+    backends write the same ``<run>/eval/`` (``eval.json`` names the backend).
+    ``collisions``: the evaluation env's collisions, "all" (full body, default) or "feet",
+    whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a
     simulation-only diagnostic; written to ``<run>/eval_teacher`` by default).
     ``per_robot=True``: one compile per robot (the former path; see ``evaluate_policy``).
