@@ -43,12 +43,12 @@ Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
   ``seed`` (sim2sim's initial state), and a fall is the base below the env's
   ``termination.min_base_height`` above the floor or tilted beyond its ``max_tilt`` (or a
   non-finite action); the env's termination on a trunk / hip floor contact has no
-  counterpart here. Measured on runs/qs14 (36 robot x speed rows, at commit 20689c3, with
-  sim2sim's own 0.15 m / 60 deg fall thresholds): at the 21 commands where no env fell,
-  speeds within 0.025 m/s of the MJX backend's; the same Table 3 cells within 0.03 m/s and the
-  same first failing command per robot; where episodes fall the speeds differ by up to 0.28
-  m/s (a fall comes at another time, and MJX also ends an episode on a trunk / hip contact).
-  Wall time 32 s against 228 s in MJX, contended (bench/eval_time.py).
+  counterpart here. Measured on runs/qs14 (36 robot x speed rows): at the 17 where no env fell
+  in either backend, speeds within 0.024 m/s of the MJX backend's; Table 3 cells within 0.022
+  m/s and the same first failing command per robot; where episodes fall the speeds differ by
+  up to 0.28 m/s and fall rates by 1 env in 16 (a fall comes at another time, and MJX also
+  ends an episode on a trunk / hip contact). Wall time 32 s against 228 s in MJX, contended
+  (bench/eval_time.py).
 
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
 steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
