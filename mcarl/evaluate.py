@@ -47,8 +47,8 @@ Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
   in either backend, speeds within 0.024 m/s of the MJX backend's; Table 3 cells within 0.022
   m/s and the same first failing command per robot; where episodes fall the speeds differ by
   up to 0.28 m/s and fall rates by 1 env in 16 (a fall comes at another time, and MJX also
-  ends an episode on a trunk / hip contact). Wall time 32 s against 228 s in MJX, contended
-  (bench/eval_time.py).
+  ends an episode on a trunk / hip contact). Wall time 17.6 s against 147 s in MJX on 2
+  cores (bench/eval_time.py).
 
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
 steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
