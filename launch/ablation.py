@@ -50,6 +50,8 @@ PAPER_TABLE3 = {
 }
 DEFAULT_GRID_CELLS = "nominal,vendor_feet,hardware,hardest,push_1.0"
 GRID_SPEEDS = (0.5, 1.0, 1.5)
+# mcarl.evaluate.BACKEND_NAMES, here so that this script and write_results.py import no jax
+BACKEND_NAMES = {"mjx": "MJX", "mujoco": "MuJoCo C"}
 
 
 def _log(msg: str) -> None:
@@ -168,10 +170,9 @@ def table_markdown(data: Dict[str, dict], *, title: str = "") -> str:
     if title:
         lines += [title, ""]
     heads = ["Variant", "Inputs", "Curriculum", "seeds"] + [ROBOT_TITLES[r] for r in ROBOT_ORDER]
-    names = {"mjx": "MJX", "mujoco": "MuJoCo C"}
     used = sorted({b for rec in data.values() for b in rec.get("backends", [])}) or ["mjx"]
-    where = (f"the project's {names[used[0]]} evaluation" if len(used) == 1 else
-             "the project's evaluation, in " + " and ".join(names[b] for b in used) +
+    where = (f"the project's {BACKEND_NAMES[used[0]]} evaluation" if len(used) == 1 else
+             "the project's evaluation, in " + " and ".join(BACKEND_NAMES[b] for b in used) +
              " (mixed: compare within one backend)")
     lines += ["Table 3 cell (m/s, mean ± std over seeds of each seed's cell; paper's value "
               "in brackets). A cell is the mean forward speed at the highest command before "

@@ -353,7 +353,7 @@ def _eval_block(ev: str, run: str, cfg: dict, metrics, tag: str, docs_dir: str, 
         if os.path.isfile(os.path.join(ev, "eval.json")):
             with open(os.path.join(ev, "eval.json")) as f:
                 meta = json.load(f)
-        backend = {"mjx": "MJX", "mujoco": "MuJoCo C"}[meta.get("backend", "mjx")]
+        backend = _ablation().BACKEND_NAMES[meta.get("backend", "mjx")]
         out += [f"### {backend} evaluation (deterministic student, full-body collisions){title}",
                 "",
                 f"`python launch/evaluate.py --run={shown_path(run)}{flags}`", "", table.strip(), ""]
@@ -390,12 +390,19 @@ def _grid_block(rob: str, run: str, tag: str, docs_dir: str, title: str,
     return out
 
 
-def ablation_section(title: str, root: str) -> List[str]:
-    """The Table 3 ablation of a launch/ablation.py root, re-made from its run dirs."""
+def _ablation():
+    """launch/ablation.py as a module (the table code and the backend names)."""
     import sys
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import ablation
+
+    return ablation
+
+
+def ablation_section(title: str, root: str) -> List[str]:
+    """The Table 3 ablation of a launch/ablation.py root, re-made from its run dirs."""
+    ablation = _ablation()
 
     meta_path = os.path.join(root, "table.json")
     if not os.path.isfile(meta_path):

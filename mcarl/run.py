@@ -295,6 +295,11 @@ def _flat(d: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
     return out
 
 
+def _checkpoint_steps(workdir: str) -> List[int]:
+    ck = os.path.join(workdir, "checkpoints")
+    return sorted(int(d) for d in os.listdir(ck) if d.isdigit()) if os.path.isdir(ck) else []
+
+
 def check_resume_config(config, workdir: str) -> None:
     """Refuse to resume ``workdir`` with a config that trains differently from the one it started
     with (its ``config.json``): a resumed run would otherwise silently continue the saved state
@@ -308,9 +313,7 @@ def check_resume_config(config, workdir: str) -> None:
     saved and new value, before anything compiles.
     """
     saved_path = os.path.join(workdir, "config.json")
-    ck = os.path.join(workdir, "checkpoints")
-    has_ckpt = os.path.isdir(ck) and any(d.isdigit() for d in os.listdir(ck))
-    if not (has_ckpt and os.path.isfile(saved_path)):
+    if not (_checkpoint_steps(workdir) and os.path.isfile(saved_path)):
         return
     with open(saved_path) as f:
         raw = json.load(f)
@@ -323,17 +326,12 @@ def check_resume_config(config, workdir: str) -> None:
     diff = sorted(k for k in new
                   if not k.startswith(free) and saved.get(k, "<absent>") != new[k])
     if diff:
-        lines = "\n".join(f"  {k}: started with {saved.get(k, '<absent>')!r}, now "
-                          f"{new.get(k, '<absent>')!r}" for k in diff)
+        lines = "\n".join(f"  {k}: started with {saved.get(k, '<absent>')!r}, now {new[k]!r}"
+                          for k in diff)
         raise ValueError(
             f"resume: the config differs from the one {workdir} was started with "
             f"({saved_path}):\n{lines}\nPass --config.<field>=<started value> for each to "
             "continue the run as it was started, or train into a new workdir.")
-
-
-def _checkpoint_steps(workdir: str) -> List[int]:
-    ck = os.path.join(workdir, "checkpoints")
-    return sorted(int(d) for d in os.listdir(ck) if d.isdigit()) if os.path.isdir(ck) else []
 
 
 def prepare_workdir(config, workdir: str, *, resume: bool = False,
