@@ -41,14 +41,17 @@ Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
   physics compile and ~5x MJX's CPU throughput (``bench/eval_time.py``). Env ``j`` of every
   (robot, speed) starts from the default pose plus the ``init.joint_noise`` draw ``j`` of
   ``seed`` (sim2sim's initial state), and a fall is the base below the env's
-  ``termination.min_base_height`` above the floor or tilted beyond its ``max_tilt`` (or a
-  non-finite action); the env's termination on a trunk / hip floor contact has no
-  counterpart here. Measured on runs/qs14 (36 robot x speed rows): at the 17 where no env fell
-  in either backend, speeds within 0.024 m/s of the MJX backend's; Table 3 cells within 0.022
-  m/s and the same first failing command per robot; where episodes fall the speeds differ by
-  up to 0.28 m/s and fall rates by 1 env in 16 (a fall comes at another time, and MJX also
-  ends an episode on a trunk / hip contact). Wall time 17.6 s against 147 s in MJX on 2
-  cores (bench/eval_time.py).
+  ``termination.min_base_height`` above the floor, tilted beyond its ``max_tilt``, a geom of
+  its ``termination.contact_bodies`` (trunk, hips) below the floor (the env's geometric test,
+  ``sim2sim.evaluate(contact_bodies=...)``) or a non-finite action. Measured on runs/qs14 (36
+  robot x speed rows): at the 17 where no env fell in either backend, speeds within 0.024 m/s
+  of the MJX backend's; Table 3 cells within 0.022 m/s and the same first failing command per
+  robot; where episodes fall the speeds differ by up to 0.28 m/s and fall rates by 1 env in
+  16 (a fall comes at another time). The contact test moved the falling rows closer (A1 at
+  2.5 m/s: 0.284 -> 0.456 m/s against MJX's 0.442; Go1 at 3-4 m/s: 0.004-0.009 -> 0.000, as
+  MJX) and left the rows without falls unchanged. Wall time 17.6 s against 147 s in MJX on 2
+  cores before the contact test (bench/eval_time.py), which adds ~1 ms per policy step to
+  ~15 ms of physics.
 
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
 steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
@@ -479,10 +482,10 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
     models = mujoco_models(settings, base_env)
     seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
     threads = threads or max(1, len(os.sched_getaffinity(0)))
-    # the env's termination thresholds (its trunk / hip contact termination has no sim2sim
-    # counterpart)
+    # the env's termination: its height and tilt thresholds and its trunk / hip floor contact
     min_height = float(base_env.termination.min_base_height)
     max_tilt_deg = float(np.degrees(base_env.termination.max_tilt))
+    contact_bodies = tuple(base_env.termination.contact_bodies)
     keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
 
     def run_call(speeds, index):
@@ -490,7 +493,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
                                num_envs=settings.num_envs, seconds=settings.seconds,
                                settle_seconds=settings.settle_seconds, seed=seed,
                                threads=threads, heading_hold=settings.heading_hold,
-                               min_height=min_height, max_tilt_deg=max_tilt_deg)
+                               min_height=min_height, max_tilt_deg=max_tilt_deg,
+                               contact_bodies=contact_bodies)
         out = {}
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])

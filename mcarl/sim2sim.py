@@ -80,12 +80,18 @@ Metrics (per command; the definitions of mcarl/evaluate.py, ``evaluate.per_env_s
 Fall = base height above the floor below ``min_height`` (0.15 m), tilt of the base z axis above
 ``max_tilt_deg`` (60 deg), or divergence (non-finite qpos / qvel / action, or a MuJoCo warning
 BADQACC / BADQPOS / BADQVEL / BADCTRL: MuJoCo resets such data by itself, so the state after it
-is not used). A fallen env is no longer stepped. Valid steps = steps t >= round(settle_seconds /
-dt) before the fall. Per env: forward speed = mean body-frame vx over the valid steps (0 if it
-fell before: it counts as standing), lateral drift = mean body-frame vy, yaw-rate error = mean
-|w_z - cmd_wz|, heading change = unwrapped world yaw at the last valid step minus at the first
-(deg, + = left). Per command: mean +- std (population) over envs, fall rate, mean time to fall
-(s, of the envs that fell; None if none fell).
+is not used); with ``contact_bodies`` (``evaluate`` only; e.g. ``("trunk", "hip")``, what
+``mcarl.evaluate``'s MuJoCo C backend passes from the env's ``termination.contact_bodies``) also
+a geom of those bodies below the floor: its lowest point (spheres, capsules, cylinders, boxes,
+ellipsoids; the env's geometric test, ``envs.contacts.lowest_point_z``) under the floor height,
+whatever the geom's collision flags. The bodies are found through the joint map, so any MJCF
+works: "trunk" = the free joint's body, "hip" / "thigh" / "calf" = the bodies the four hip /
+thigh / calf joints move. A fallen env is no longer stepped. Valid steps = steps t >=
+round(settle_seconds / dt) before the fall. Per env: forward speed = mean body-frame vx over
+the valid steps (0 if it fell before: it counts as standing), lateral drift = mean body-frame
+vy, yaw-rate error = mean |w_z - cmd_wz|, heading change = unwrapped world yaw at the last
+valid step minus at the first (deg, + = left). Per command: mean +- std (population) over envs,
+fall rate, mean time to fall (s, of the envs that fell; None if none fell).
 
 Pushes (``push=Push(time_s, speed, angle_deg=None)``): at ``time_s`` the base's horizontal
 velocity jumps by ``speed`` m/s, the envs of a command pushed from spread directions (n = 4:
@@ -128,6 +134,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import mujoco
 import numpy as np
 
+from mcarl.envs import contacts
 from mcarl.systems.specs import JOINTS, LEGS
 
 __all__ = ["sim2sim", "evaluate", "prepare_model", "Sim2SimModel", "Sim2SimResult",
@@ -140,6 +147,7 @@ MIN_HEIGHT = 0.15      # m, base height above the floor below which an env has f
 MAX_TILT_DEG = 60.0    # deg between the base z axis and the world z axis
 CLEARANCE = 1e-3       # m, lowest robot point above the floor at the start
 OPTION_FIELDS = ("timestep", "iterations", "ls_iterations", "impratio", "cone")
+CONTACT_BODIES = ("trunk", "hip", "thigh", "calf")  # ``evaluate(contact_bodies=...)``
 PD_PREFIX = "mcarl_pd_"
 _HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
 _BAD_WARNINGS = tuple(int(w) for w in (
@@ -245,6 +253,10 @@ class Sim2SimModel:
     q_default: np.ndarray      # [12] default pose, policy convention
     standing_qpos: np.ndarray  # [nq]
     floor_z: float             # floor height under the standing robot
+    # body kind ("trunk", "hip", "thigh", "calf") -> ((geom type, geom ids), ...): the
+    # primitive geoms of those bodies, for ``evaluate(contact_bodies=...)``
+    body_geoms: Mapping[str, Tuple[Tuple[int, np.ndarray], ...]] = dataclasses.field(
+        default_factory=dict)
 
     def substeps(self, policy_dt: float) -> int:
         """Physics steps per policy step (ValueError unless an integer within 1e-6)."""
@@ -388,6 +400,23 @@ def _contact_geoms(m, base_body: int):
     return floors, feet
 
 
+def _body_geoms(m, base_body: int, jids) -> Dict[str, Tuple[Tuple[int, np.ndarray], ...]]:
+    """Per body kind (``CONTACT_BODIES``), the primitive geoms of its bodies grouped by type:
+    "trunk" the free joint's body, "hip" / "thigh" / "calf" the bodies of the 4 legs' joints
+    of that kind (``jids`` in ``LEG_JOINTS`` order)."""
+    out = {}
+    for kind in CONTACT_BODIES:
+        bodies = ({base_body} if kind == "trunk" else
+                  {int(m.jnt_bodyid[j]) for j in jids[CONTACT_BODIES.index(kind) - 1::3]})
+        groups: Dict[int, List[int]] = {}
+        for g in range(m.ngeom):
+            t = int(m.geom_type[g])
+            if int(m.geom_bodyid[g]) in bodies and t in contacts.SUPPORTED_GEOMS:
+                groups.setdefault(t, []).append(g)
+        out[kind] = tuple((t, np.asarray(ids)) for t, ids in sorted(groups.items()))
+    return out
+
+
 def _standing_qpos(m, free_qpos: int, qadr, q_joint, floors, feet, label):
     """Level base at the model's xy start, joints ``q_joint``, lowest robot point 1 mm above
     the floor (``mj_geomDistance``; plane floors only where the model has any)."""
@@ -505,7 +534,7 @@ def prepare_model(robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, 
         qpos_adr=qadr, dof_adr=m.jnt_dofadr[jids].astype(int), signs=signs, offsets=offsets,
         actuators=acts, base_body=base, free_qpos=fq, free_dof=int(m.jnt_dofadr[free]),
         morph=np.asarray(mv, np.float64), ctrl=np.asarray(cv, np.float64), q_default=q_default,
-        standing_qpos=qpos, floor_z=floor_z)
+        standing_qpos=qpos, floor_z=floor_z, body_geoms=_body_geoms(m, base, jids))
 
 
 # --------------------------------------------------------------------------------------------
@@ -687,6 +716,22 @@ class _Batch:
         yaw = float(_yaw(d.qpos[None, mm.free_qpos + 3:mm.free_qpos + 7])[0])
         d.qvel[mm.free_dof] += speed * math.cos(yaw + angle)
         d.qvel[mm.free_dof + 1] += speed * math.sin(yaw + angle)
+
+    def touching(self, groups_per_model, floor_z) -> np.ndarray:
+        """[N] bool: a geom of ``groups_per_model[k]`` ((type, ids), ...) of env i's model k
+        has its lowest point below ``floor_z[i]``."""
+        low = np.full(self.N, np.inf)
+        for k, groups in enumerate(groups_per_model):
+            envs = np.flatnonzero(self.model_of == k)
+            if not groups or not len(envs):
+                continue
+            xpos = np.stack([self.datas[i].geom_xpos for i in envs])
+            xmat = np.stack([self.datas[i].geom_xmat for i in envs]).reshape(len(envs), -1, 3, 3)
+            size = self.models[k].model.geom_size
+            for t, ids in groups:
+                z = contacts.lowest_point_z(xpos[:, ids], xmat[:, ids], size[ids], t, xp=np)
+                low[envs] = np.minimum(low[envs], z.min(axis=1))
+        return low < floor_z
 
     def step_envs(self, idx, targets, bad) -> None:
         """Advance envs ``idx`` one policy step with the model's actuator inputs ``targets``
@@ -941,7 +986,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
              max_tilt_deg: float = MAX_TILT_DEG, video: Optional[str] = None,
              video_model: int = 0, video_command: int = -1,
              record: bool = False, push=None,
-             heading_hold: Optional[float] = None) -> List[Sim2SimResult]:
+             heading_hold: Optional[float] = None,
+             contact_bodies: Sequence[str] = ()) -> List[Sim2SimResult]:
     """Run ``policy`` on every model x command x env in one batch; one result per model.
 
     The policy is applied once per policy step to all ``len(models) * len(commands) *
@@ -952,7 +998,9 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     (every model), a list of ``Push`` / None (one per model), or None. ``heading_hold``: a
     gain (1/s) of the operator's heading loop (``heading_hold_commands``): the policy then
     observes the yaw-rate command plus the correction; the metrics still compare with the
-    command given. None: the policy observes the command as given.
+    command given. None: the policy observes the command as given. ``contact_bodies``: body
+    kinds of ``CONTACT_BODIES`` whose geoms below the floor count as a fall (the env's
+    ``termination.contact_bodies``); () (default): the height and tilt tests only.
     """
     from mcarl import evaluate as ev
 
@@ -965,6 +1013,16 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             and 0 <= settle_seconds < seconds):
         raise ValueError(f"need 0 <= settle_seconds < seconds; got {settle_seconds}, {seconds}")
     pushes = _pushes(push, len(models), seconds)
+    bad_kinds = [b for b in contact_bodies if b not in CONTACT_BODIES]
+    if isinstance(contact_bodies, str) or bad_kinds:
+        raise ValueError(f"contact_bodies: unknown {bad_kinds or contact_bodies!r}; allowed a "
+                         f"sequence of {CONTACT_BODIES}")
+    touch_groups = [tuple(grp for kind in contact_bodies for grp in mm.body_geoms.get(kind, ()))
+                    for mm in models]
+    for mm, groups in zip(models, touch_groups):
+        if contact_bodies and not groups:
+            raise ValueError(f"{mm.name}: no sphere / capsule / cylinder / box / ellipsoid geom "
+                             f"on the bodies {tuple(contact_bodies)} (contact_bodies)")
     if heading_hold is not None and not (isinstance(heading_hold, (int, float))
                                          and not isinstance(heading_hold, bool)
                                          and math.isfinite(heading_hold) and heading_hold > 0):
@@ -1035,6 +1093,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             low = B.raw[:, _POS][:, 2] - floor_z < min_height
             tilted = gravity[:, 2] > -cos_tilt
             fall = alive & (bad | low | tilted)
+            if contact_bodies:
+                fall |= alive & ~bad & B.touching(touch_groups, floor_z)
             diverged |= alive & bad
             fell_at[fall] = t
             alive &= ~fall

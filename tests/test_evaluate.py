@@ -568,8 +568,11 @@ def test_mujoco_backend(evaluated, tmp_path):
     assert all(set(ev.SWEEP_FIELDS) <= set(r) for r in res.sweep)
     policy = api.load_policy(run["workdir"])
     models = ev.mujoco_models(res.settings, policy.config.env)
+    term = policy.config.env.termination  # the env's fall tests, trunk / hip contact included
     direct = sim2sim.evaluate(policy, models, commands=list(SPEEDS), num_envs=2, seconds=1.0,
-                              settle_seconds=0.2, seed=0)
+                              settle_seconds=0.2, seed=0, min_height=term.min_base_height,
+                              max_tilt_deg=float(np.degrees(term.max_tilt)),
+                              contact_bodies=tuple(term.contact_bodies))
     for robot, r in zip(ROBOTS, direct):
         rows = [x for x in res.sweep if x["robot"] == robot]
         for row, c in zip(rows, r.commands):

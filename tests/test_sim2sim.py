@@ -262,3 +262,53 @@ def test_push_in_a_rollout(policy):
                      push=[None, None])
     with pytest.raises(ValueError, match="push.speed must be >= 0"):
         s2s.Push(1.0, -1.0).check(2.0)
+
+
+# ------------------------------------------------------------------------------ body contacts
+def test_body_contact_test_matches_mujoco_geom_distance(policy, tmp_path):
+    """``contact_bodies``' geometric test on MuJoCo C data equals ``mj_geomDistance`` < 0 to
+    the floor, per env, for random base poses and joint angles; the bodies are found through
+    the joint map (a renamed user MJCF gets the same geoms)."""
+    m = s2s.prepare_model("go1")
+    user = s2s.prepare_model("go2", mjcf=_renamed_go2(), joint_map=_map())
+    own = s2s.prepare_model("go2")
+    for kind in s2s.CONTACT_BODIES:
+        got = [(t, ids.tolist()) for t, ids in user.body_geoms[kind]]
+        assert got == [(t, ids.tolist()) for t, ids in own.body_geoms[kind]] and got, kind
+    n = 64
+    batch = s2s._Batch(s2s._PolicyIO(policy), [m, own], COMMANDS[:1], n, 0, 0.0)
+    rng = np.random.default_rng(0)
+    floor = m.model.geom("floor").id
+    for i, d in enumerate(batch.datas):
+        mm = batch.models[batch.model_of[i]]
+        d.qpos[2] = rng.uniform(0.02, 0.35)
+        quat = rng.normal(size=4)
+        d.qpos[3:7] = quat / np.linalg.norm(quat)
+        d.qpos[7:19] += rng.uniform(-1.0, 1.0, 12)
+        mujoco.mj_kinematics(mm.model, d)
+    for kinds in (("trunk",), ("trunk", "hip"), ("thigh", "calf")):
+        groups = [tuple(g for k in kinds for g in mm.body_geoms[k]) for mm in batch.models]
+        got = batch.touching(groups, np.zeros(batch.N))
+        want = np.array([min(mujoco.mj_geomDistance(mm.model, d, floor, int(g), 1.0, None)
+                             for _, ids in groups[batch.model_of[i]] for g in ids) < 0
+                         for i, d in enumerate(batch.datas)
+                         for mm in [batch.models[batch.model_of[i]]]])
+        np.testing.assert_array_equal(got, want, err_msg=str(kinds))
+        assert 0 < want.sum() < batch.N, kinds  # both outcomes occur
+
+
+def test_trunk_contact_is_a_fall_only_when_asked(policy):
+    """Upside down with the tilt and height tests off: the trunk lands on the floor, a fall
+    with ``contact_bodies=("trunk",)``, none without."""
+    m = s2s.prepare_model("go1")
+    q = m.standing_qpos.copy()
+    q[3:7] = (0.0, 1.0, 0.0, 0.0)  # 180 deg about x: the legs point up
+    kw = dict(num_envs=1, seconds=1.0, settle_seconds=0.5, joint_noise=0.0, init_qpos=q,
+              min_height=0.0, max_tilt_deg=180.0)
+    (off,) = s2s.evaluate(policy, [m], COMMANDS[:1], **kw)
+    (on,) = s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=("trunk",), **kw)
+    assert off.commands[0].fall_rate == 0.0
+    assert on.commands[0].fall_rate == 1.0 and 0.05 < on.commands[0].time_to_fall_s < 0.6
+    for bad in (("foot",), "trunk"):
+        with pytest.raises(ValueError, match=r"contact_bodies: unknown.*allowed"):
+            s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=bad, **kw)

@@ -82,21 +82,26 @@ def foot_forces(data, layout, pyramidal: bool):
     return jnp.stack(forces)
 
 
-def lowest_point_z(geom_xpos, geom_xmat, geom_size, geom_type: int):
-    """z of the lowest point of one geom given its world position (3,), rotation (3, 3), size."""
-    zrow = geom_xmat[2]  # world-z components of the geom's local axes
-    z = geom_xpos[2]
+def lowest_point_z(geom_xpos, geom_xmat, geom_size, geom_type: int, xp=jnp):
+    """z of the lowest point of geoms of one type given their world positions [..., 3],
+    rotations [..., 3, 3] and sizes [..., 3] (one geom, or any batch of them).
+
+    ``xp``: the array module, ``jnp`` (the env, traced) or ``np`` (``mcarl.sim2sim``: the same
+    test on MuJoCo C data). Checked against ``mj_geomDistance`` (tests/test_env_contacts.py).
+    """
+    zrow = geom_xmat[..., 2, :]  # world-z components of the geom's local axes
+    z = geom_xpos[..., 2]
     if geom_type == _SPHERE:
-        return z - geom_size[0]
+        return z - geom_size[..., 0]
     if geom_type == _CAPSULE:
-        return z - jnp.abs(zrow[2]) * geom_size[1] - geom_size[0]
+        return z - xp.abs(zrow[..., 2]) * geom_size[..., 1] - geom_size[..., 0]
     if geom_type == _CYLINDER:
-        return (z - jnp.abs(zrow[2]) * geom_size[1]
-                - geom_size[0] * jnp.sqrt(jnp.maximum(1.0 - zrow[2] ** 2, 0.0)))
+        return (z - xp.abs(zrow[..., 2]) * geom_size[..., 1]
+                - geom_size[..., 0] * xp.sqrt(xp.maximum(1.0 - zrow[..., 2] ** 2, 0.0)))
     if geom_type == _BOX:
-        return z - jnp.sum(jnp.abs(zrow) * geom_size)
+        return z - xp.sum(xp.abs(zrow) * geom_size, axis=-1)
     if geom_type == _ELLIPSOID:
-        return z - jnp.sqrt(jnp.sum((zrow * geom_size) ** 2))
+        return z - xp.sqrt(xp.sum((zrow * geom_size) ** 2, axis=-1))
     raise ValueError(f"lowest_point_z: unsupported geom type {geom_type}")
 
 
