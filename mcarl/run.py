@@ -12,6 +12,11 @@ lr, normaliser, env state, curriculum carry, rng, counters) with :mod:`mcarl.che
 on; because the TrainState holds every bit of state (including the rng), a resumed run computes
 exactly what the uninterrupted run would have (tests/test_run.py checks this).
 
+Provenance: every start appends a record to ``<workdir>/code.json``: the git commit (and
+whether the checkout had uncommitted changes) and the host (CPU model and instruction-set
+extensions, cores, devices, jax / jaxlib / mujoco / brax / flax / optax versions, ``XLA_FLAGS``),
+the things besides config and seed that decide a run's numbers.
+
 Seeds: ``num_seeds = S > 1`` vmaps ``init`` and ``iteration`` over S keys: S seeds in one compiled
 program, every TrainState leaf with a leading seed axis; metrics are logged per seed.
 
@@ -44,8 +49,10 @@ from __future__ import annotations
 
 import collections
 import csv
+import hashlib
 import json
 import os
+import platform
 import subprocess
 import time
 from typing import Any, Dict, List, Optional
@@ -267,7 +274,37 @@ def _code_record() -> Dict[str, Any]:
     commit = git("rev-parse", "HEAD")
     dirty = git("status", "--porcelain", "--untracked-files=no")
     return dict(commit=commit, dirty=None if dirty is None else bool(dirty),
-                started=time.strftime("%Y-%m-%dT%H:%M:%S"))
+                started=time.strftime("%Y-%m-%dT%H:%M:%S"), host=_host_record())
+
+
+def _host_record() -> Dict[str, Any]:
+    """What else decides a run's numbers besides code, config and seed: the CPU (XLA generates
+    code for the host's instruction set), the cores, the library versions and ``XLA_FLAGS``.
+    Two runs of one seed and commit that differ in these need not be bit-identical."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    cpu = isa = None
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = f.read().splitlines()
+        cpu = next((ln.split(":", 1)[1].strip() for ln in lines
+                    if ln.startswith("model name")), None)
+        flags = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("flags")), "")
+        # the instruction-set extensions XLA may generate code for (the full flag list's hash)
+        isa = dict(avx512f="avx512f" in flags.split(), avx2="avx2" in flags.split(),
+                   flags_sha1=hashlib.sha1(flags.encode()).hexdigest()[:12]) if flags else None
+    except OSError:
+        pass
+    versions = {}
+    for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax"):
+        try:
+            versions[pkg] = version(pkg)
+        except PackageNotFoundError:
+            versions[pkg] = None
+    return dict(cpu=cpu or platform.processor() or None, isa=isa,
+                cores=len(os.sched_getaffinity(0)),
+                devices=[str(d) for d in jax.devices()], versions=versions,
+                xla_flags=os.environ.get("XLA_FLAGS", ""))
 
 
 def _write_code_record(workdir: str, resume: bool) -> None:

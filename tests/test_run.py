@@ -59,6 +59,10 @@ def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
         starts = json.load(f)
     assert len(starts) == 2 and starts[0]["commit"] == starts[1]["commit"] == run._code_record()[
         "commit"]
+    # ... and the host it ran on (CPU, cores, library versions, XLA_FLAGS)
+    host = starts[1]["host"]
+    assert host["versions"]["jax"] == jax.__version__ and host["cores"] >= 1
+    assert host["xla_flags"] == os.environ.get("XLA_FLAGS", "") and host["devices"]
 
 
 def test_seeds_differ_and_metrics_logged(uninterrupted):
