@@ -30,7 +30,11 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # fast-math either way); ``MCARL_TEST_XLA_OPT=default`` compiles as users do. LLVM's expensive
 # passes are skipped too (what jax_disable_most_optimizations sets besides the level):
 # tests/test_paper_recipe.py 102 / 106 s -> 83 / 90 s, two pairs alternated on a loaded
-# machine.
+# machine. (Tried and left out: XLA:CPU's classic emitters, --xla_cpu_use_fusion_emitters=false,
+# compile the env's step ~44 % faster, but two programs of the same float32 math then differ
+# far more -- batch_step vs vmap(step) on one state: qvel 5e-5 apart (9e-5 relative), against
+# 8e-6 for any leaf with the default emitters -- and the equivalence tests (tests/test_env.py,
+# test_ppo_sharding.py) fail; tests would no longer compile as users do.)
 if os.environ.get("MCARL_TEST_XLA_OPT", "0") != "default":
     _flags = {"xla_backend_optimization_level": os.environ.get("MCARL_TEST_XLA_OPT", "0"),
               "xla_llvm_disable_expensive_passes": "true"}

@@ -52,7 +52,9 @@ def stepped():
                           contact_geoms=env.contact_param_geoms, actuators=env.actuators,
                           leg_dofs=env.leg_dofs)
     info = dict(state.info, factors=fac, sys=fields)
-    state = state.replace(info=info)
+    # committed to the device, as step's own outputs: one compile of step (an uncommitted
+    # first input compiles it a second time for the second call)
+    state = jax.device_put(state.replace(info=info), jax.devices()[0])
     actions = 0.8 * jax.random.normal(jax.random.PRNGKey(4), (6, 12))
     step = jax.jit(env.step)
     states = [state]

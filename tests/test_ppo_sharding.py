@@ -59,7 +59,10 @@ SCRIPT = textwrap.dedent("""
     sharded = jax.jit(batched_step(jenv, mesh))
     local = jax.jit(batched_step(jenv))
     out["shard_map"] = "shard_map" in str(jax.make_jaxpr(batched_step(jenv, mesh))(s0, acts[0]))
-    sa = jax.device_put(s0, NamedSharding(mesh, P("env")))
+    # empty leaves come out of the sharded step replicated: put them so, or the second call
+    # compiles the step again
+    sa = jax.device_put(s0, jax.tree.map(
+        lambda x: NamedSharding(mesh, P("env") if x.size else P()), s0))
     sb = jax.device_put(s0, jax.devices()[0])  # committed, as its outputs: one compile
     dones = 0.0
     for a in acts:

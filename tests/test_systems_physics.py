@@ -73,7 +73,8 @@ def test_edited_physics_matches_mujoco_c(robot):
     for seed in (1, 2):
         m, c = S.sample(jax.random.PRNGKey(seed), r)
         sys = editor(m, c)
-        stale = edit.apply(sys0, m, c, recompute=False)
+        # committed, as the jitted editor's outputs: one compile of ROLLOUT for both
+        stale = jax.device_put(edit.apply(sys0, m, c, recompute=False), jax.devices()[0])
         mj = S.load_mj_model(robot, np.asarray(m, np.float64), np.asarray(c, np.float64),
                              frictionloss=False)
         q0 = mj.key_qpos[0].copy()
