@@ -1013,10 +1013,13 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             and 0 <= settle_seconds < seconds):
         raise ValueError(f"need 0 <= settle_seconds < seconds; got {settle_seconds}, {seconds}")
     pushes = _pushes(push, len(models), seconds)
+    if isinstance(contact_bodies, str):
+        raise ValueError(f"contact_bodies: {contact_bodies!r} is a string; allowed a sequence "
+                         f"of {CONTACT_BODIES}, e.g. ({contact_bodies!r},)")
     bad_kinds = [b for b in contact_bodies if b not in CONTACT_BODIES]
-    if isinstance(contact_bodies, str) or bad_kinds:
-        raise ValueError(f"contact_bodies: unknown {bad_kinds or contact_bodies!r}; allowed a "
-                         f"sequence of {CONTACT_BODIES}")
+    if bad_kinds:
+        raise ValueError(f"contact_bodies: unknown {bad_kinds}; allowed a sequence of "
+                         f"{CONTACT_BODIES}")
     touch_groups = [tuple(grp for kind in contact_bodies for grp in mm.body_geoms.get(kind, ()))
                     for mm in models]
     for mm, groups in zip(models, touch_groups):

@@ -11,6 +11,8 @@
 * A user MJCF with other joint names, flipped knee axes and motor actuators runs through a
   joint map and reproduces the project's model.
 * Divergence (exploding PD gains, NaN actions) is a fall, not a crash.
+* ``contact_bodies`` (the env's trunk / hip termination in MuJoCo C): its geometric test equals
+  ``mj_geomDistance`` < 0 per env; a robot started upside down falls with it, not without.
 
 One MJX rollout and batches of 4 envs (one jitted policy step) are shared by all tests.
 """
@@ -309,6 +311,6 @@ def test_trunk_contact_is_a_fall_only_when_asked(policy):
     (on,) = s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=("trunk",), **kw)
     assert off.commands[0].fall_rate == 0.0
     assert on.commands[0].fall_rate == 1.0 and 0.05 < on.commands[0].time_to_fall_s < 0.6
-    for bad in (("foot",), "trunk"):
-        with pytest.raises(ValueError, match=r"contact_bodies: unknown.*allowed"):
+    for bad, msg in ((("foot",), r"unknown \['foot'\]"), ("trunk", "'trunk' is a string")):
+        with pytest.raises(ValueError, match=r"contact_bodies: " + msg + ".*allowed"):
             s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=bad, **kw)
