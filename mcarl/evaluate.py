@@ -49,9 +49,8 @@ Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
   robot; where episodes fall the speeds differ by up to 0.28 m/s and fall rates by 1 env in
   16 (a fall comes at another time). The contact test moved the falling rows closer (A1 at
   2.5 m/s: 0.284 -> 0.456 m/s against MJX's 0.442; Go1 at 3-4 m/s: 0.004-0.009 -> 0.000, as
-  MJX) and left the rows without falls unchanged. Wall time 17.6 s against 147 s in MJX on 2
-  cores before the contact test (bench/eval_time.py), which adds ~1 ms per policy step to
-  ~15 ms of physics.
+  MJX) and left the rows without falls unchanged. Wall time 20.3 s against 150.6 s in MJX on
+  2 cores (bench/eval_time.py; 17.6 s before the contact test).
 
 Per env (``dt`` = policy step, ``t0 = round(settle_seconds / dt)``), with the env's *valid*
 steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0 .. t1``):
