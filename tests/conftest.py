@@ -12,7 +12,10 @@
   training run in several modules, a resumed process -- is compiled once. The directory is
   removed at the end.
   ``MCARL_JAX_CACHE=<dir>`` keeps a cache across runs (``=1``: a per-machine default under
-  ~/.cache/mcarl), ``MCARL_JAX_CACHE=0`` turns it off.
+  ~/.cache/mcarl), ``MCARL_JAX_CACHE=0`` turns it off. mcarl's own start-up cache
+  (``MCARL_CACHE_DIR``, mcarl/_diskcache.py: each env model's analysis, one trace of mjx.step
+  per model) lives in the same directory, so the workers and subprocesses analyse each model
+  once, and a user's ~/.cache/mcarl is never read.
 * ``MCARL_TEST_COMPILE_LOG=<prefix>``: every XLA compile and persistent-cache hit or write,
   with its time and the test that caused it, goes to ``<prefix>.<pid>`` (one file per xdist
   worker) -- where the suite's time goes, as it is compile-bound.
@@ -70,7 +73,12 @@ if _CACHE == "0":
     for _k in ("JAX_COMPILATION_CACHE_DIR", "MCARL_TEST_RUN_CACHE"):
         os.environ.pop(_k, None)
     os.environ["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    os.environ.setdefault("MCARL_CACHE_DIR", "0")
 else:
+    # mcarl's own start-up cache (mcarl/_diskcache.py: the env's per-model analysis) in the
+    # same directory: the tests never read a user's ~/.cache/mcarl, and the workers and
+    # subprocesses of a run share it
+    os.environ.setdefault("MCARL_CACHE_DIR", os.path.join(_CACHE, "mcarl"))
     # environment variables, read when JAX is imported, here and in every subprocess
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1.0"

@@ -435,3 +435,59 @@ def test_stand_still_episodes():
     sl = STATE_LAYOUT["command"]
     np.testing.assert_array_equal(np.asarray(s2.obs["state"])[stand][:, sl], 0.0)
     assert api.env_config_for("go1", cfg).command.zero_prob == 0.0
+
+
+def test_model_analysis_disk_cache(tmp_path, monkeypatch):
+    """The per-model analysis (per-env System leaves, foot-contact layout) is kept on disk
+    (mcarl/_diskcache.py): a new process -- here an emptied in-process memo -- reads the entry
+    instead of tracing mjx.step again and gets exactly what the analysis computed; another
+    model is another key; a malformed entry is computed again; MCARL_CACHE_DIR=0 writes nothing."""
+    import glob
+    import json
+
+    from mcarl import _diskcache
+    from mcarl.envs import joystick
+
+    monkeypatch.setenv("MCARL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(joystick, "_MODEL_ANALYSIS", {})
+    cfg = default_config()
+    cfg.morph_mode = "fixed"  # no morphology edit to trace: the cheaper analysis
+    fresh = JoystickEnv(cfg)
+    entries = glob.glob(str(tmp_path / "model-analysis" / "*.json"))
+    assert len(entries) == 1
+    computed = (fresh.sysb.names, fresh.foot_layout)
+
+    real = JoystickEnv._analyse_model
+    calls = []
+
+    def counted(self, base, data0):
+        calls.append(1)
+        return computed[0], computed[1]
+
+    monkeypatch.setattr(JoystickEnv, "_analyse_model", counted)
+    monkeypatch.setattr(joystick, "_MODEL_ANALYSIS", {})
+    again = JoystickEnv(cfg)
+    assert not calls  # read from disk
+    assert (again.sysb.names, again.foot_layout) == computed
+    assert all(type(x) is int for c in again.foot_layout for x in c[:3])
+    # a malformed entry: computed again and rewritten
+    with open(entries[0], "w") as f:
+        json.dump({"per_env": 3}, f)
+    monkeypatch.setattr(joystick, "_MODEL_ANALYSIS", {})
+    JoystickEnv(cfg)
+    assert len(calls) == 1
+    with open(entries[0]) as f:
+        assert json.load(f)["per_env"] == list(computed[0])
+    # another model (full-body collisions): another key
+    monkeypatch.setattr(joystick, "_MODEL_ANALYSIS", {})
+    cfg2 = default_config()
+    cfg2.morph_mode = "fixed"
+    cfg2.collisions = "all"
+    JoystickEnv(cfg2)
+    assert len(calls) == 2 and len(glob.glob(str(tmp_path / "model-analysis" / "*.json"))) == 2
+    # cache off: nothing read or written
+    monkeypatch.setenv("MCARL_CACHE_DIR", "0")
+    monkeypatch.setattr(joystick, "_MODEL_ANALYSIS", {})
+    JoystickEnv(cfg)
+    assert len(calls) == 3 and _diskcache.cache_dir() is None
+    monkeypatch.setattr(JoystickEnv, "_analyse_model", real)

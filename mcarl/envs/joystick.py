@@ -56,7 +56,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from mcarl import systems
+from mcarl import _diskcache, systems
 from mcarl.envs import commands as cmdlib
 from mcarl.envs import config as cfglib
 from mcarl.envs import contacts, factors as faclib, observations as obslib, rewards as rw
@@ -77,8 +77,9 @@ HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
 KINEMATIC_METRICS = ("forward_speed", "cmd_vx", "lin_vel_error", "ang_vel_error",
                      "heading_error", "drift_error")
 # JoystickEnv._analyse_model's results per (robot, collision set, joint friction, timestep,
-# morphology mode): traced jaxprs and a compiled collision pass, ~1.5 s per env construction,
-# and a process builds the same model's env many times (evaluation, sim2sim, the tests).
+# morphology mode): traced jaxprs and a compiled collision pass, 3-5 s per model on 2 cores,
+# and a process builds the same model's env many times (evaluation, sim2sim, the tests); on
+# disk too (mcarl/_diskcache.py), so other processes skip it.
 _MODEL_ANALYSIS: dict = {}
 
 
@@ -200,14 +201,34 @@ class JoystickEnv(Env):
 
         # --- which System leaves are stored per env (exact, from jaxprs; sysbatch.py), and the
         # foot-contact layout; both depend only on the model, so they are memoised per model
+        # in the process and kept on disk across processes (mcarl/_diskcache.py)
         data0 = mjx.make_data(base)
         key = (cfg.robot, repr(cfg.collisions), bool(cfg.frictionloss), float(cfg.sim_dt),
                self.random_morph)
         if key not in _MODEL_ANALYSIS:
-            _MODEL_ANALYSIS[key] = self._analyse_model(base, data0)
+            _MODEL_ANALYSIS[key] = self._cached_analysis(mj, base, data0, key)
         per_env, self.foot_layout = _MODEL_ANALYSIS[key]
         self.sysb = sysbatch.SysBatch(base, per_env)
         self._data0 = data0
+
+    def _cached_analysis(self, mj, base, data0, settings):
+        """``_analyse_model``'s result from the disk cache, computed and stored on a miss. The
+        key digests the model itself (its binary MJB dump), the settings that enter (timestep,
+        morphology mode, ...) and the code (``_diskcache.code_digest``)."""
+        buf = np.empty(mujoco.mj_sizeModel(mj), np.uint8)
+        mujoco.mj_saveModel(mj, None, buf)
+        k = _diskcache.key("joystick-model-analysis-v1", settings, buf.tobytes())
+        hit = _diskcache.load("model-analysis", k)
+        if hit is not None:
+            try:
+                return (tuple(str(n) for n in hit["per_env"]),
+                        tuple((int(c), int(a), int(d), float(sg)) for c, a, d, sg in hit["layout"]))
+            except (KeyError, TypeError, ValueError):
+                pass  # a malformed entry: computed and written again below
+        per_env, layout = self._analyse_model(base, data0)
+        _diskcache.store("model-analysis", k, {"per_env": list(per_env),
+                                               "layout": [list(x) for x in layout]})
+        return per_env, layout
 
     def _analyse_model(self, base, data0):
         """(names of the System leaves stored per env, foot-contact layout) of ``base``."""
