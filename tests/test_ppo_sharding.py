@@ -2,7 +2,9 @@
 joystick env's compacted-reset step runs shard-local over the mesh (no vmap(step) fallback).
 
 Runs in a subprocess because the device count is fixed when JAX initialises
-(XLA_FLAGS=--xla_force_host_platform_device_count=2).
+(XLA_FLAGS=--xla_force_host_platform_device_count=2). The device count is part of JAX's
+persistent-cache key (the same jitted function gets another key in a 2-device process), so
+nothing compiled here is shared with the other test modules: the programs are kept small.
 """
 import json
 import os
@@ -51,6 +53,10 @@ SCRIPT = textwrap.dedent("""
     ecfg = default_config()
     ecfg.episode_length_s = 3 * 0.02
     ecfg.history_len = 4
+    # the robot's own morphology (per-env System leaves: the env factors, drawn per episode):
+    # no morphology edit in the resets, 40 % less to compile for each of the two steps; the
+    # edit's batched resets are tests/test_env.py's (batch_step equals vmap(step))
+    ecfg.morph_mode = "fixed"
     jenv = JoystickEnv(ecfg)
     mesh = Mesh(jax.devices()[:2], ("env",))
     n = 8

@@ -331,7 +331,8 @@ def test_corrupt_newest_checkpoint_falls_back(reference, tmp_path, caplog):
 # --------------------------------------------------------------------------------------------
 # SIGKILL of a launch/train.py process, then --resume
 
-KILL_IT, KILL_CKPT = 40, 4  # iterations, checkpoint period of the subprocess run
+KILL_IT, KILL_CKPT = 16, 4  # iterations, checkpoint period of the subprocess run (~0.3 s an
+# iteration: after the kill at iteration 5 or later the run has >= 3 s left, polled every 20 ms)
 
 
 def _launch(workdir, *extra):
