@@ -457,7 +457,6 @@ def test_model_analysis_disk_cache(tmp_path, monkeypatch):
     assert len(entries) == 1
     computed = (fresh.sysb.names, fresh.foot_layout)
 
-    real = JoystickEnv._analyse_model
     calls = []
 
     def counted(self, base, data0):
@@ -490,4 +489,3 @@ def test_model_analysis_disk_cache(tmp_path, monkeypatch):
     monkeypatch.setattr(joystick, "_MODEL_ANALYSIS", {})
     JoystickEnv(cfg)
     assert len(calls) == 3 and _diskcache.cache_dir() is None
-    monkeypatch.setattr(JoystickEnv, "_analyse_model", real)
