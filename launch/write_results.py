@@ -9,8 +9,9 @@
 Reads, for each run given: ``metrics.csv`` (training curve), ``eval/`` (``launch/evaluate.py``:
 Table 3 and the vx / vy / yaw sweep in the project's MJX env or in MuJoCo C on the same model,
 as ``eval.json`` says, full-body collisions),
-``robustness/grid.json`` (``bench/robustness.py``: MuJoCo C sim-to-sim over model variations)
-and ``timings.json`` when present (wall times of the README steps in seconds, e.g.
+``robustness/grid.json`` (``bench/robustness.py``: MuJoCo C sim-to-sim over model variations),
+``curriculum_eval/curriculum_eval.json`` (``launch/curriculum_eval.py``: the policy at the
+command bins its curriculum opened) and ``timings.json`` when present (wall times of the README steps in seconds, e.g.
 ``{"train_s": 1100, "evaluate_s": 200}``, measured by whoever ran them).
 Copies the figures it links (training curve, sweep, grid heat map) into ``docs/results/``.
 Checks the issue-10 targets on the grid and the evaluation and prints PASS / FAIL per target
@@ -25,6 +26,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from typing import Dict, List, Optional
 
 TARGET_SPEEDS = (0.5, 1.0, 1.5)
@@ -140,8 +142,10 @@ def hacl_frontier(cfg: dict, metrics: List[Dict[str, str]],
     head = (f"HACL frontier: initial vx box [{float(cur['vx_init'][0]):g}, {init_hi:g}] m/s, "
             f"opened to {vx_max:g} m/s by the end of training.")
     if vx_max <= init_hi + 1e-6:
-        return [head + " No bin beyond the initial box was opened, so the fall-rate target "
-                "at opened commands (< 10 %) holds only vacuously.", ""]
+        return [head + " No vx bin beyond the initial box was opened, so on this forward "
+                "sweep the fall-rate target at opened commands (< 10 %) holds only vacuously; "
+                "every opened (vx, wz) bin is measured by launch/curriculum_eval.py (its "
+                "section below, where it was run).", ""]
     opened = [r for r in sweep if init_hi < float(r["cmd_vx"]) <= vx_max + 1e-6]
     if not opened:
         return [head + " The evaluation sweep has no command in the opened range.", ""]
@@ -226,7 +230,7 @@ def _copy(src: str, dst_dir: str, name: str) -> Optional[str]:
 ARCHIVE_FILES = frozenset((
     "config.json", "code.json", "metrics.csv", "timings.json", "train_done.json",
     "table.json", "table.md", "eval.json", "sweep.csv", "grid.json", "grid.md", "grid.png",
-    "training.png"))
+    "training.png", "curriculum_eval.json"))
 ARCHIVE_SKIP_DIRS = frozenset(("checkpoints", "tb"))
 ARCHIVE_SOURCE = "archived_from.json"
 
@@ -316,6 +320,7 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
     if not os.path.isdir(rob) and os.path.isdir(os.path.join(run, "robustness_seed0")):
         rob = os.path.join(run, "robustness_seed0")
     out += _eval_block(ev, run, cfg, metrics, tag, docs_dir, "")
+    out += _curriculum_block(run)
     out += _grid_block(rob, run, tag, docs_dir, "")
     # the same with an operator's heading loop (launch/evaluate.py / bench/robustness.py
     # --heading_hold), where it was run
@@ -367,6 +372,25 @@ def _eval_block(ev: str, run: str, cfg: dict, metrics, tag: str, docs_dir: str, 
             if metrics:
                 out += hacl_frontier(cfg, metrics, sweep)
     return out
+
+
+def _curriculum_block(run: str) -> List[str]:
+    """The policy at the command bins its curriculum opened (launch/curriculum_eval.py), where
+    it was run."""
+    path = os.path.join(run, "curriculum_eval", "curriculum_eval.json")
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        res = json.load(f)
+    robots = ",".join(res["settings"]["robots"])
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from mcarl import curriculum_eval  # NumPy only
+    return ["### At the commands the curriculum opened (MuJoCo C, deterministic student)", "",
+            f"`python launch/curriculum_eval.py --run={shown_path(run)} --robots={robots}` "
+            f"(issue 11's HACL target: < 10 % falls at the opened commands; simulate "
+            f"{res['settings']['wall_s']:.0f} s; the speed and yaw-rate maps of the other robots are "
+            "in the run's curriculum_eval.md)", "",
+            curriculum_eval.markdown(res, all_maps="train").strip(), ""]
 
 
 def _grid_block(rob: str, run: str, tag: str, docs_dir: str, title: str,

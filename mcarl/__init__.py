@@ -3,6 +3,7 @@
 The public API is exported lazily (``import mcarl`` imports nothing heavy)::
 
     mcarl.load_policy(path, seed=0)      # run dir / checkpoint step dir -> Policy
+    mcarl.load_curriculum(path, seed=0)  # -> (curriculum, its stored carry, step)
     mcarl.rollout(policy, robot="go2", commands=[1.0, 0, 0], num_envs=4, steps=200)
     mcarl.make_env("go2")                # JoystickEnv (fixed robot) / from a config
     mcarl.make_train(ppo_config, env, curriculum)   # mcarl.ppo.make_train
@@ -10,7 +11,7 @@ The public API is exported lazily (``import mcarl`` imports nothing heavy)::
 
 See mcarl/api.py.
 """
-_API = ("load_policy", "rollout", "make_env", "make_train", "Policy", "Trajectory", "sim2sim")
+_API = ("load_policy", "load_curriculum", "rollout", "make_env", "make_train", "Policy", "Trajectory", "sim2sim")
 
 __all__ = list(_API)
 

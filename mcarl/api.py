@@ -56,6 +56,7 @@ of the env whose ``base_sys`` / ``sysb`` / ``true_morph`` / ``true_ctrl`` are th
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import functools
@@ -71,7 +72,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-__all__ = ["Policy", "PolicySpec", "Trajectory", "load_policy", "rollout", "rollout_robots",
+__all__ = ["Policy", "PolicySpec", "Trajectory", "load_curriculum", "load_policy", "rollout", "rollout_robots",
            "make_env",
            "make_train", "env_config_for", "resolve_checkpoint", "read_config"]
 
@@ -336,7 +337,48 @@ def _policy_templates(spec_json: Dict[str, Any], n_seeds: int):
         count=jax.ShapeDtypeStruct((), f32),
         mean={k: jax.ShapeDtypeStruct(shapes[k], f32) for k in spec_json["norm_keys"]},
         var={k: jax.ShapeDtypeStruct(shapes[k], f32) for k in spec_json["norm_keys"]})
-    like = dict(params=params, normalizer=nstate)
+    return _seed_axis(dict(params=params, normalizer=nstate), n_seeds)
+
+
+@contextlib.contextmanager
+def _checkpoint_of(path: str, step: Optional[int], seed: int, who: str):
+    """(manager, config, metadata, step or None = newest readable) of a run / step dir, with
+    ``seed`` checked against the run's ``num_seeds``; the manager is read-only and closed after."""
+    from mcarl import checkpoint as ckpt
+    from mcarl import config as mcfg
+
+    run_dir, ck_dir, path_step = resolve_checkpoint(path)
+    if step is not None and path_step is not None and step != path_step:
+        raise ValueError(f"{who}: step={step} contradicts the step dir {path!r}")
+    step = path_step if step is None else step
+    # orbax warns (absl WARNING) about every read-only option it adjusts: not useful here
+    absl_logger = logging.getLogger("absl")
+    old_level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
+    try:
+        manager = ckpt.make_manager(ck_dir, read_only=True, async_save=False)
+        try:
+            meta = ckpt.restore_metadata(manager, step)
+            if run_dir is not None:
+                config = read_config(run_dir)
+            else:
+                if "config" not in meta:
+                    raise ValueError(f"{who}: {path!r} has no config.json beside it and "
+                                     "no config in its checkpoint metadata")
+                config = config_from_dict(meta["config"])
+            mcfg.validate(config)
+            n_seeds = int(config.num_seeds)
+            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < n_seeds:
+                raise ValueError(f"{who}: seed={seed!r}; the run has num_seeds={n_seeds} "
+                                 f"(allowed 0..{n_seeds - 1})")
+            yield manager, config, meta, step
+        finally:
+            ckpt.close(manager)
+    finally:
+        absl_logger.setLevel(old_level)
+
+
+def _seed_axis(like, n_seeds: int):
     if n_seeds > 1:
         like = jax.tree.map(lambda x: jax.ShapeDtypeStruct((n_seeds,) + x.shape, x.dtype), like)
     return like
@@ -358,46 +400,42 @@ def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None,
     if policy_path not in POLICY_PATHS:
         raise ValueError(f"load_policy: policy_path={policy_path!r}; allowed {POLICY_PATHS}")
     from mcarl import checkpoint as ckpt
-    from mcarl import config as mcfg
 
-    run_dir, ck_dir, path_step = resolve_checkpoint(path)
-    if step is not None and path_step is not None and step != path_step:
-        raise ValueError(f"load_policy: step={step} contradicts the step dir {path!r}")
-    step = path_step if step is None else step
-    # orbax warns (absl WARNING) about every read-only option it adjusts: not useful here
-    absl_logger = logging.getLogger("absl")
-    old_level = absl_logger.level
-    absl_logger.setLevel(logging.ERROR)
-    try:
-        manager = ckpt.make_manager(ck_dir, read_only=True, async_save=False)
-        try:
-            requested = step  # None: the newest readable (an unreadable newest is skipped)
-            meta = ckpt.restore_metadata(manager, step)
-            if run_dir is not None:
-                config = read_config(run_dir)
-            else:
-                if "config" not in meta:
-                    raise ValueError(f"load_policy: {path!r} has no config.json beside it and "
-                                     "no config in its checkpoint metadata")
-                config = config_from_dict(meta["config"])
-            mcfg.validate(config)
-            n_seeds = int(config.num_seeds)
-            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < n_seeds:
-                raise ValueError(f"load_policy: seed={seed!r}; the run has num_seeds={n_seeds} "
-                                 f"(allowed 0..{n_seeds - 1})")
-            spec_json = meta.get(POLICY_SPEC_KEY) or policy_spec_json(config)
-            like = _policy_templates(spec_json, n_seeds)
-            parts, meta = ckpt.restore_partial(manager, like, step=requested)
-        finally:
-            ckpt.close(manager)
-    finally:
-        absl_logger.setLevel(old_level)
+    with _checkpoint_of(path, step, seed, "load_policy") as (manager, config, meta, step):
+        n_seeds = int(config.num_seeds)
+        spec_json = meta.get(POLICY_SPEC_KEY) or policy_spec_json(config)
+        like = _policy_templates(spec_json, n_seeds)
+        parts, meta = ckpt.restore_partial(manager, like, step=step)
     params, nstate = parts["params"], parts["normalizer"]
     if n_seeds > 1:
         params, nstate = jax.tree.map(lambda x: x[seed], (params, nstate))
     return Policy(params=params, normalizer=nstate, spec=_spec_of(spec_json, policy_path),
                   config_json=json.dumps(_jsonable(config.to_dict()), sort_keys=True),
                   step=int(meta.get("step", -1)))
+
+
+def load_curriculum(path: str, *, seed: int = 0, step: Optional[int] = None):
+    """(curriculum, carry, step) of a run: the run's command curriculum
+    (``mcarl.curriculum.make_curriculum`` of its config) and the curriculum carry
+    (``CurriculumState``: bin weights, open mask, visits, the HACL model) stored in its checkpoint
+    (newest readable, or ``step``; seed ``seed`` of a ``num_seeds > 1`` run), as NumPy arrays.
+
+    Only the TrainState's ``curriculum_state`` is read (``checkpoint.restore_partial``), so
+    this needs no env. ``launch/curriculum_falls.py`` uses it to evaluate the policy at the
+    commands the curriculum had opened.
+    """
+    from mcarl import checkpoint as ckpt
+    from mcarl.curriculum import make_curriculum
+
+    with _checkpoint_of(path, step, seed, "load_curriculum") as (manager, config, _, step):
+        n_seeds = int(config.num_seeds)
+        cur = make_curriculum(config.curriculum)
+        like = _seed_axis(jax.eval_shape(cur.init, jax.random.PRNGKey(0)), n_seeds)
+        parts, meta = ckpt.restore_partial(manager, {"curriculum_state": like}, step=step)
+    cstate = jax.tree.map(np.asarray, parts["curriculum_state"])
+    if n_seeds > 1:
+        cstate = jax.tree.map(lambda x: x[seed], cstate)
+    return cur, cstate, int(meta.get("step", -1))
 
 
 # --------------------------------------------------------------------------------------------

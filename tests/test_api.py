@@ -253,23 +253,29 @@ def test_lazy_exports():
     assert re.search("lazily", mcarl.__doc__)
 
 
-def test_load_policy_picks_seed(trained, tmp_path):
-    """A num_seeds = 2 checkpoint (the trained state stacked with a changed copy): ``seed``
-    picks the matching slice."""
+def _two_seed_run(trained, other, dst):
+    """A num_seeds = 2 run in ``dst``: the trained config, one checkpoint (step 3) holding the
+    trained TrainState stacked with ``other``."""
     import json
 
     from mcarl import checkpoint as ckpt
 
-    ts, trainer = trained["state"], trained["trainer"]
-    ts2 = ts.replace(params=jax.tree.map(lambda x: 0.5 * x, ts.params))
-    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), ts, ts2)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), trained["state"], other)
     with open(os.path.join(trained["workdir"], "config.json")) as f:
         cfg = json.load(f)
     cfg["num_seeds"] = 2
-    with open(tmp_path / "config.json", "w") as f:
+    with open(os.path.join(dst, "config.json"), "w") as f:
         json.dump(cfg, f)
-    with ckpt.open_manager(tmp_path / "checkpoints") as mgr:
+    with ckpt.open_manager(os.path.join(dst, "checkpoints")) as mgr:
         ckpt.save(mgr, 3, both, {"config": cfg})
+
+
+def test_load_policy_picks_seed(trained, tmp_path):
+    """A num_seeds = 2 checkpoint (the trained state stacked with a changed copy): ``seed``
+    picks the matching slice."""
+    ts, trainer = trained["state"], trained["trainer"]
+    ts2 = ts.replace(params=jax.tree.map(lambda x: 0.5 * x, ts.params))
+    _two_seed_run(trained, ts2, tmp_path)
     obs = ts.env_state.obs
     for seed, state in ((0, ts), (1, ts2)):
         pol = mcarl.load_policy(str(tmp_path), seed=seed)
@@ -278,6 +284,31 @@ def test_load_policy_picks_seed(trained, tmp_path):
                                    rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="seed"):
         mcarl.load_policy(str(tmp_path), seed=2)
+
+
+def test_load_curriculum_is_the_trained_carry(trained, tmp_path):
+    """load_curriculum: the curriculum carry of the final TrainState, leaf for leaf (the HACL
+    model included), with the run's curriculum; an older step is the older carry; a stacked
+    num_seeds = 2 checkpoint gives each seed's slice."""
+    ts = trained["state"]
+    cur, cs, step = mcarl.load_curriculum(trained["workdir"])
+    assert step == 3 and cur.kind == "hacl"
+    want = jax.tree.leaves(ts.curriculum_state)
+    got = jax.tree.leaves(cs)
+    assert len(got) == len(want) and all(isinstance(g, np.ndarray) for g in got)
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, np.asarray(w))
+    assert cs.open.shape == (cur.grid.size,) and cs.open.any()
+    _, cs1, step1 = mcarl.load_curriculum(trained["workdir"], step=1)
+    assert step1 == 1 and int(cs1.step) < int(cs.step)
+    # two seeds: the stored carry and a copy with other weights
+    cstate2 = ts.curriculum_state.replace(weights=ts.curriculum_state.weights[::-1])
+    _two_seed_run(trained, ts.replace(curriculum_state=cstate2), tmp_path)
+    for seed, c in ((0, ts.curriculum_state), (1, cstate2)):
+        np.testing.assert_array_equal(mcarl.load_curriculum(str(tmp_path), seed=seed)[1].weights,
+                                      np.asarray(c.weights))
+    with pytest.raises(ValueError, match="load_curriculum: seed=2"):
+        mcarl.load_curriculum(str(tmp_path), seed=2)
 
 
 # ------------------------------------------------------- policy spec, reading only the policy

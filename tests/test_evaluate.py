@@ -514,6 +514,89 @@ def test_constant_component_contributes_nothing():
     np.testing.assert_allclose(d, np.abs(z[:, None, 0] - z[None, :, 0]) / z[:, 0].std())
 
 
+# ------------------------------------------------------ the policy at the curriculum's bins
+def test_opened_commands_and_summary_hand_made():
+    """opened_commands: the open bins' ids, their cell centres (vx, vy, wz) and the weights
+    renormalised over them; summarise: plain and weighted means, worst bin, the 10 % rule."""
+    from types import SimpleNamespace
+
+    from mcarl import curriculum_eval as ce
+    from mcarl.curriculum import BinGrid
+
+    grid = BinGrid((3, 1, 2), np.array([0.0, -0.1, -1.0]), np.array([1.5, 0.1, 1.0]))
+    open_ = np.array([True, False, False, True, True, False])
+    weights = np.array([0.2, 0.5, 0.0, 0.1, 0.1, 0.1])  # closed bins' weights are ignored
+    got = ce.opened_commands(grid, SimpleNamespace(open=open_, weights=weights))
+    np.testing.assert_array_equal(got["bin_ids"], [0, 3, 4])
+    # bin 3 = (ix 1, iy 0, iz 1): vx cell [0.5, 1.0), wz cell [0, 1)
+    np.testing.assert_allclose(got["commands"], [[0.25, 0, -0.5], [0.75, 0, 0.5],
+                                                  [1.25, 0, -0.5]], atol=1e-12)
+    np.testing.assert_allclose(got["prob"], [0.5, 0.25, 0.25])
+    with pytest.raises(ValueError, match="no open bin"):
+        ce.opened_commands(grid, SimpleNamespace(open=np.zeros(6, bool), weights=weights))
+    rows = [dict(command=[0.25, 0, -0.5], prob=0.5, fall_rate=0.0),
+            dict(command=[0.75, 0, 0.5], prob=0.25, fall_rate=0.25),
+            dict(command=[1.25, 0, -0.5], prob=0.25, fall_rate=0.05)]
+    s = ce.summarise(rows)
+    assert s["fall_rate_mean"] == pytest.approx(0.1)
+    assert s["fall_rate_weighted"] == pytest.approx(0.075)
+    assert s["worst_fall_rate"] == 0.25 and s["worst_command"] == [0.75, 0, 0.5]
+    assert s["bins_at_or_above"] == 1 and s["weighted_pass"] and not s["worst_pass"]
+
+
+def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
+    """curriculum_eval.evaluate on the real run: one command per open bin of the stored carry
+    (its centre), each bin's numbers those of a direct sim2sim.evaluate of that command on the
+    same model, files written, the maps mark closed cells; bad input fails before any read."""
+    from mcarl import curriculum_eval as ce
+    from mcarl import sim2sim
+
+    run, _ = evaluated
+    out = str(tmp_path / "ce")
+    res = ce.evaluate(run["workdir"], robots=("go1", "a1"), num_envs=2, seconds=1.0,
+                      settle_seconds=0.2, out_dir=out)
+    cur, cs, step = api.load_curriculum(run["workdir"])
+    assert res["checkpoint_step"] == step and res["train_robot"] == "go1"
+    ids = np.flatnonzero(cs.open)
+    for robot in ("go1", "a1"):
+        bins = res["robots"][robot]["bins"]
+        assert [b["bin_id"] for b in bins] == list(ids)
+        np.testing.assert_allclose([b["command"] for b in bins], cur.grid.centers()[ids])
+        assert sum(b["prob"] for b in bins) == pytest.approx(1.0)
+        assert all(0.0 <= b["fall_rate"] <= 1.0 for b in bins)
+    with open(os.path.join(out, "curriculum_eval.json")) as f:
+        stored = json.load(f)
+    assert stored["robots"]["a1"]["summary"] == res["robots"]["a1"]["summary"]
+    md = open(os.path.join(out, "curriculum_eval.md")).read()
+    assert md == res["markdown"] == ce.markdown(stored)  # the JSON re-makes the report
+    assert "**go1** (the training robot)" in md and "**a1**" in md
+    assert md.count("| vx \\ wz |") == 6  # 3 maps per robot
+    assert ce.markdown(stored, all_maps="train").count("| vx \\ wz |") == 4  # a1: falls only
+    # the maps show the open cells only: as many rows as open vx cells, '.' in closed ones
+    n_vx = len({b["command"][0] for b in res["robots"]["go1"]["bins"]})
+    fall_map = md.split("Fall rate (vx rows")[1].split("\n\n")[1].splitlines()
+    assert len(fall_map) == 2 + n_vx
+    # the last open bin alone, directly: the same numbers (same models, seed and settings;
+    # the policy's float32 batch is another size, so its actions differ in the last bits)
+    policy = api.load_policy(run["workdir"])
+    term = policy.config.env.termination
+    settings = ev.Settings(robots=("a1",), speeds=(0.0,), num_envs=2, seconds=1.0,
+                           settle_seconds=0.2, backend="mujoco")
+    (direct,) = sim2sim.evaluate(
+        policy, ev.mujoco_models(settings, policy.config.env),
+        [tuple(cur.grid.centers()[ids[-1]])], num_envs=2, seconds=1.0, settle_seconds=0.2,
+        seed=0, min_height=term.min_base_height, max_tilt_deg=float(np.degrees(term.max_tilt)),
+        contact_bodies=tuple(term.contact_bodies))
+    last = res["robots"]["a1"]["bins"][-1]
+    assert last["speed_mean"] == pytest.approx(direct.commands[0].speed_mean, abs=1e-6)
+    assert last["yaw_rate_error"] == pytest.approx(direct.commands[0].yaw_rate_error, abs=1e-6)
+    assert last["fall_rate"] == direct.commands[0].fall_rate
+    with pytest.raises(ValueError, match="eval.robots: unknown robot 'b2'"):
+        ce.evaluate(run["workdir"], robots=("b2",))
+    with pytest.raises(ValueError, match="eval.num_envs"):
+        ce.evaluate(run["workdir"], num_envs=0)
+
+
 # ---------------------------------------------------------------------------------- launchers
 def _launch(script, *args):
     env = dict(os.environ, PYTHONPATH=ROOT, JAX_PLATFORMS="cpu")

@@ -34,7 +34,7 @@ def test_opened_commands_judged_by_their_worst_fall_rate():
 
 def test_nothing_opened_is_said_to_hold_vacuously():
     line = wr.hacl_frontier(CFG, _metrics(1.5, 1.5), SWEEP)[0]
-    assert "No bin beyond the initial box" in line and "vacuously" in line
+    assert "No vx bin beyond the initial box" in line and "vacuously" in line
     # not a HACL run: no line
     assert wr.hacl_frontier({"curriculum": {"kind": "grid"}}, _metrics(2.0), SWEEP) == []
 

@@ -1,0 +1,50 @@
+"""The deployed policy at the commands its curriculum opened, in MuJoCo C (mcarl/curriculum_eval.py).
+
+    python launch/curriculum_eval.py --run=runs/quickstart                  # the training robot
+    python launch/curriculum_eval.py --run=runs/quickstart --robots=go1,go2,mini_cheetah,a1
+
+Reads the run's curriculum carry (the open command bins) and its student policy from the same
+checkpoint, runs every open bin's centre command on each robot's project model (full-body
+collisions, the env's fall tests) and prints the fall rate over the open bins (mean, and
+weighted by the curriculum's sampling probabilities) against issue 11's < 10 % target, with vx x
+wz maps of the fall rate, forward speed and yaw-rate error. Writes
+``<run>/curriculum_eval/curriculum_eval.{json,md}`` (``--out`` to change).
+"""
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import app, flags  # noqa: E402
+
+_RUN = flags.DEFINE_string("run", None, "run dir (or checkpoint step dir)")
+_SEED = flags.DEFINE_integer("seed", 0, "seed of a num_seeds > 1 run")
+_STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the newest)")
+_ROBOTS = flags.DEFINE_list("robots", None, "robots of go1, go2, mini_cheetah, a1 (default: "
+                            "the run's training robot)")
+_NUM_ENVS = flags.DEFINE_integer("num_envs", 4, "envs per command (initial joint noise)")
+_SECONDS = flags.DEFINE_float("seconds", 8.0, "rollout length (s)")
+_SETTLE = flags.DEFINE_float("settle_seconds", 2.0, "ignored at the start (s)")
+_THREADS = flags.DEFINE_integer("threads", None, "physics worker threads (default: the CPUs)")
+_OUT = flags.DEFINE_string("out", None, "output dir (default <run>/curriculum_eval)")
+
+
+def main(argv):
+    del argv
+    from mcarl._quiet import quiet_logs
+
+    quiet_logs()
+    from mcarl import curriculum_eval
+
+    if not _RUN.value:
+        raise app.UsageError("--run is required")
+    res = curriculum_eval.evaluate(
+        _RUN.value, seed=_SEED.value, step=_STEP.value, robots=_ROBOTS.value,
+        num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
+        threads=_THREADS.value, out_dir=_OUT.value)
+    print(res["markdown"])
+    print(f"wall time {res['settings']['wall_s']:.1f} s; wrote {res['out_dir']}")
+
+
+if __name__ == "__main__":
+    app.run(main)

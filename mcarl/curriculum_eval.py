@@ -1,0 +1,199 @@
+"""The deployed policy at the commands its curriculum opened (issue 11's HACL target).
+
+    from mcarl import curriculum_eval
+    res = curriculum_eval.evaluate("runs/qs14")     # writes runs/qs14/curriculum_eval/
+    print(res["markdown"])
+
+A bin curriculum (HACL, the fixed-rule grid) opens a command bin when the policy tracks the
+commands of its neighbours well enough, and training then samples commands from the open bins
+only. The paper's claim for HACL is that it opens bins where the robot copes; the target this
+module measures is "the fall rate at the commands HACL has opened stays below 10 %"
+(``MAX_FALL_RATE``). The training run's own fall statistics cannot say it: they mix pushes,
+observation noise and random morphologies, and the curriculum sees only tracking rewards. So:
+
+Protocol
+--------
+The run's curriculum carry is read from its checkpoint (``mcarl.load_curriculum``, the same
+step as the policy). Every open bin gives one command, the centre of its cell (vx, vy, wz; the
+quickstart grid has one vy cell, centre 0). The deterministic student policy
+(``mcarl.load_policy``) drives the run's training robot (or each of ``robots``) in MuJoCo C on
+the project's model with full-body collisions, exactly as the ``mujoco`` evaluation backend builds
+it (``mcarl.evaluate.mujoco_models``) and with the env's fall tests (trunk / hip floor contact,
+tilt, low base): ``num_envs`` envs per command (the config's initial joint noise), ``seconds``
+long, metrics after ``settle_seconds`` (``mcarl.sim2sim.evaluate``; no pushes, no noise).
+
+Per robot and open bin: the curriculum's sampling probability, the fall rate, the mean forward speed, the
+mean body-frame yaw rate's error ``|w_z - cmd w_z|`` and the lateral drift. Summary: the fall
+rate averaged over the open bins, the same weighted by the curriculum's sampling probabilities
+(what training draws), the worst bin, how many bins reach 10 % falls, and PASS / FAIL against
+``MAX_FALL_RATE`` for the weighted and the worst-bin reading.
+
+Files (``<run>/curriculum_eval/`` unless ``out_dir``): ``curriculum_eval.json`` (settings, the
+bin grid, every bin's numbers, the summary; ``markdown(json.load(...))`` re-makes the report)
+and ``curriculum_eval.md`` (per robot the summary, then vx x wz maps of the fall rate, the
+forward speed and the yaw-rate error; closed bins are ``.``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+MAX_FALL_RATE = 0.10  # issue 11: fall rate at the commands HACL has opened, "below 10 %"
+OUT_DIR = "curriculum_eval"
+FILE = "curriculum_eval.json"
+
+
+def opened_commands(grid, cstate) -> Dict[str, np.ndarray]:
+    """Bin ids [K], cell centres [K, 3] (vx, vy, wz) and sampling probabilities [K] (they sum
+    to 1 over the open bins) of the open bins of a curriculum carry, in bin-id order."""
+    open_ = np.asarray(cstate.open, bool)
+    if open_.shape != (grid.size,):
+        raise ValueError(f"curriculum carry: open mask of shape {open_.shape}, the grid has "
+                         f"{grid.size} bins")
+    ids = np.flatnonzero(open_)
+    if ids.size == 0:
+        raise ValueError("curriculum carry: no open bin")
+    w = np.asarray(cstate.weights, np.float64)[ids]
+    total = w.sum()
+    prob = w / total if total > 0 else np.full(ids.size, 1.0 / ids.size)
+    return dict(bin_ids=ids, commands=grid.centers()[ids], prob=prob)
+
+
+def summarise(rows: Sequence[Dict[str, Any]], max_fall_rate: float = MAX_FALL_RATE
+              ) -> Dict[str, Any]:
+    """The summary of per-bin rows (``fall_rate``, ``prob``; see the module docstring)."""
+    falls = np.array([r["fall_rate"] for r in rows], np.float64)
+    prob = np.array([r["prob"] for r in rows], np.float64)
+    worst = int(np.argmax(falls))
+    weighted = float(np.dot(prob, falls) / prob.sum())
+    return dict(
+        open_bins=len(rows), fall_rate_mean=float(falls.mean()), fall_rate_weighted=weighted,
+        worst_fall_rate=float(falls[worst]), worst_command=list(rows[worst]["command"]),
+        bins_at_or_above=int((falls >= max_fall_rate).sum()), max_fall_rate=max_fall_rate,
+        weighted_pass=bool(weighted < max_fall_rate),
+        worst_pass=bool(falls[worst] < max_fall_rate))
+
+
+MAPS = (("fall_rate", "Fall rate (vx rows in m/s, wz columns in rad/s):", ".2f"),
+        ("speed_mean", "Forward speed (m/s, body frame, mean over envs after the settle "
+         "time):", ".2f"),
+        ("yaw_rate_error", "Yaw-rate error |w_z - cmd w_z| (rad/s):", ".2f"))
+
+
+def _map(rows, grid: Dict[str, Any], key: str, fmt: str) -> List[str]:
+    """A vx (rows, high first) x wz (columns) markdown map of ``key`` over vy-averaged open
+    bins; '.' where no bin of that (vx, wz) cell is open. ``grid``: n_bins, low, high."""
+    n_bins = tuple(grid["n_bins"])
+    n_vx, _, n_wz = n_bins
+    width = (np.asarray(grid["high"]) - np.asarray(grid["low"])) / np.asarray(n_bins)
+    acc = np.zeros((n_vx, n_wz))
+    cnt = np.zeros((n_vx, n_wz), int)
+    for r in rows:
+        ix, _, iz = np.unravel_index(r["bin_id"], n_bins)
+        acc[ix, iz] += r[key]
+        cnt[ix, iz] += 1
+    cols = [iz for iz in range(n_wz) if cnt[:, iz].any()]
+    vxs = [ix for ix in range(n_vx) if cnt[ix].any()]
+    vx_c = grid["low"][0] + (np.arange(n_vx) + 0.5) * width[0]
+    wz_c = grid["low"][2] + (np.arange(n_wz) + 0.5) * width[2]
+    head = ["vx \\ wz"] + [f"{wz_c[iz]:+.2f}" for iz in cols]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for ix in reversed(vxs):
+        cells = [format(acc[ix, iz] / cnt[ix, iz], fmt) if cnt[ix, iz] else "."
+                 for iz in cols]
+        lines.append(f"| {vx_c[ix]:.2f} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def markdown(res: Dict[str, Any], all_maps: str = "every") -> str:
+    """The report of a result dict: per robot the summary and the fall-rate map, and the
+    speed and yaw-rate-error maps for every robot (``all_maps="every"``) or only for the
+    training robot (``"train"``: docs/results.md's shorter form)."""
+    st = res["settings"]
+    verdict = lambda ok: "PASS" if ok else "FAIL"  # noqa: E731
+    first = next(iter(res["robots"].values()))["summary"]
+    out = [
+        f"Commands: the centres of the {first['open_bins']} bins the {res['curriculum']} "
+        f"curriculum had open at checkpoint {res['checkpoint_step']}, in MuJoCo C on the "
+        "project's model (full-body collisions), deterministic student, "
+        f"{st['num_envs']} envs per command, {st['seconds']:g} s (settle "
+        f"{st['settle_seconds']:g} s), no pushes or noise.", ""]
+    for robot, rr in res["robots"].items():
+        s = rr["summary"]
+        train = robot == res["train_robot"]
+        out += [
+            f"**{robot}**" + (" (the training robot)" if train else ""), "",
+            f"- fall rate over the open bins: mean {s['fall_rate_mean']:.1%}, weighted by the "
+            f"curriculum's sampling probabilities {s['fall_rate_weighted']:.1%}: "
+            f"{verdict(s['weighted_pass'])} (target < {s['max_fall_rate']:.0%})",
+            f"- worst bin: {s['worst_fall_rate']:.0%} at (vx, vy, wz) = ("
+            + ", ".join(f"{v:g}" for v in s["worst_command"]) + f"); {s['bins_at_or_above']} "
+            f"of {s['open_bins']} bins at >= {s['max_fall_rate']:.0%}: "
+            f"{verdict(s['worst_pass'])}", ""]
+        for key, title, fmt in MAPS:
+            if key == "fall_rate" or all_maps == "every" or train:
+                out += [title, ""] + _map(rr["bins"], res["grid"], key, fmt) + [""]
+    return "\n".join(out)
+
+
+def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
+             robots: Optional[Sequence[str]] = None, num_envs: int = 4, seconds: float = 8.0,
+             settle_seconds: float = 2.0, threads: Optional[int] = None,
+             out_dir: Optional[str] = None, write: bool = True) -> Dict[str, Any]:
+    """Evaluate a run's policy at its curriculum's open bins (module docstring) on ``robots``
+    (default: the run's training robot); returns the result dict (``robots`` -> ``bins`` and
+    ``summary``; ``settings``, ``markdown``, ...) and writes its files."""
+    from mcarl import api, sim2sim
+    from mcarl import evaluate as ev
+
+    # the numbers and robots are checked (eval.Settings) before any checkpoint is read
+    probe = ev.Settings(robots=tuple(robots or ("go1",)), speeds=(0.0,), num_envs=num_envs,
+                        seconds=seconds, settle_seconds=settle_seconds,
+                        backend="mujoco").validate()
+    cur, cstate, ck_step = api.load_curriculum(run, seed=seed, step=step)
+    if cur.kind not in ("hacl", "grid"):
+        raise ValueError(f"curriculum.kind: {cur.kind!r} has no command bins to open; this "
+                         "check needs 'hacl' or 'grid'")
+    policy = api.load_policy(run, seed=seed, step=ck_step)
+    env_cfg = policy.config.env
+    settings = dataclasses.replace(probe, robots=tuple(robots or (str(env_cfg.robot),)))
+    opened = opened_commands(cur.grid, cstate)
+    term = env_cfg.termination
+    results = sim2sim.evaluate(
+        policy, ev.mujoco_models(settings, env_cfg), [tuple(c) for c in opened["commands"]],
+        num_envs=num_envs, seconds=seconds, settle_seconds=settle_seconds, seed=seed,
+        threads=threads or max(1, len(os.sched_getaffinity(0))),
+        min_height=float(term.min_base_height), max_tilt_deg=float(np.degrees(term.max_tilt)),
+        contact_bodies=tuple(term.contact_bodies))
+    per_robot = {}
+    for robot, r in zip(settings.robots, results):
+        bins = [dict(bin_id=int(b), command=[float(x) for x in c.command], prob=float(p),
+                     fall_rate=float(c.fall_rate), speed_mean=float(c.speed_mean),
+                     vy_mean=float(c.vy_mean), yaw_rate_error=float(c.yaw_rate_error),
+                     heading_change_deg=float(c.heading_change_deg))
+                for b, p, c in zip(opened["bin_ids"], opened["prob"], r.commands)]
+        per_robot[robot] = dict(bins=bins, summary=summarise(bins))
+    run_dir, _, _ = api.resolve_checkpoint(run)
+    res = dict(run=os.path.abspath(run), seed=seed, checkpoint_step=ck_step,
+               curriculum=cur.kind,
+               grid=dict(n_bins=list(cur.grid.n_bins), low=[float(x) for x in cur.grid.low],
+                         high=[float(x) for x in cur.grid.high]),
+               train_robot=str(env_cfg.robot),
+               settings=dict(robots=list(settings.robots), num_envs=num_envs, seconds=seconds,
+                             settle_seconds=settle_seconds,
+                             wall_s=results[0].settings.get("wall_s")),
+               robots=per_robot)
+    res["markdown"] = markdown(res)
+    if write:
+        out_dir = out_dir or os.path.join(run_dir or os.path.abspath(run), OUT_DIR)
+        os.makedirs(out_dir, exist_ok=True)
+        with open(os.path.join(out_dir, FILE), "w") as f:
+            json.dump(res, f, indent=1)
+        with open(os.path.join(out_dir, "curriculum_eval.md"), "w") as f:
+            f.write(res["markdown"])
+        res["out_dir"] = out_dir
+    return res
