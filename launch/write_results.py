@@ -374,6 +374,20 @@ def _eval_block(ev: str, run: str, cfg: dict, metrics, tag: str, docs_dir: str, 
     return out
 
 
+def _curriculum_flags(res: dict) -> str:
+    """The launch/curriculum_eval.py flags that reproduce a result (defaults left out)."""
+    st = res["settings"]
+    flags = [f"--robots={','.join(st['robots'])}"]
+    if res.get("seed"):
+        flags.append(f"--seed={res['seed']}")
+    if res.get("step_asked") is not None:
+        flags.append(f"--step={res['step_asked']}")
+    for name, default in (("num_envs", 4), ("seconds", 8.0), ("settle_seconds", 2.0)):
+        if st[name] != default:
+            flags.append(f"--{name}={st[name]:g}")
+    return " ".join(flags)
+
+
 def _curriculum_block(run: str) -> List[str]:
     """The policy at the command bins its curriculum opened (launch/curriculum_eval.py), where
     it was run."""
@@ -382,14 +396,14 @@ def _curriculum_block(run: str) -> List[str]:
         return []
     with open(path) as f:
         res = json.load(f)
-    robots = ",".join(res["settings"]["robots"])
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from mcarl import curriculum_eval  # NumPy only
+    from mcarl import curriculum_eval  # NumPy (and the bin grid) only
+
     return ["### At the commands the curriculum opened (MuJoCo C, deterministic student)", "",
-            f"`python launch/curriculum_eval.py --run={shown_path(run)} --robots={robots}` "
-            f"(issue 11's HACL target: < 10 % falls at the opened commands; simulate "
-            f"{res['settings']['wall_s']:.0f} s; the speed and yaw-rate maps of the other robots are "
-            "in the run's curriculum_eval.md)", "",
+            f"`python launch/curriculum_eval.py --run={shown_path(run)} "
+            f"{_curriculum_flags(res)}` (issue 11's HACL target: < 10 % falls at the opened "
+            f"commands; simulate {res['settings']['wall_s']:.0f} s; the speed and yaw-rate "
+            "maps of the other robots are in the run's curriculum_eval.md)", "",
             curriculum_eval.markdown(res, all_maps="train").strip(), ""]
 
 
@@ -416,8 +430,6 @@ def _grid_block(rob: str, run: str, tag: str, docs_dir: str, title: str,
 
 def _ablation():
     """launch/ablation.py as a module (the table code and the backend names)."""
-    import sys
-
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import ablation
 
@@ -437,7 +449,62 @@ def ablation_section(title: str, root: str) -> List[str]:
     if args is not None and os.path.isfile(os.path.join(root, ARCHIVE_SOURCE)):
         args.root = shown_path(root)  # the command as it was typed, not the archive's path
     md = ablation.write_table(root, meta["variants"], args)
-    return [f"## {title}", "", md.strip(), ""]
+    return [f"## {title}", "", md.strip(), ""] + ablation_curriculum(root, meta["variants"])
+
+
+def _seed_evals(root: str, variant: str) -> List[dict]:
+    """The curriculum_eval.json of each seed of a variant (seed 0, 1, ... while present)."""
+    out = []
+    while True:
+        path = os.path.join(root, variant, f"curriculum_eval_seed{len(out)}",
+                            "curriculum_eval.json")
+        if not os.path.isfile(path):
+            return out
+        with open(path) as f:
+            out.append(json.load(f))
+
+
+def ablation_curriculum(root: str, variants) -> List[str]:
+    """A table of launch/curriculum_eval.py's summaries over an ablation's variants and seeds
+    (``<root>/<variant>/curriculum_eval_seed<k>/curriculum_eval.json``), where it was run."""
+    # mcarl.evaluate.ROBOT_NAMES, not imported: that module imports JAX
+    names = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
+    rows, first = [], None
+    for v in variants:
+        evals = _seed_evals(root, v)
+        for k, e in enumerate(evals):
+            first = first or e
+            same = ("robots", "num_envs", "seconds", "settle_seconds")
+            if [e["settings"][x] for x in same] != [first["settings"][x] for x in same]:
+                raise ValueError(
+                    f"{root}/{v}/curriculum_eval_seed{k}: evaluated with robots / num_envs / "
+                    f"seconds {[e['settings'][x] for x in same]}, the table's first entry with "
+                    f"{[first['settings'][x] for x in same]}: re-run it with the same flags")
+        if not evals:
+            continue
+        bins = " / ".join(str(next(iter(e["robots"].values()))["summary"]["open_bins"])
+                          for e in evals)
+        cells = []
+        for rb in first["settings"]["robots"]:
+            sums = [e["robots"][rb]["summary"] for e in evals]
+            cells.append(" / ".join(f"{s['fall_rate_weighted']:.0%} ({s['worst_fall_rate']:.0%})"
+                                    for s in sums))
+        rows.append(f"| {v.upper()} | {evals[0]['curriculum']} | {bins} | "
+                    + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    st = first["settings"]
+    head = ["Variant", "Curriculum", "open bins"] + [names.get(r, r) for r in st["robots"]]
+    shown = shown_path(root)
+    flags = _curriculum_flags(dict(first, seed=0))
+    return ["### Falls at the commands each variant's curriculum opened (MuJoCo C)", "",
+            f"`python launch/curriculum_eval.py --run={shown}/<variant> --seed=<k> {flags} "
+            f"--out={shown}/<variant>/curriculum_eval_seed<k>` (every open bin's centre "
+            f"command, deterministic student, {st['num_envs']} envs, {st['seconds']:g} s). Per "
+            "seed (seed 0 / seed 1 / ...): the fall rate weighted by the curriculum's sampling "
+            "probabilities, in brackets the worst open bin's; issue 11's target is < 10 %.", "",
+            "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"] \
+        + rows + [""]
 
 
 def main(argv=None):

@@ -421,7 +421,7 @@ def load_curriculum(path: str, *, seed: int = 0, step: Optional[int] = None):
     (newest readable, or ``step``; seed ``seed`` of a ``num_seeds > 1`` run), as NumPy arrays.
 
     Only the TrainState's ``curriculum_state`` is read (``checkpoint.restore_partial``), so
-    this needs no env. ``launch/curriculum_falls.py`` uses it to evaluate the policy at the
+    this needs no env. ``launch/curriculum_eval.py`` uses it to evaluate the policy at the
     commands the curriculum had opened.
     """
     from mcarl import checkpoint as ckpt

@@ -16,14 +16,18 @@ Protocol
 The run's curriculum carry is read from its checkpoint (``mcarl.load_curriculum``, the same
 step as the policy). Every open bin gives one command, the centre of its cell (vx, vy, wz; the
 quickstart grid has one vy cell, centre 0). The deterministic student policy
-(``mcarl.load_policy``) drives the run's training robot (or each of ``robots``) in MuJoCo C on
-the project's model with full-body collisions, exactly as the ``mujoco`` evaluation backend builds
-it (``mcarl.evaluate.mujoco_models``) and with the env's fall tests (trunk / hip floor contact,
-tilt, low base): ``num_envs`` envs per command (the config's initial joint noise), ``seconds``
-long, metrics after ``settle_seconds`` (``mcarl.sim2sim.evaluate``; no pushes, no noise).
+(``mcarl.load_policy``) drives the run's training robot (or each of ``robots``) in MuJoCo C
+on the project's model with full-body collisions, exactly as the ``mujoco`` evaluation backend
+builds it (``mcarl.evaluate.mujoco_models``) and with the env's fall tests (trunk / hip floor
+contact, tilt, low base): ``num_envs`` envs per command, ``seconds`` long, metrics after
+``settle_seconds`` (``mcarl.sim2sim.evaluate``; no pushes, no noise). Env ``j`` starts from
+the default pose plus the config's initial joint noise, draw ``j`` of noise seed 0 whatever
+the run's seed, so the seeds of an ablation are measured from the same initial states.
 
-Per robot and open bin: the curriculum's sampling probability, the fall rate, the mean forward speed, the
-mean body-frame yaw rate's error ``|w_z - cmd w_z|`` and the lateral drift. Summary: the fall
+Per robot and open bin: the curriculum's sampling probability, the fall rate, the mean
+forward speed, the mean body-frame yaw rate's error ``|w_z - cmd w_z|`` and the lateral drift
+(the 'hacl' and 'grid' kinds; 'range' and 'uniform' draw from a box and are refused by name
+before any checkpoint is read). Summary: the fall
 rate averaged over the open bins, the same weighted by the curriculum's sampling probabilities
 (what training draws), the worst bin, how many bins reach 10 % falls, and PASS / FAIL against
 ``MAX_FALL_RATE`` for the weighted and the worst-bin reading.
@@ -44,6 +48,7 @@ import numpy as np
 
 MAX_FALL_RATE = 0.10  # issue 11: fall rate at the commands HACL has opened, "below 10 %"
 OUT_DIR = "curriculum_eval"
+BIN_KINDS = ("hacl", "grid")  # the curricula that open bins one by one
 FILE = "curriculum_eval.json"
 
 
@@ -58,9 +63,10 @@ def opened_commands(grid, cstate) -> Dict[str, np.ndarray]:
     if ids.size == 0:
         raise ValueError("curriculum carry: no open bin")
     w = np.asarray(cstate.weights, np.float64)[ids]
-    total = w.sum()
-    prob = w / total if total > 0 else np.full(ids.size, 1.0 / ids.size)
-    return dict(bin_ids=ids, commands=grid.centers()[ids], prob=prob)
+    if not (np.all(w >= 0) and w.sum() > 0):
+        raise ValueError("curriculum carry: the open bins' weights are not a distribution "
+                         f"(sum {w.sum()!r}, min {w.min()!r})")
+    return dict(bin_ids=ids, commands=grid.centers()[ids], prob=w / w.sum())
 
 
 def summarise(rows: Sequence[Dict[str, Any]], max_fall_rate: float = MAX_FALL_RATE
@@ -87,19 +93,20 @@ MAPS = (("fall_rate", "Fall rate (vx rows in m/s, wz columns in rad/s):", ".2f")
 def _map(rows, grid: Dict[str, Any], key: str, fmt: str) -> List[str]:
     """A vx (rows, high first) x wz (columns) markdown map of ``key`` over vy-averaged open
     bins; '.' where no bin of that (vx, wz) cell is open. ``grid``: n_bins, low, high."""
-    n_bins = tuple(grid["n_bins"])
-    n_vx, _, n_wz = n_bins
-    width = (np.asarray(grid["high"]) - np.asarray(grid["low"])) / np.asarray(n_bins)
+    from mcarl.curriculum.base import BinGrid
+
+    g = BinGrid(tuple(grid["n_bins"]), np.asarray(grid["low"], np.float64),
+                np.asarray(grid["high"], np.float64))
+    n_vx, _, n_wz = g.n_bins
     acc = np.zeros((n_vx, n_wz))
     cnt = np.zeros((n_vx, n_wz), int)
     for r in rows:
-        ix, _, iz = np.unravel_index(r["bin_id"], n_bins)
+        ix, _, iz = g.index()[r["bin_id"]]
         acc[ix, iz] += r[key]
         cnt[ix, iz] += 1
     cols = [iz for iz in range(n_wz) if cnt[:, iz].any()]
     vxs = [ix for ix in range(n_vx) if cnt[ix].any()]
-    vx_c = grid["low"][0] + (np.arange(n_vx) + 0.5) * width[0]
-    wz_c = grid["low"][2] + (np.arange(n_wz) + 0.5) * width[2]
+    vx_c, wz_c = g.axis_centers(0), g.axis_centers(2)
     head = ["vx \\ wz"] + [f"{wz_c[iz]:+.2f}" for iz in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for ix in reversed(vxs):
@@ -140,6 +147,12 @@ def markdown(res: Dict[str, Any], all_maps: str = "every") -> str:
     return "\n".join(out)
 
 
+def _check_kind(kind: str) -> None:
+    if kind not in BIN_KINDS:
+        raise ValueError(f"curriculum.kind: {kind!r} opens no command bins; this check needs "
+                         f"one of {BIN_KINDS}")
+
+
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              robots: Optional[Sequence[str]] = None, num_envs: int = 4, seconds: float = 8.0,
              settle_seconds: float = 2.0, threads: Optional[int] = None,
@@ -150,22 +163,25 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     from mcarl import api, sim2sim
     from mcarl import evaluate as ev
 
-    # the numbers and robots are checked (eval.Settings) before any checkpoint is read
+    # the numbers and robots are checked (eval.Settings), and the run's curriculum kind, before
+    # any checkpoint is read
     probe = ev.Settings(robots=tuple(robots or ("go1",)), speeds=(0.0,), num_envs=num_envs,
                         seconds=seconds, settle_seconds=settle_seconds,
                         backend="mujoco").validate()
+    run_dir, ck_dir, _ = api.resolve_checkpoint(run)
+    if run_dir is not None:
+        _check_kind(api.read_config(run_dir).curriculum.kind)
     cur, cstate, ck_step = api.load_curriculum(run, seed=seed, step=step)
-    if cur.kind not in ("hacl", "grid"):
-        raise ValueError(f"curriculum.kind: {cur.kind!r} has no command bins to open; this "
-                         "check needs 'hacl' or 'grid'")
+    _check_kind(cur.kind)
     policy = api.load_policy(run, seed=seed, step=ck_step)
     env_cfg = policy.config.env
     settings = dataclasses.replace(probe, robots=tuple(robots or (str(env_cfg.robot),)))
     opened = opened_commands(cur.grid, cstate)
     term = env_cfg.termination
+    # every seed of a run is measured from the same initial states (noise draw 0)
     results = sim2sim.evaluate(
         policy, ev.mujoco_models(settings, env_cfg), [tuple(c) for c in opened["commands"]],
-        num_envs=num_envs, seconds=seconds, settle_seconds=settle_seconds, seed=seed,
+        num_envs=num_envs, seconds=seconds, settle_seconds=settle_seconds, seed=0,
         threads=threads or max(1, len(os.sched_getaffinity(0))),
         min_height=float(term.min_base_height), max_tilt_deg=float(np.degrees(term.max_tilt)),
         contact_bodies=tuple(term.contact_bodies))
@@ -177,8 +193,8 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
                      heading_change_deg=float(c.heading_change_deg))
                 for b, p, c in zip(opened["bin_ids"], opened["prob"], r.commands)]
         per_robot[robot] = dict(bins=bins, summary=summarise(bins))
-    run_dir, _, _ = api.resolve_checkpoint(run)
     res = dict(run=os.path.abspath(run), seed=seed, checkpoint_step=ck_step,
+               step_asked=step,
                curriculum=cur.kind,
                grid=dict(n_bins=list(cur.grid.n_bins), low=[float(x) for x in cur.grid.low],
                          high=[float(x) for x in cur.grid.high]),
@@ -189,7 +205,8 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
                robots=per_robot)
     res["markdown"] = markdown(res)
     if write:
-        out_dir = out_dir or os.path.join(run_dir or os.path.abspath(run), OUT_DIR)
+        # (a checkpoints dir without config.json beside it: the dir that holds it)
+        out_dir = out_dir or os.path.join(run_dir or os.path.dirname(ck_dir), OUT_DIR)
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, FILE), "w") as f:
             json.dump(res, f, indent=1)

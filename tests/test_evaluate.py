@@ -534,6 +534,8 @@ def test_opened_commands_and_summary_hand_made():
     np.testing.assert_allclose(got["prob"], [0.5, 0.25, 0.25])
     with pytest.raises(ValueError, match="no open bin"):
         ce.opened_commands(grid, SimpleNamespace(open=np.zeros(6, bool), weights=weights))
+    with pytest.raises(ValueError, match="not a distribution"):
+        ce.opened_commands(grid, SimpleNamespace(open=open_, weights=np.zeros(6)))
     rows = [dict(command=[0.25, 0, -0.5], prob=0.5, fall_rate=0.0),
             dict(command=[0.75, 0, 0.5], prob=0.25, fall_rate=0.25),
             dict(command=[1.25, 0, -0.5], prob=0.25, fall_rate=0.05)]
@@ -591,10 +593,36 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
     assert last["speed_mean"] == pytest.approx(direct.commands[0].speed_mean, abs=1e-6)
     assert last["yaw_rate_error"] == pytest.approx(direct.commands[0].yaw_rate_error, abs=1e-6)
     assert last["fall_rate"] == direct.commands[0].fall_rate
+    # bad numbers and robots fail before any path is read; a curriculum without bins to open
+    # before any checkpoint is
     with pytest.raises(ValueError, match="eval.robots: unknown robot 'b2'"):
-        ce.evaluate(run["workdir"], robots=("b2",))
+        ce.evaluate(str(tmp_path / "no_such_run"), robots=("b2",))
     with pytest.raises(ValueError, match="eval.num_envs"):
-        ce.evaluate(run["workdir"], num_envs=0)
+        ce.evaluate(str(tmp_path / "no_such_run"), num_envs=0)
+    uniform = tmp_path / "uniform_run"
+    (uniform / "checkpoints").mkdir(parents=True)  # empty: nothing to restore
+    with open(os.path.join(run["workdir"], "config.json")) as f:
+        cfg = json.load(f)
+    cfg["curriculum"]["kind"] = "uniform"
+    (uniform / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="curriculum.kind: 'uniform' opens no command bins"):
+        ce.evaluate(str(uniform))
+
+
+def test_curriculum_map_hand_made():
+    """_map on a 3 x 1 x 2 grid: vx rows high first, wz columns, '.' in a closed cell, columns
+    and rows with no open bin left out."""
+    from mcarl import curriculum_eval as ce
+
+    grid = dict(n_bins=[3, 1, 2], low=[0.0, -0.1, -1.0], high=[1.5, 0.1, 1.0])
+    # bins (ix, iz): 0 = (0, 0), 1 = (0, 1), 3 = (1, 1); vx cell 2 has none open
+    rows = [dict(bin_id=0, v=0.25), dict(bin_id=1, v=0.5), dict(bin_id=3, v=1.0)]
+    assert ce._map(rows, grid, "v", ".2f") == [
+        "| vx \\ wz | -0.50 | +0.50 |", "|---|---|---|",
+        "| 0.75 | . | 1.00 |",
+        "| 0.25 | 0.25 | 0.50 |"]
+    assert ce._map(rows[1:], grid, "v", ".1f") == [
+        "| vx \\ wz | +0.50 |", "|---|---|", "| 0.75 | 1.0 |", "| 0.25 | 0.5 |"]
 
 
 # ---------------------------------------------------------------------------------- launchers

@@ -4,6 +4,8 @@ the robustness grid's lines (push cells reported apart from the model cells' tar
 import os
 import sys
 
+import pytest
+
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 "launch"))
 import write_results as wr  # noqa: E402
@@ -134,3 +136,36 @@ def test_document_is_remade_from_the_kept_summaries(tmp_path, monkeypatch):
              "s1=Seed 1 (--config.seed=1)=docs/results/runs/s1", f"--out={out}"])
     again = out.read_text()
     assert again.split("\n", 3)[3] == first.split("\n", 3)[3]  # all but the dated header
+
+
+def test_ablation_curriculum_table_per_variant_and_seed(tmp_path):
+    """One row per variant with curriculum_eval summaries, its seeds side by side (seed 0 /
+    seed 1), the weighted and the worst-bin fall rate per robot; variants without any are left
+    out, and a root without any gives no section."""
+    import json
+
+    def put(variant, seed, bins, go1, a1):
+        d = tmp_path / variant / f"curriculum_eval_seed{seed}"
+        d.mkdir(parents=True)
+        summ = lambda w, worst: dict(open_bins=bins, fall_rate_weighted=w,  # noqa: E731
+                                     worst_fall_rate=worst)
+        settings = dict(robots=["go1", "a1"], num_envs=4, seconds=8.0, settle_seconds=2.0)
+        if variant == "p5":
+            settings["seconds"] = 4.0
+        (d / "curriculum_eval.json").write_text(json.dumps(dict(
+            curriculum="hacl", seed=seed, settings=settings,
+            robots={"go1": dict(summary=summ(*go1)), "a1": dict(summary=summ(*a1))})))
+
+    assert wr.ablation_curriculum(str(tmp_path), ["p0", "p3"]) == []
+    put("p3", 0, 28, (0.0, 0.0), (0.05, 0.5))
+    put("p3", 1, 35, (0.048, 0.75), (0.062, 1.0))
+    put("p0", 1, 20, (0.5, 1.0), (0.5, 1.0))  # no seed 0: not read
+    lines = wr.ablation_curriculum(str(tmp_path), ["p0", "p3"])
+    table = [ln for ln in lines if ln.startswith("| ")]
+    assert table[0] == "| Variant | Curriculum | open bins | Go1 | A1 |"
+    assert table[1:] == ["| P3 | hacl | 28 / 35 | 0% (0%) / 5% (75%) | 5% (50%) / 6% (100%) |"]
+    assert "--robots=go1,a1 --out=" in lines[2] and "4 envs, 8 s" in lines[2]
+    # a variant evaluated with other settings cannot share the table: named
+    put("p5", 0, 20, (0.0, 0.0), (0.0, 0.0))
+    with pytest.raises(ValueError, match="p5/curriculum_eval_seed0: evaluated with"):
+        wr.ablation_curriculum(str(tmp_path), ["p3", "p5"])
