@@ -333,6 +333,13 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
         out += _grid_block(os.path.join(run, "robustness_heading_hold"), run, tag + "_hold",
                            docs_dir, title, f" --heading_hold={hold:g} "
                            "--out=<run>/robustness_heading_hold")
+    teacher = os.path.join(run, "eval_teacher")
+    if os.path.isfile(os.path.join(teacher, "eval.json")):
+        with open(os.path.join(teacher, "eval.json")) as f:
+            st = json.load(f)["settings"]
+        flags = (" --policy_path=teacher --robots=" + ",".join(st["robots"])
+                 + " --speeds=" + ",".join(f"{v:g}" for v in st["speeds"]))
+        out += _eval_block(teacher, run, cfg, [], tag + "_teacher", docs_dir, "", flags)
     return out
 
 
@@ -359,7 +366,9 @@ def _eval_block(ev: str, run: str, cfg: dict, metrics, tag: str, docs_dir: str, 
             with open(os.path.join(ev, "eval.json")) as f:
                 meta = json.load(f)
         backend = _ablation().BACKEND_NAMES[meta.get("backend", "mjx")]
-        out += [f"### {backend} evaluation (deterministic student, full-body collisions){title}",
+        who = ("the teacher path: privileged base velocity and env factors, a simulation-only "
+               "diagnostic" if meta.get("policy_path") == "teacher" else "deterministic student")
+        out += [f"### {backend} evaluation ({who}, full-body collisions){title}",
                 "",
                 f"`python launch/evaluate.py --run={shown_path(run)}{flags}`", "", table.strip(), ""]
         sweep_csv = os.path.join(ev, "sweep.csv")
