@@ -27,7 +27,7 @@ the fixed-rule grid, which shares HACL's bins; ``--config.curriculum.kind`` is n
 Scales:
 
 * ``quickstart``: CPU (2 cores), about 30 minutes end to end (train -> evaluate -> plot).
-* ``long``: CPU, 512 envs and 16M steps (~1.5 h in the background; 8M took 41 min).
+* ``long``: CPU, 512 envs and 16M steps (~3 h on 2 cores: 8.3 s per 12,288-step iteration, runs/long_p3).
 * ``paper``: the paper's 4000 envs (4096 here: a power of two shards evenly) and 400M steps.
 """
 from __future__ import annotations
@@ -214,7 +214,7 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.eval.speeds = tuple(0.5 * i for i in range(13))  # 0.0 .. 6.0 m/s
     elif scale == "long":
         c.ppo.num_envs = 512
-        c.total_env_steps = 16_000_000   # ~1.5 h alone on 2 cores (8M: 41 min measured)
+        c.total_env_steps = 16_000_000   # ~3 h on 2 cores (8.3 s an iteration, runs/long_p3)
         c.network.actor_hidden = (256, 128, 64)
         c.network.critic_hidden = (256, 128, 64)
         c.run.checkpoint_every = 50
