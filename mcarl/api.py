@@ -72,9 +72,9 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-__all__ = ["Policy", "PolicySpec", "Trajectory", "load_curriculum", "load_policy", "rollout", "rollout_robots",
-           "make_env",
-           "make_train", "env_config_for", "resolve_checkpoint", "read_config"]
+__all__ = ["Policy", "PolicySpec", "Trajectory", "load_curriculum", "load_policy", "rollout",
+           "rollout_robots", "make_env", "make_train", "env_config_for", "resolve_checkpoint",
+           "read_config"]
 
 # --------------------------------------------------------------------------------------------
 # Policy
