@@ -16,7 +16,11 @@ bench() {  # bench FILE: a benchmark's table, or its kept copy ('' where neither
   if [ -f "runs/$1" ]; then echo "runs/$1"; elif [ -f "docs/results/runs/$1" ]; then
     echo "docs/results/runs/$1"; fi
 }
-python launch/write_results.py --quickstart="$(pick qs14 quickstart)" \
+# the long CPU run (runs/long_p3: P3 at the `long` scale) once it has been evaluated
+long=()
+if [ -f runs/long_p3/eval/eval.json ]; then long=(--long=runs/long_p3)
+elif [ -f docs/results/runs/long/config.json ]; then long=(--long=docs/results/runs/long); fi
+python launch/write_results.py --quickstart="$(pick qs14 quickstart)" "${long[@]}" \
   --quickstart_title="Quickstart recipe with pushes (the README main command's recipe since pushes became the CPU scales' default), seed 2 (run qs14: --config.seed=2 --config.env.push.interval_s=10 --config.env.push.max_vel_xy=1.0)" \
   --also "qs_s0=Quickstart without pushes (the README main command before that), seed 0: the command and seed of the archived qs7=$(pick quickstart qs_s0)" \
   --also "qs13=Quickstart without pushes, seed 1 (--config.seed=1)=$(pick qs13 qs13)" \
