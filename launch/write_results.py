@@ -406,7 +406,7 @@ def _curriculum_block(run: str) -> List[str]:
     with open(path) as f:
         res = json.load(f)
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from mcarl import curriculum_eval  # NumPy (and the bin grid) only
+    from mcarl import curriculum_eval  # its maps use the bin grid (mcarl.curriculum: JAX)
 
     return ["### At the commands the curriculum opened (MuJoCo C, deterministic student)", "",
             f"`python launch/curriculum_eval.py --run={shown_path(run)} "

@@ -100,8 +100,9 @@ def _map(rows, grid: Dict[str, Any], key: str, fmt: str) -> List[str]:
     n_vx, _, n_wz = g.n_bins
     acc = np.zeros((n_vx, n_wz))
     cnt = np.zeros((n_vx, n_wz), int)
+    index = g.index()
     for r in rows:
-        ix, _, iz = g.index()[r["bin_id"]]
+        ix, _, iz = index[r["bin_id"]]
         acc[ix, iz] += r[key]
         cnt[ix, iz] += 1
     cols = [iz for iz in range(n_wz) if cnt[:, iz].any()]
@@ -177,14 +178,11 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     env_cfg = policy.config.env
     settings = dataclasses.replace(probe, robots=tuple(robots or (str(env_cfg.robot),)))
     opened = opened_commands(cur.grid, cstate)
-    term = env_cfg.termination
     # every seed of a run is measured from the same initial states (noise draw 0)
     results = sim2sim.evaluate(
         policy, ev.mujoco_models(settings, env_cfg), [tuple(c) for c in opened["commands"]],
         num_envs=num_envs, seconds=seconds, settle_seconds=settle_seconds, seed=0,
-        threads=threads or max(1, len(os.sched_getaffinity(0))),
-        min_height=float(term.min_base_height), max_tilt_deg=float(np.degrees(term.max_tilt)),
-        contact_bodies=tuple(term.contact_bodies))
+        threads=threads or ev.default_threads(), **ev.mujoco_fall_tests(env_cfg))
     per_robot = {}
     for robot, r in zip(settings.robots, results):
         bins = [dict(bin_id=int(b), command=[float(x) for x in c.command], prob=float(p),

@@ -466,6 +466,20 @@ def mujoco_models(settings: Settings, env_config) -> list:
             for robot in settings.robots]
 
 
+def mujoco_fall_tests(env_config) -> Dict[str, Any]:
+    """``sim2sim.evaluate``'s fall arguments from the env's termination: its height and tilt
+    thresholds and its trunk / hip floor contact."""
+    term = env_config.termination
+    return dict(min_height=float(term.min_base_height),
+                max_tilt_deg=float(np.degrees(term.max_tilt)),
+                contact_bodies=tuple(term.contact_bodies))
+
+
+def default_threads() -> int:
+    """MuJoCo C worker threads: the CPUs this process may use."""
+    return max(1, len(os.sched_getaffinity(0)))
+
+
 def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
                      threads: Optional[int] = None) -> List[Dict[str, Any]]:
     """Sweep rows of the ``mujoco`` backend: every robot x speed x env in one MuJoCo C batch
@@ -480,20 +494,15 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
     base_env = env_config if env_config is not None else policy.config.env
     models = mujoco_models(settings, base_env)
     seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
-    threads = threads or max(1, len(os.sched_getaffinity(0)))
-    # the env's termination: its height and tilt thresholds and its trunk / hip floor contact
-    min_height = float(base_env.termination.min_base_height)
-    max_tilt_deg = float(np.degrees(base_env.termination.max_tilt))
-    contact_bodies = tuple(base_env.termination.contact_bodies)
+    fall = mujoco_fall_tests(base_env)
     keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
 
     def run_call(speeds, index):
         res = sim2sim.evaluate(policy, models, commands=list(speeds),
                                num_envs=settings.num_envs, seconds=settings.seconds,
                                settle_seconds=settings.settle_seconds, seed=seed,
-                               threads=threads, heading_hold=settings.heading_hold,
-                               min_height=min_height, max_tilt_deg=max_tilt_deg,
-                               contact_bodies=contact_bodies)
+                               threads=threads or default_threads(),
+                               heading_hold=settings.heading_hold, **fall)
         out = {}
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
