@@ -1,14 +1,17 @@
-"""The deployed policy at the commands its curriculum opened, in MuJoCo C (mcarl/curriculum_eval.py).
+"""The deployed policy at the commands its curriculum opened (mcarl/curriculum_eval.py).
 
     python launch/curriculum_eval.py --run=runs/quickstart                  # the training robot
     python launch/curriculum_eval.py --run=runs/quickstart --robots=go1,go2,mini_cheetah,a1
+    python launch/curriculum_eval.py --run=runs/quickstart --backend=mjx    # training simulator
 
 Reads the run's curriculum carry (the open command bins) and its student policy from the same
 checkpoint, runs every open bin's centre command on each robot's project model (full-body
 collisions, the env's fall tests) and prints the fall rate over the open bins (mean, and
 weighted by the curriculum's sampling probabilities) against issue 11's < 10 % target, with vx x
-wz maps of the fall rate, forward speed and yaw-rate error. Writes
-``<run>/curriculum_eval/curriculum_eval.{json,md}`` (``--out`` to change).
+wz maps of the fall rate, forward speed and yaw-rate error. MuJoCo C by default; ``--backend=mjx``
+runs the same commands in the training simulator (is a fall the curriculum's or the transfer's?).
+Writes ``<run>/curriculum_eval/curriculum_eval.{json,md}`` (``curriculum_eval_mjx/`` for mjx;
+``--out`` to change).
 """
 import os
 import sys
@@ -25,7 +28,9 @@ _ROBOTS = flags.DEFINE_list("robots", None, "robots of go1, go2, mini_cheetah, a
 _NUM_ENVS = flags.DEFINE_integer("num_envs", 4, "envs per command (initial joint noise)")
 _SECONDS = flags.DEFINE_float("seconds", 8.0, "rollout length (s)")
 _SETTLE = flags.DEFINE_float("settle_seconds", 2.0, "ignored at the start (s)")
-_THREADS = flags.DEFINE_integer("threads", None, "physics worker threads (default: the CPUs)")
+_THREADS = flags.DEFINE_integer("threads", None, "MuJoCo C worker threads (default: the CPUs)")
+_BACKEND = flags.DEFINE_enum("backend", "mujoco", ["mujoco", "mjx"],
+                             "simulator: MuJoCo C (deployment check) or MJX (training env)")
 _OUT = flags.DEFINE_string("out", None, "output dir (default <run>/curriculum_eval)")
 
 
@@ -41,7 +46,7 @@ def main(argv):
     res = curriculum_eval.evaluate(
         _RUN.value, seed=_SEED.value, step=_STEP.value, robots=_ROBOTS.value,
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
-        threads=_THREADS.value, out_dir=_OUT.value)
+        threads=_THREADS.value, backend=_BACKEND.value, out_dir=_OUT.value)
     print(res["markdown"])
     print(f"wall time {res['settings']['wall_s']:.1f} s; wrote {res['out_dir']}")
 

@@ -394,26 +394,37 @@ def _curriculum_flags(res: dict) -> str:
     for name, default in (("num_envs", 4), ("seconds", 8.0), ("settle_seconds", 2.0)):
         if st[name] != default:
             flags.append(f"--{name}={st[name]:g}")
+    if res.get("backend", "mujoco") != "mujoco":
+        flags.append(f"--backend={res['backend']}")
     return " ".join(flags)
 
 
-def _curriculum_block(run: str) -> List[str]:
-    """The policy at the command bins its curriculum opened (launch/curriculum_eval.py), where
-    it was run."""
-    path = os.path.join(run, "curriculum_eval", "curriculum_eval.json")
-    if not os.path.isfile(path):
-        return []
-    with open(path) as f:
-        res = json.load(f)
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from mcarl import curriculum_eval  # its maps use the bin grid (mcarl.curriculum: JAX)
+# launch/curriculum_eval.py's backends: (output dir, the name in titles); mcarl.curriculum_eval's
+# OUT_DIRS, not imported (that package imports JAX)
+CURRICULUM_EVALS = (("mujoco", "curriculum_eval", "MuJoCo C"),
+                    ("mjx", "curriculum_eval_mjx", "MJX, the training simulator"))
 
-    return ["### At the commands the curriculum opened (MuJoCo C, deterministic student)", "",
-            f"`python launch/curriculum_eval.py --run={shown_path(run)} "
-            f"{_curriculum_flags(res)}` (issue 11's HACL target: < 10 % falls at the opened "
-            f"commands; simulate {res['settings']['wall_s']:.0f} s; the speed and yaw-rate "
-            "maps of the other robots are in the run's curriculum_eval.md)", "",
-            curriculum_eval.markdown(res, all_maps="train").strip(), ""]
+
+def _curriculum_block(run: str) -> List[str]:
+    """The policy at the command bins its curriculum opened (launch/curriculum_eval.py), in
+    each simulator it was run in."""
+    out = []
+    for backend, sub, name in CURRICULUM_EVALS:
+        path = os.path.join(run, sub, "curriculum_eval.json")
+        if not os.path.isfile(path):
+            continue
+        with open(path) as f:
+            res = json.load(f)
+        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        from mcarl import curriculum_eval  # its maps use the bin grid (mcarl.curriculum: JAX)
+
+        out += [f"### At the commands the curriculum opened ({name}, deterministic student)",
+                "", f"`python launch/curriculum_eval.py --run={shown_path(run)} "
+                f"{_curriculum_flags(res)}` (issue 11's HACL target: < 10 % falls at the opened "
+                f"commands; {res['settings']['wall_s']:.0f} s; the speed and yaw-rate "
+                f"maps of the other robots are in the run's {sub}/curriculum_eval.md)", "",
+                curriculum_eval.markdown(res, all_maps="train").strip(), ""]
+    return out
 
 
 def _grid_block(rob: str, run: str, tag: str, docs_dir: str, title: str,
@@ -461,12 +472,12 @@ def ablation_section(title: str, root: str) -> List[str]:
     return [f"## {title}", "", md.strip(), ""] + ablation_curriculum(root, meta["variants"])
 
 
-def _seed_evals(root: str, variant: str) -> List[dict]:
-    """The curriculum_eval.json of each seed of a variant (seed 0, 1, ... while present)."""
+def _seed_evals(root: str, variant: str, sub: str = "curriculum_eval") -> List[dict]:
+    """The ``<sub>/curriculum_eval.json`` of each seed of a variant
+    (``<sub>_seed0``, ``<sub>_seed1``, ... while present)."""
     out = []
     while True:
-        path = os.path.join(root, variant, f"curriculum_eval_seed{len(out)}",
-                            "curriculum_eval.json")
+        path = os.path.join(root, variant, f"{sub}_seed{len(out)}", "curriculum_eval.json")
         if not os.path.isfile(path):
             return out
         with open(path) as f:
@@ -474,19 +485,27 @@ def _seed_evals(root: str, variant: str) -> List[dict]:
 
 
 def ablation_curriculum(root: str, variants) -> List[str]:
-    """A table of launch/curriculum_eval.py's summaries over an ablation's variants and seeds
-    (``<root>/<variant>/curriculum_eval_seed<k>/curriculum_eval.json``), where it was run."""
+    """Tables of launch/curriculum_eval.py's summaries over an ablation's variants and seeds
+    (``<root>/<variant>/curriculum_eval_seed<k>/curriculum_eval.json``, and
+    ``curriculum_eval_mjx_seed<k>`` for the MJX backend), where it was run."""
+    out = []
+    for backend, sub, name in CURRICULUM_EVALS:
+        out += _ablation_curriculum(root, variants, sub, name)
+    return out
+
+
+def _ablation_curriculum(root: str, variants, sub: str, name: str) -> List[str]:
     # mcarl.evaluate.ROBOT_NAMES, not imported: that module imports JAX
     names = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
     rows, first = [], None
     for v in variants:
-        evals = _seed_evals(root, v)
+        evals = _seed_evals(root, v, sub)
         for k, e in enumerate(evals):
             first = first or e
             same = ("robots", "num_envs", "seconds", "settle_seconds")
             if [e["settings"][x] for x in same] != [first["settings"][x] for x in same]:
                 raise ValueError(
-                    f"{root}/{v}/curriculum_eval_seed{k}: evaluated with robots / num_envs / "
+                    f"{root}/{v}/{sub}_seed{k}: evaluated with robots / num_envs / "
                     f"seconds {[e['settings'][x] for x in same]}, the table's first entry with "
                     f"{[first['settings'][x] for x in same]}: re-run it with the same flags")
         if not evals:
@@ -506,9 +525,9 @@ def ablation_curriculum(root: str, variants) -> List[str]:
     head = ["Variant", "Curriculum", "open bins"] + [names.get(r, r) for r in st["robots"]]
     shown = shown_path(root)
     flags = _curriculum_flags(dict(first, seed=0))
-    return ["### Falls at the commands each variant's curriculum opened (MuJoCo C)", "",
+    return [f"### Falls at the commands each variant's curriculum opened ({name})", "",
             f"`python launch/curriculum_eval.py --run={shown}/<variant> --seed=<k> {flags} "
-            f"--out={shown}/<variant>/curriculum_eval_seed<k>` (every open bin's centre "
+            f"--out={shown}/<variant>/{sub}_seed<k>` (every open bin's centre "
             f"command, deterministic student, {st['num_envs']} envs, {st['seconds']:g} s). Per "
             "seed (seed 0 / seed 1 / ...): the fall rate weighted by the curriculum's sampling "
             "probabilities, in brackets the worst open bin's; issue 11's target is < 10 %.", "",

@@ -32,10 +32,23 @@ rate averaged over the open bins, the same weighted by the curriculum's sampling
 (what training draws), the worst bin, how many bins reach 10 % falls, and PASS / FAIL against
 ``MAX_FALL_RATE`` for the weighted and the worst-bin reading.
 
-Files (``<run>/curriculum_eval/`` unless ``out_dir``): ``curriculum_eval.json`` (settings, the
-bin grid, every bin's numbers, the summary; ``markdown(json.load(...))`` re-makes the report)
-and ``curriculum_eval.md`` (per robot the summary, then vx x wz maps of the fall rate, the
-forward speed and the yaw-rate error; closed bins are ``.``).
+Backends (``backend``)
+---------------------
+* ``mujoco`` (default): the protocol above, the deployment check (another simulator: float64,
+  the model's own solver, the PD law at every physics step).
+* ``mjx``: the same commands in the training env itself (MJX, float32; the evaluation env of
+  ``mcarl.evaluate``: full-body collisions, nominal env factors, no noise, the robot's own
+  model and true morphology / control vector), all robots in one compiled program
+  (``api.rollout_robots``), env ``j`` of every bin reset from key ``j`` of ``PRNGKey(0)``.
+  This separates the two questions a MuJoCo C fall mixes: does the curriculum open bins
+  where its own simulator's episodes fall (HACL's claim), or does the policy lose those bins
+  only when moved to another simulator (sim-to-sim transfer)?
+
+Files (``<run>/curriculum_eval/``, ``<run>/curriculum_eval_mjx/`` for ``mjx``, unless
+``out_dir``): ``curriculum_eval.json`` (settings, the bin grid, every bin's numbers, the
+summary; ``markdown(json.load(...))`` re-makes the report) and ``curriculum_eval.md`` (per
+robot the summary, then vx x wz maps of the fall rate, the forward speed and the yaw-rate
+error; closed bins are ``.``).
 """
 from __future__ import annotations
 
@@ -48,6 +61,11 @@ import numpy as np
 
 MAX_FALL_RATE = 0.10  # issue 11: fall rate at the commands HACL has opened, "below 10 %"
 OUT_DIR = "curriculum_eval"
+OUT_DIRS = {"mujoco": OUT_DIR, "mjx": OUT_DIR + "_mjx"}  # per backend
+BACKENDS = tuple(OUT_DIRS)
+_WHERE = {"mujoco": "in MuJoCo C on the project's model (full-body collisions)",
+          "mjx": "in MJX, the training simulator (the evaluation env: full-body collisions, "
+                 "nominal env factors)"}
 BIN_KINDS = ("hacl", "grid")  # the curricula that open bins one by one
 FILE = "curriculum_eval.json"
 
@@ -126,8 +144,8 @@ def markdown(res: Dict[str, Any], all_maps: str = "every") -> str:
     first = next(iter(res["robots"].values()))["summary"]
     out = [
         f"Commands: the centres of the {first['open_bins']} bins the {res['curriculum']} "
-        f"curriculum had open at checkpoint {res['checkpoint_step']}, in MuJoCo C on the "
-        "project's model (full-body collisions), deterministic student, "
+        f"curriculum had open at checkpoint {res['checkpoint_step']}, "
+        f"{_WHERE[res.get('backend', 'mujoco')]}, deterministic student, "
         f"{st['num_envs']} envs per command, {st['seconds']:g} s (settle "
         f"{st['settle_seconds']:g} s), no pushes or noise.", ""]
     for robot, rr in res["robots"].items():
@@ -154,21 +172,52 @@ def _check_kind(kind: str) -> None:
                          f"one of {BIN_KINDS}")
 
 
+def _run_mjx(policy, settings, commands, num_envs: int):
+    """Per robot, per command: fall_rate, speed_mean, vy_mean, yaw_rate_error,
+    heading_change_deg of ``num_envs`` MJX envs (the ``mjx`` backend, module docstring), and
+    the wall time (s, compile included)."""
+    import time
+
+    import jax
+
+    from mcarl import api
+    from mcarl import evaluate as ev
+
+    t = time.time()
+    c0 = ev.eval_env_config(settings.robots[0], policy.config.env, settings)
+    dt = float(c0.sim_dt * c0.decimation)
+    cmd = np.repeat(np.asarray(commands, np.float32), num_envs, axis=0)  # command-major
+    keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
+    trajs = api.rollout_robots(policy, settings.robots, commands=cmd, num_envs=len(cmd),
+                               steps=max(1, int(round(settings.seconds / dt))),
+                               key=keys[np.tile(np.arange(num_envs), len(commands))],
+                               env_config=c0, obs_keys=())
+    vxs = [float(c[0]) for c in commands]
+    out = [ev._robot_rows(robot, trajs[robot], cmd, vxs, settings) for robot in settings.robots]
+    return out, time.time() - t
+
+
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              robots: Optional[Sequence[str]] = None, num_envs: int = 4, seconds: float = 8.0,
              settle_seconds: float = 2.0, threads: Optional[int] = None,
-             out_dir: Optional[str] = None, write: bool = True) -> Dict[str, Any]:
+             backend: str = "mujoco", out_dir: Optional[str] = None,
+             write: bool = True) -> Dict[str, Any]:
     """Evaluate a run's policy at its curriculum's open bins (module docstring) on ``robots``
-    (default: the run's training robot); returns the result dict (``robots`` -> ``bins`` and
-    ``summary``; ``settings``, ``markdown``, ...) and writes its files."""
+    (default: the run's training robot) in ``backend`` ("mujoco" or "mjx"); returns the
+    result dict (``robots`` -> ``bins`` and ``summary``; ``settings``, ``markdown``, ...) and
+    writes its files."""
     from mcarl import api, sim2sim
     from mcarl import evaluate as ev
 
-    # the numbers and robots are checked (eval.Settings), and the run's curriculum kind, before
-    # any checkpoint is read
+    # the numbers, robots and backend are checked (eval.Settings), and the run's curriculum
+    # kind, before any checkpoint is read
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: {backend!r}; allowed {BACKENDS}")
+    if backend == "mjx" and threads is not None:
+        raise ValueError("threads: MuJoCo C's worker threads; backend='mjx' takes none")
     probe = ev.Settings(robots=tuple(robots or ("go1",)), speeds=(0.0,), num_envs=num_envs,
                         seconds=seconds, settle_seconds=settle_seconds,
-                        backend="mujoco").validate()
+                        backend=backend).validate()
     run_dir, ck_dir, _ = api.resolve_checkpoint(run)
     if run_dir is not None:
         _check_kind(api.read_config(run_dir).curriculum.kind)
@@ -178,33 +227,39 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     env_cfg = policy.config.env
     settings = dataclasses.replace(probe, robots=tuple(robots or (str(env_cfg.robot),)))
     opened = opened_commands(cur.grid, cstate)
-    # every seed of a run is measured from the same initial states (noise draw 0)
-    results = sim2sim.evaluate(
-        policy, ev.mujoco_models(settings, env_cfg), [tuple(c) for c in opened["commands"]],
-        num_envs=num_envs, seconds=seconds, settle_seconds=settle_seconds, seed=0,
-        threads=threads or ev.default_threads(), **ev.mujoco_fall_tests(env_cfg))
+    commands = [tuple(float(x) for x in c) for c in opened["commands"]]
+    keys = ("fall_rate", "speed_mean", "vy_mean", "yaw_rate_error", "heading_change_deg")
+    if backend == "mujoco":
+        # every seed of a run is measured from the same initial states (noise draw 0)
+        results = sim2sim.evaluate(
+            policy, ev.mujoco_models(settings, env_cfg), commands,
+            num_envs=num_envs, seconds=seconds, settle_seconds=settle_seconds, seed=0,
+            threads=threads or ev.default_threads(), **ev.mujoco_fall_tests(env_cfg))
+        per_cmd = [[{k: getattr(c, k) for k in keys} for c in r.commands] for r in results]
+        wall = results[0].settings.get("wall_s")
+    else:
+        per_cmd, wall = _run_mjx(policy, settings, commands, num_envs)
     per_robot = {}
-    for robot, r in zip(settings.robots, results):
-        bins = [dict(bin_id=int(b), command=[float(x) for x in c.command], prob=float(p),
-                     fall_rate=float(c.fall_rate), speed_mean=float(c.speed_mean),
-                     vy_mean=float(c.vy_mean), yaw_rate_error=float(c.yaw_rate_error),
-                     heading_change_deg=float(c.heading_change_deg))
-                for b, p, c in zip(opened["bin_ids"], opened["prob"], r.commands)]
+    for robot, rows in zip(settings.robots, per_cmd):
+        bins = [dict(bin_id=int(b), command=list(c), prob=float(p),
+                     **{k: float(row[k]) for k in keys})
+                for b, p, c, row in zip(opened["bin_ids"], opened["prob"], commands, rows)]
         per_robot[robot] = dict(bins=bins, summary=summarise(bins))
     res = dict(run=os.path.abspath(run), seed=seed, checkpoint_step=ck_step,
                step_asked=step,
-               curriculum=cur.kind,
+               curriculum=cur.kind, backend=backend,
                grid=dict(n_bins=list(cur.grid.n_bins), low=[float(x) for x in cur.grid.low],
                          high=[float(x) for x in cur.grid.high]),
                train_robot=str(env_cfg.robot),
                settings=dict(robots=list(settings.robots), num_envs=num_envs, seconds=seconds,
                              settle_seconds=settle_seconds,
-                             wall_s=results[0].settings.get("wall_s")),
+                             wall_s=wall),
                robots=per_robot)
     res["markdown"] = markdown(res)
     if write:
         # (a checkpoints dir without config.json beside it: the dir that holds it)
-        out_dir = out_dir or os.path.join(run_dir or os.path.dirname(ck_dir), OUT_DIR)
+        out_dir = out_dir or os.path.join(run_dir or os.path.dirname(ck_dir),
+                                          OUT_DIRS[backend])
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, FILE), "w") as f:
             json.dump(res, f, indent=1)

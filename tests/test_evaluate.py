@@ -609,6 +609,71 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
         ce.evaluate(str(uniform))
 
 
+def test_curriculum_eval_mjx_backend_wiring(evaluated, tmp_path, monkeypatch):
+    """backend='mjx' on the real run's carry and policy, with api.rollout_robots replaced by a
+    made-up trajectory (the rollout itself is tests/test_api.py's): one call for all robots,
+    commands bin-major (num_envs rows per open bin, the bin's centre), env j of every bin
+    reset from key j of PRNGKey(0), and each bin's numbers those of its own rows (a fall in
+    env 1 of every other bin, speeds and yaw rates the rows' own); mjx-only bad input."""
+    from types import SimpleNamespace
+
+    from mcarl import curriculum_eval as ce
+
+    run, _ = evaluated
+    cur, cs, _ = api.load_curriculum(run["workdir"])
+    ids = np.flatnonzero(cs.open)
+    n, T, dt = 3, 50, 0.02
+    calls = []
+
+    def fake(policy, robots, *, commands, num_envs, steps, key, env_config, obs_keys):
+        calls.append(dict(robots=robots, commands=np.asarray(commands), num_envs=num_envs,
+                          steps=steps, key=np.asarray(key)))
+        N = len(commands)
+        out = {}
+        for r_i, robot in enumerate(robots):
+            lin = np.zeros((T, N, 3))
+            lin[..., 0] = 0.5 * commands[:, 0] + 0.1 * r_i  # per robot
+            lin[..., 1] = 0.02
+            ang = np.zeros((T, N, 3))
+            ang[..., 2] = commands[:, 2] + 0.3
+            term = np.zeros((T, N))
+            dones = np.zeros((T, N))
+            for b in range(0, N // n, 2):  # env 1 of bins 0, 2, 4, ... falls at t = 30
+                term[30, b * n + 1] = dones[30, b * n + 1] = 1
+            quat = np.zeros((T, N, 4))
+            quat[..., 0] = 1.0
+            out[robot] = SimpleNamespace(base_lin_vel=lin, base_ang_vel=ang, dones=dones,
+                                         terminated=term, qpos=np.concatenate(
+                                             [np.zeros((T, N, 3)), quat], -1), dt=dt)
+        return out
+
+    monkeypatch.setattr(api, "rollout_robots", fake)
+    res = ce.evaluate(run["workdir"], robots=("go1", "a1"), num_envs=n, seconds=T * dt,
+                      settle_seconds=0.2, backend="mjx", out_dir=str(tmp_path / "mjx"))
+    (call,) = calls
+    assert call["robots"] == ("go1", "a1") and call["num_envs"] == n * len(ids)
+    assert call["steps"] == T
+    np.testing.assert_allclose(call["commands"],
+                               np.repeat(cur.grid.centers()[ids], n, axis=0), atol=1e-6)
+    want_keys = np.asarray(jax.random.split(jax.random.PRNGKey(0), n))
+    np.testing.assert_array_equal(call["key"], np.tile(want_keys, (len(ids), 1)))
+    assert res["backend"] == "mjx" and "in MJX, the training simulator" in res["markdown"]
+    for r_i, robot in enumerate(("go1", "a1")):
+        for b, row in enumerate(res["robots"][robot]["bins"]):
+            vx, _, wz = cur.grid.centers()[ids[b]]
+            assert row["bin_id"] == ids[b]
+            assert row["fall_rate"] == pytest.approx(1 / n if b % 2 == 0 else 0.0)
+            # (the falling env fell at t = 30, after the settle time: its speed counts up to it)
+            assert row["speed_mean"] == pytest.approx(0.5 * vx + 0.1 * r_i, abs=1e-6)
+            assert row["vy_mean"] == pytest.approx(0.02)
+            assert row["yaw_rate_error"] == pytest.approx(0.3, abs=1e-6)
+    assert os.path.isfile(tmp_path / "mjx" / "curriculum_eval.json")
+    with pytest.raises(ValueError, match="backend: 'brax'; allowed"):
+        ce.evaluate(run["workdir"], backend="brax")
+    with pytest.raises(ValueError, match="threads: MuJoCo C's worker threads"):
+        ce.evaluate(run["workdir"], backend="mjx", threads=2)
+
+
 def test_curriculum_map_hand_made():
     """_map on a 3 x 1 x 2 grid: vx rows high first, wz columns, '.' in a closed cell, columns
     and rows with no open bin left out."""

@@ -144,8 +144,8 @@ def test_ablation_curriculum_table_per_variant_and_seed(tmp_path):
     out, and a root without any gives no section."""
     import json
 
-    def put(variant, seed, bins, go1, a1):
-        d = tmp_path / variant / f"curriculum_eval_seed{seed}"
+    def put(variant, seed, bins, go1, a1, sub="curriculum_eval"):
+        d = tmp_path / variant / f"{sub}_seed{seed}"
         d.mkdir(parents=True)
         summ = lambda w, worst: dict(open_bins=bins, fall_rate_weighted=w,  # noqa: E731
                                      worst_fall_rate=worst)
@@ -154,6 +154,7 @@ def test_ablation_curriculum_table_per_variant_and_seed(tmp_path):
             settings["seconds"] = 4.0
         (d / "curriculum_eval.json").write_text(json.dumps(dict(
             curriculum="hacl", seed=seed, settings=settings,
+            backend="mjx" if sub.endswith("_mjx") else "mujoco",
             robots={"go1": dict(summary=summ(*go1)), "a1": dict(summary=summ(*a1))})))
 
     assert wr.ablation_curriculum(str(tmp_path), ["p0", "p3"]) == []
@@ -165,6 +166,16 @@ def test_ablation_curriculum_table_per_variant_and_seed(tmp_path):
     assert table[0] == "| Variant | Curriculum | open bins | Go1 | A1 |"
     assert table[1:] == ["| P3 | hacl | 28 / 35 | 0% (0%) / 5% (75%) | 5% (50%) / 6% (100%) |"]
     assert "--robots=go1,a1 --out=" in lines[2] and "4 envs, 8 s" in lines[2]
+    assert lines[0].endswith("(MuJoCo C)")
+    # the MJX backend's evaluations (curriculum_eval_mjx_seed<k>): a second table after it
+    put("p3", 0, 28, (0.0, 0.25), (0.0, 0.0), sub="curriculum_eval_mjx")
+    both = wr.ablation_curriculum(str(tmp_path), ["p0", "p3"])
+    assert both[:len(lines)] == lines
+    mjx = both[len(lines):]
+    assert mjx[0].endswith("(MJX, the training simulator)")
+    assert "--backend=mjx --out=" in mjx[2] and "/<variant>/curriculum_eval_mjx_seed<k>`" in mjx[2]
+    assert [ln for ln in mjx if ln.startswith("| P3")] == [
+        "| P3 | hacl | 28 | 0% (25%) | 0% (0%) |"]
     # a variant evaluated with other settings cannot share the table: named
     put("p5", 0, 20, (0.0, 0.0), (0.0, 0.0))
     with pytest.raises(ValueError, match="p5/curriculum_eval_seed0: evaluated with"):
