@@ -204,9 +204,11 @@ def _as_int(s: str) -> float:
 
 # Memo of compiled trainers keyed by the config's JSON (at most _MEMO_SIZE entries): a process
 # that trains, resumes or evaluates the same config reuses the compiled functions. The key leaves
-# out what does not enter the compiled programs -- the eval section and the run section except
-# run.iterations_per_call (_build_trainer's only read of it) -- so a run that only logs or
-# checkpoints at another cadence reuses them too.
+# out what does not enter the compiled programs -- the eval section, the run section except
+# run.iterations_per_call (_build_trainer's only read of it), and total_env_steps unless an
+# exploration-std schedule (ppo.max_std, linear over the run's iterations) reads the iteration
+# count -- so a run that only logs or checkpoints at another cadence, or trains for longer,
+# reuses them too (the loop's iteration count comes from the config, not the trainer).
 _MEMO_SIZE = 4
 _TRAINERS: "collections.OrderedDict[str, tuple]" = collections.OrderedDict()
 
@@ -215,6 +217,8 @@ def _trainer_key(config) -> str:
     d = ckpt.to_jsonable(config.to_dict())
     d.pop("eval", None)
     d["run"] = {"iterations_per_call": config.run.iterations_per_call}
+    if not config.ppo.max_std:
+        d.pop("total_env_steps", None)
     return json.dumps(d, sort_keys=True)
 
 

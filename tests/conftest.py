@@ -117,12 +117,14 @@ if os.environ.get("MCARL_TEST_COMPILE_LOG"):
 # fresh-clone .ci/run before this kept 1.77 of the 2 cores busy on average, pip included:
 # user + sys 1509 s over 853 s). Measured with --durations=0 on
 # 2 cores; tests/test_evaluate.py first, as it trains the tiny run the sim2sim module reads
-# (tests/test_api.py: tiny_workdir) and compiles the program test_safety.py then loads from
-# the persistent cache; test_run.py's two-seed program beside it shares nothing with it.
-# Modules not listed run after these, in collection order.
+# (tests/test_api.py: tiny_workdir) and compiles the programs test_run.py and test_safety.py
+# then load from the persistent cache; the two single-test modules that share nothing with it
+# (the 2-device subprocess, the paper recipe) beside it on the other worker, so that
+# test_run.py and test_safety.py, next, start once the tiny run is compiled. Modules not listed
+# run after these, in collection order.
 MODULE_ORDER = (
-    "test_evaluate.py", "test_run.py", "test_safety.py", "test_ppo_sharding.py",
-    "test_ppo_train.py", "test_api.py", "test_env.py", "test_paper_recipe.py",
+    "test_evaluate.py", "test_ppo_sharding.py", "test_paper_recipe.py", "test_run.py",
+    "test_safety.py", "test_ppo_train.py", "test_api.py", "test_env.py",
     "test_sim2sim.py", "test_systems_physics.py", "test_curriculum_in_learner.py",
     "test_curriculum.py", "test_systems_edit.py", "test_env_actuators.py",
     "test_env_contacts.py", "test_networks.py", "test_checkpoint.py", "test_ppo_losses.py",

@@ -1,9 +1,13 @@
 """The training run (mcarl/run.py): logging, checkpoints of the whole TrainState, resume.
 
 A run interrupted after 2 iterations and resumed from its checkpoint must produce exactly the
-parameters (and env/curriculum state) of an uninterrupted 3-iteration run. Two seeds are vmapped
-in one program, so the seed axis goes through checkpoint and resume too.
+parameters (and env/curriculum state) of an uninterrupted 3-iteration run: on the joystick env
+with HACL, the shared tiny run of tests/test_api.py as the uninterrupted one (same config, so
+the same compiled programs); and with two seeds vmapped in one program, so the seed axis goes
+through checkpoint and resume too, on the toy env (``_toy_build``: run.py's seed handling does
+not depend on the env, and the toy trainer compiles in a fraction of the joystick's).
 """
+import collections
 import csv
 import json
 import os
@@ -16,18 +20,83 @@ from mcarl import checkpoint as ckpt
 from mcarl import config as mcfg
 from mcarl import run
 
+from test_api import tiny_run  # noqa: E402  (the shared 3-iteration joystick run)
+
 
 def _config():
+    """The tiny run's config (p3, test scale, 3 iterations), a checkpoint every iteration (the
+    run section does not enter the compiled trainer: the same programs)."""
     c = mcfg.make("p3", "test")
-    c.num_seeds = 2
     c.run.checkpoint_every = 1
     return c
 
 
+def _seeds_config():
+    c = _config()
+    c.num_seeds = 2
+    return c
+
+
+_BUILD = mcfg.build  # the real one
+
+
+def _toy_build(config):
+    """mcfg.build with the toy env and a uniform command sampler in place of the joystick
+    env and HACL; the config's PPO settings and hyperparameters as they are."""
+    from mcarl.envs.toy import ToyJoystickEnv, UniformCurriculum
+
+    _, _, ppo_cfg, hparams = _BUILD(config)
+    return (ToyJoystickEnv(history_len=config.env.history_len), UniformCurriculum(), ppo_cfg,
+            hparams)
+
+
+# the toy trainers' memo (run._TRAINERS while the toy build is on): a toy trainer memoised under
+# a joystick config's key must not reach a later joystick run of this process
+_TOY_TRAINERS: "collections.OrderedDict[str, tuple]" = collections.OrderedDict()
+
+
+def _use_toy(mp):
+    mp.setattr(mcfg, "build", _toy_build)
+    mp.setattr(run, "_TRAINERS", _TOY_TRAINERS)
+
+
+@pytest.fixture
+def toy(monkeypatch):
+    _use_toy(monkeypatch)
+
+
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
-    wd = str(tmp_path_factory.mktemp("full"))
-    return run.train(_config(), wd, progress=False)
+def uninterrupted():
+    out = tiny_run()
+    assert out["iterations"] == 3 and mcfg.make("p3", "test").num_seeds == 1
+    return out
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_seeds(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        _use_toy(mp)
+        wd = str(tmp_path_factory.mktemp("full_seeds"))
+        return run.train(_seeds_config(), wd, progress=False)
+
+
+def _code_and_host(wd):
+    """each start records the code it ran (the checkout's commit; None outside git) and the
+    host it ran on (CPU, cores, library versions, XLA_FLAGS)"""
+    with open(os.path.join(wd, "code.json")) as f:
+        starts = json.load(f)
+    assert len(starts) == 2 and starts[0]["commit"] == starts[1]["commit"] == run._code_record()[
+        "commit"]
+    host = starts[1]["host"]
+    assert host["versions"]["jax"] == jax.__version__ and host["cores"] >= 1
+    assert host["xla_flags"] == os.environ.get("XLA_FLAGS", "") and host["devices"]
+
+
+def _assert_same_leaves(a, b):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(la) == len(lb) > 0
+    for x, y in zip(la, lb):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
@@ -40,39 +109,59 @@ def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
     # iteration (before the run put them on one placement, a resume compiled it twice more)
     assert run.make_trainer(_config())[5]._cache_size() == 1
     a, b = uninterrupted["state"], resumed["state"]
-    leaves_a, leaves_b = jax.tree.leaves(a.params), jax.tree.leaves(b.params)
-    assert len(leaves_a) == len(leaves_b) > 0
-    for x, y in zip(leaves_a, leaves_b):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    qa = np.asarray(a.env_state.pipeline_state.qpos)
-    qb = np.asarray(b.env_state.pipeline_state.qpos)
-    np.testing.assert_array_equal(qa, qb)
-    wa = np.asarray(a.curriculum_state.weights)
-    np.testing.assert_array_equal(wa, np.asarray(b.curriculum_state.weights))
+    _assert_same_leaves(a.params, b.params)
+    np.testing.assert_array_equal(np.asarray(a.env_state.pipeline_state.qpos),
+                                  np.asarray(b.env_state.pipeline_state.qpos))
+    _assert_same_leaves(a.curriculum_state, b.curriculum_state)  # the HACL carry, LSTM included
+    with open(os.path.join(wd, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [(int(r["iteration"]), int(r["seed"])) for r in rows] == [(i, 0) for i in (1, 2, 3)]
+    _code_and_host(wd)
+
+
+def test_resume_matches_uninterrupted_two_seeds(uninterrupted_seeds, toy, tmp_path):
+    """The same with two seeds in one program (toy env): every leaf of both seeds' states."""
+    wd = str(tmp_path)
+    part = run.train(_seeds_config(), wd, max_iterations=2, progress=False)
+    assert part["iterations"] == 2
+    resumed = run.train(_seeds_config(), wd, resume=True, progress=False)
+    assert resumed["iterations"] == 3 == uninterrupted_seeds["iterations"]
+    assert run.make_trainer(_seeds_config())[5]._cache_size() == 1
+    a, b = uninterrupted_seeds["state"], resumed["state"]
+    assert jax.tree.leaves(a.params)[0].shape[0] == 2
+    _assert_same_leaves(a, b)
     # the interrupted + resumed CSV has one row per seed and iteration, continuing the first
     with open(os.path.join(wd, "metrics.csv")) as f:
         rows = list(csv.DictReader(f))
     assert [(int(r["iteration"]), int(r["seed"])) for r in rows] == [
         (i, s) for i in (1, 2, 3) for s in (0, 1)]
-    # each start records the code it ran (the checkout's commit; None outside git)
-    with open(os.path.join(wd, "code.json")) as f:
-        starts = json.load(f)
-    assert len(starts) == 2 and starts[0]["commit"] == starts[1]["commit"] == run._code_record()[
-        "commit"]
-    # ... and the host it ran on (CPU, cores, library versions, XLA_FLAGS)
-    host = starts[1]["host"]
-    assert host["versions"]["jax"] == jax.__version__ and host["cores"] >= 1
-    assert host["xla_flags"] == os.environ.get("XLA_FLAGS", "") and host["devices"]
+    _code_and_host(wd)
 
 
-def test_seeds_differ_and_metrics_logged(uninterrupted):
-    st = uninterrupted["state"]
+def test_seeds_differ_and_metrics_logged(uninterrupted_seeds):
+    st = uninterrupted_seeds["state"]
     p = jax.tree.leaves(st.params)[0]
     assert p.shape[0] == 2 and not np.allclose(np.asarray(p[0]), np.asarray(p[1]))
-    h = uninterrupted["history"]
+    h = uninterrupted_seeds["history"]
     assert [r["iteration"] for r in h] == [1, 2, 3]
     assert np.all(np.isfinite(h[-1]["loss"])) and h[-1]["loss"].shape == (2,)
-    assert os.path.isdir(os.path.join(uninterrupted["workdir"], "tb", "seed1"))
+    assert os.path.isdir(os.path.join(uninterrupted_seeds["workdir"], "tb", "seed1"))
+
+
+def test_trainer_memo_key_leaves_out_what_the_programs_do_not_read():
+    """The run / eval sections and, without an exploration-std schedule, total_env_steps do
+    not enter the compiled trainer: one memo entry (tests/test_safety.py and the SIGKILL
+    subprocess train the tiny run's programs for 4 and 16 iterations); with ppo.max_std the
+    iteration count is in the schedule, so another length is another trainer."""
+    a, b = _config(), _config()
+    b.total_env_steps *= 5
+    b.run.log_every, b.eval.seconds = 3, 9.0
+    assert run._trainer_key(a) == run._trainer_key(b)
+    a.ppo.max_std = b.ppo.max_std = (1.0, 0.2)
+    assert run._trainer_key(a) != run._trainer_key(b)
+    c = _config()  # iterations scanned in one call: another program
+    c.run.iterations_per_call = 3
+    assert run._trainer_key(c) != run._trainer_key(_config())
 
 
 def test_invalid_config_fails_before_compile():
