@@ -99,43 +99,40 @@ def _assert_same_leaves(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
-    wd = str(tmp_path)
-    part = run.train(_config(), wd, max_iterations=2, progress=False)
+def _interrupt_and_resume(config, uninterrupted, wd):
+    """2 iterations, then ``resume`` to the end (3): the resumed TrainState; checks the
+    iteration counts, one compiled iteration for every state, the CSV rows (one per seed and
+    iteration, continuing the first) and the code / host records of both starts."""
+    part = run.train(config, wd, max_iterations=2, progress=False)
     assert part["iterations"] == 2
-    resumed = run.train(_config(), wd, resume=True, progress=False)
+    resumed = run.train(config, wd, resume=True, progress=False)
     assert resumed["iterations"] == 3 == uninterrupted["iterations"]
     # fresh, restored (orbax: committed arrays) and iterated states share one compiled
     # iteration (before the run put them on one placement, a resume compiled it twice more)
-    assert run.make_trainer(_config())[5]._cache_size() == 1
-    a, b = uninterrupted["state"], resumed["state"]
+    assert run.make_trainer(config)[5]._cache_size() == 1
+    with open(os.path.join(wd, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [(int(r["iteration"]), int(r["seed"])) for r in rows] == [
+        (i, s) for i in (1, 2, 3) for s in range(config.num_seeds)]
+    _code_and_host(wd)
+    return resumed["state"]
+
+
+def test_resume_matches_uninterrupted(uninterrupted, tmp_path):
+    a = uninterrupted["state"]
+    b = _interrupt_and_resume(_config(), uninterrupted, str(tmp_path))
     _assert_same_leaves(a.params, b.params)
     np.testing.assert_array_equal(np.asarray(a.env_state.pipeline_state.qpos),
                                   np.asarray(b.env_state.pipeline_state.qpos))
     _assert_same_leaves(a.curriculum_state, b.curriculum_state)  # the HACL carry, LSTM included
-    with open(os.path.join(wd, "metrics.csv")) as f:
-        rows = list(csv.DictReader(f))
-    assert [(int(r["iteration"]), int(r["seed"])) for r in rows] == [(i, 0) for i in (1, 2, 3)]
-    _code_and_host(wd)
 
 
 def test_resume_matches_uninterrupted_two_seeds(uninterrupted_seeds, toy, tmp_path):
     """The same with two seeds in one program (toy env): every leaf of both seeds' states."""
-    wd = str(tmp_path)
-    part = run.train(_seeds_config(), wd, max_iterations=2, progress=False)
-    assert part["iterations"] == 2
-    resumed = run.train(_seeds_config(), wd, resume=True, progress=False)
-    assert resumed["iterations"] == 3 == uninterrupted_seeds["iterations"]
-    assert run.make_trainer(_seeds_config())[5]._cache_size() == 1
-    a, b = uninterrupted_seeds["state"], resumed["state"]
+    a = uninterrupted_seeds["state"]
+    b = _interrupt_and_resume(_seeds_config(), uninterrupted_seeds, str(tmp_path))
     assert jax.tree.leaves(a.params)[0].shape[0] == 2
     _assert_same_leaves(a, b)
-    # the interrupted + resumed CSV has one row per seed and iteration, continuing the first
-    with open(os.path.join(wd, "metrics.csv")) as f:
-        rows = list(csv.DictReader(f))
-    assert [(int(r["iteration"]), int(r["seed"])) for r in rows] == [
-        (i, s) for i in (1, 2, 3) for s in (0, 1)]
-    _code_and_host(wd)
 
 
 def test_seeds_differ_and_metrics_logged(uninterrupted_seeds):
