@@ -83,6 +83,18 @@ def test_no_recompilation_between_iterations(trainer, learning_run):
     iteration_compiles = [m for m in compiles if "iteration" in m]
     assert iteration_compiles == [], iteration_compiles
     assert trainer.train_iteration._cache_size() == 1
+    # init with the default, explicit or python-float hyperparameters: the learning run's
+    # init program (init(rng) there) serves them all
+    counter = CompileCounter()
+    logger = logging.getLogger("jax")
+    logger.addHandler(counter)
+    try:
+        with jax.log_compiles(True):
+            for hp in (None, HParams(), HParams(learning_rate=1e-3, entropy_coef=0.0)):
+                trainer.init(jax.random.PRNGKey(2), hp)
+    finally:
+        logger.removeHandler(counter)
+    assert [m for m in counter.messages if "init" in m] == [], counter.messages
 
 
 def test_train_state_carry_keeps_structure_shapes_and_dtypes(trainer, learning_run):

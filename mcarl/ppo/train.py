@@ -468,7 +468,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
 
     # ----------------------------------------------------------------------- jit + shard
     if mesh is None:
-        init_j = jax.jit(init_fn)
+        init_c = jax.jit(init_fn)
         iter_j = jax.jit(iteration, donate_argnums=(0,) if config.donate else ())
     else:
         rep = NamedSharding(mesh, P())
@@ -484,9 +484,14 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         ts_sh = shardings(ts_shape)
         _, m_shape = jax.eval_shape(iteration, ts_shape)
         m_sh = jax.tree.map(lambda _: rep, m_shape)
-        init_j = jax.jit(init_fn, out_shardings=ts_sh)
+        init_c = jax.jit(init_fn, out_shardings=ts_sh)
         iter_j = jax.jit(iteration, in_shardings=(ts_sh,), out_shardings=(ts_sh, m_sh),
                          donate_argnums=(0,) if config.donate else ())
+
+    def init_j(rng, hparams: Optional[HParams] = None) -> TrainState:
+        """The jitted init, always fed float32 hyperparameter arrays: ``init(rng)``,
+        ``init(rng, HParams())`` and python-float fields share one compiled program."""
+        return init_c(rng, (HParams() if hparams is None else hparams).as_arrays())
 
     def deploy_policy(ts: TrainState):
         """Student policy: obs dict (no ``privileged`` needed) -> deterministic action (mean)."""
