@@ -409,22 +409,28 @@ def _curriculum_block(run: str) -> List[str]:
     """The policy at the command bins its curriculum opened (launch/curriculum_eval.py), in
     each simulator it was run in."""
     out = []
-    for backend, sub, name in CURRICULUM_EVALS:
+    for _, sub, name in CURRICULUM_EVALS:
         path = os.path.join(run, sub, "curriculum_eval.json")
         if not os.path.isfile(path):
             continue
         with open(path) as f:
             res = json.load(f)
-        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        from mcarl import curriculum_eval  # its maps use the bin grid (mcarl.curriculum: JAX)
-
         out += [f"### At the commands the curriculum opened ({name}, deterministic student)",
                 "", f"`python launch/curriculum_eval.py --run={shown_path(run)} "
                 f"{_curriculum_flags(res)}` (issue 11's HACL target: < 10 % falls at the opened "
                 f"commands; {res['settings']['wall_s']:.0f} s; the speed and yaw-rate "
                 f"maps of the other robots are in the run's {sub}/curriculum_eval.md)", "",
-                curriculum_eval.markdown(res, all_maps="train").strip(), ""]
+                _curriculum_eval().markdown(res, all_maps="train").strip(), ""]
     return out
+
+
+def _curriculum_eval():
+    """mcarl.curriculum_eval, imported only where a result is shown (its maps use the bin
+    grid of mcarl.curriculum, which imports JAX)."""
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from mcarl import curriculum_eval
+
+    return curriculum_eval
 
 
 def _grid_block(rob: str, run: str, tag: str, docs_dir: str, title: str,
@@ -489,7 +495,7 @@ def ablation_curriculum(root: str, variants) -> List[str]:
     (``<root>/<variant>/curriculum_eval_seed<k>/curriculum_eval.json``, and
     ``curriculum_eval_mjx_seed<k>`` for the MJX backend), where it was run."""
     out = []
-    for backend, sub, name in CURRICULUM_EVALS:
+    for _, sub, name in CURRICULUM_EVALS:
         out += _ablation_curriculum(root, variants, sub, name)
     return out
 
