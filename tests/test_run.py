@@ -37,17 +37,15 @@ def _seeds_config():
     return c
 
 
-_BUILD = mcfg.build  # the real one
-
-
 def _toy_build(config):
     """mcfg.build with the toy env and a uniform command sampler in place of the joystick
-    env and HACL; the config's PPO settings and hyperparameters as they are."""
+    env and HACL (neither is built); the config's PPO settings and hyperparameters as they
+    are."""
     from mcarl.envs.toy import ToyJoystickEnv, UniformCurriculum
 
-    _, _, ppo_cfg, hparams = _BUILD(config)
-    return (ToyJoystickEnv(history_len=config.env.history_len), UniformCurriculum(), ppo_cfg,
-            hparams)
+    mcfg.validate(config)
+    return (ToyJoystickEnv(history_len=config.env.history_len), UniformCurriculum(),
+            mcfg.ppo_config(config), mcfg.hparams(config))
 
 
 # the toy trainers' memo (run._TRAINERS while the toy build is on): a toy trainer memoised under
