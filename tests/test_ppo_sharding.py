@@ -31,7 +31,8 @@ SCRIPT = textwrap.dedent("""
         tr = make_train(cfg, env, cur)
         ts = tr.init(jax.random.PRNGKey(0))
         # the learner's env step: batch_step, under shard_map on 2 devices
-        out[f"shard_map_{d}"] = "shard_map" in str(jax.make_jaxpr(tr.train_iteration)(ts))
+        # (the jitted iteration's own trace: the calls below reuse it)
+        out[f"shard_map_{d}"] = "shard_map" in str(tr.train_iteration.trace(ts).jaxpr)
         for _ in range(3):
             ts, m = tr.train_iteration(ts)
         x = ts.env_state.obs["state"]
@@ -64,11 +65,13 @@ SCRIPT = textwrap.dedent("""
     acts = 0.3 * jax.random.normal(jax.random.PRNGKey(1), (7, n, 12))
     sharded = jax.jit(batched_step(jenv, mesh))
     local = jax.jit(batched_step(jenv))
-    out["shard_map"] = "shard_map" in str(jax.make_jaxpr(batched_step(jenv, mesh))(s0, acts[0]))
     # empty leaves come out of the sharded step replicated: put them so, or the second call
     # compiles the step again
     sa = jax.device_put(s0, jax.tree.map(
         lambda x: NamedSharding(mesh, P("env") if x.size else P()), s0))
+    # the jaxpr of the program the loop below runs (jit's trace cache: traced once)
+    a0 = jax.device_put(acts[0], NamedSharding(mesh, P("env")))
+    out["shard_map"] = "shard_map" in str(sharded.trace(sa, a0).jaxpr)
     sb = jax.device_put(s0, jax.devices()[0])  # committed, as its outputs: one compile
     dones = 0.0
     for a in acts:

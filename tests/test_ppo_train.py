@@ -41,6 +41,20 @@ def trainer(env):
     return make_train(cfg, env, CURRICULUM)
 
 
+# One small trainer for the tests of single learner features (the KL-following lr, the student
+# rollout mask and latent regulariser, the teacher-envs KL, the std cap): the CPU recipe's
+# combination of them (adaptive_iteration lr, student_rollout_frac, max_std), so one init and
+# one iteration program serve them all instead of one pair per feature.
+SMALL_CFG = PPOConfig(num_envs=32, rollout_length=8, num_minibatches=2, num_iterations=3,
+                      network=SMALL_NET, student_rollout_frac=0.5,
+                      lr_schedule="adaptive_iteration", max_std=(0.5, 0.1))
+
+
+@pytest.fixture(scope="module")
+def small(env):
+    return make_train(SMALL_CFG, env, CURRICULUM)
+
+
 @pytest.fixture(scope="module")
 def learning_run(trainer):
     """Run the jitted iteration LEARN_ITERS times, counting XLA compiles after the first call."""
@@ -184,21 +198,20 @@ def test_bad_config_raises_before_compile(env):
         make_train(PPOConfig(lr_schedule="linear"), env)
 
 
-def test_adaptive_iteration_lr_follows_kl(env):
+def test_adaptive_iteration_lr_follows_kl(env, small):
     """lr_schedule="adaptive_iteration": the lr is constant within an iteration and the next
-    iteration's lr is rsl_rl's rule applied to this iteration's mean KL."""
+    iteration's lr is rsl_rl's rule applied to this iteration's mean KL over the teacher-latent
+    envs (``kl_teacher``; the student envs' share is the adaptation module's drift)."""
     from mcarl.ppo.losses import adaptive_lr
 
-    cfg = PPOConfig(num_envs=16, rollout_length=8, num_minibatches=2, num_iterations=4,
-                    network=SMALL_NET, lr_schedule="adaptive_iteration")
-    tr = make_train(cfg, env, CURRICULUM)
+    tr = small
     ts = tr.init(jax.random.PRNGKey(0), HParams(learning_rate=3e-2, desired_kl=0.01))
     lr = 3e-2
     moved = False
     for _ in range(3):
         ts, m = tr.train_iteration(ts)
         np.testing.assert_allclose(float(m["learning_rate"]), lr, rtol=1e-6)
-        nxt = float(adaptive_lr(jnp.float32(lr), m["kl"], 0.01, 1.5, 1e-5, 1e-2))
+        nxt = float(adaptive_lr(jnp.float32(lr), m["kl_teacher"], 0.01, 1.5, 1e-5, 1e-2))
         lr_state = float(ts.opt_state.hyperparams["learning_rate"])
         np.testing.assert_allclose(lr_state, nxt, rtol=1e-6)
         moved |= nxt != lr
@@ -222,12 +235,11 @@ def _latent_gap(tr, ts):
     return float(jnp.mean((e - l) ** 2))
 
 
-def test_student_rollout_mask_and_latent_regulariser(env):
+def test_student_rollout_mask_and_latent_regulariser(env, small):
     """ROA: envs under the student mask act on the adaptation module's latent (the rest on the
     teacher's), and latent_reg_coef pulls the teacher latent towards the student's."""
-    cfg = PPOConfig(num_envs=32, rollout_length=8, num_minibatches=2, network=SMALL_NET,
-                    student_rollout_frac=0.5)
-    tr = make_train(cfg, env, CURRICULUM)
+    tr = small
+    cfg = tr.config
     ts = tr.init(jax.random.PRNGKey(3))
     from mcarl.networks import normalize
 
@@ -256,20 +268,18 @@ def test_student_rollout_mask_and_latent_regulariser(env):
         make_train(PPOConfig(student_rollout_frac=1.5, network=SMALL_NET), env)
 
 
-def test_kl_teacher_excludes_the_adaptation_modules_drift(env):
-    """With the policy frozen (lr 0) only the adaptation module moves: the student envs' actor
-    input l_t changes, so the mean KL is > 0, while the KL over the teacher-latent envs (what
-    the lr schedules read) is 0."""
-    cfg = PPOConfig(num_envs=32, rollout_length=8, num_minibatches=2, network=SMALL_NET,
-                    student_rollout_frac=0.5, lr_schedule="fixed")
-    tr = make_train(cfg, env, CURRICULUM)
+def test_kl_teacher_excludes_the_adaptation_modules_drift(small):
+    """With the policy frozen (lr 0 in the first iteration) only the adaptation module moves:
+    the student envs' actor input l_t changes, so the mean KL is > 0, while the KL over the
+    teacher-latent envs (what the lr schedules read) is 0."""
+    tr = small
     ts = tr.init(jax.random.PRNGKey(4), HParams(learning_rate=0.0, adapt_learning_rate=1e-2))
     ts, m = tr.train_iteration(ts)
     assert float(m["kl"]) > 1e-6
     assert abs(float(m["kl_teacher"])) < 1e-7
 
 
-def test_max_std_cap(env):
+def test_max_std_cap(env, small):
     """PPOConfig.max_std: std = cap * sigmoid(raw), started at 0.95 cap, the cap linear from
     start to end; the entropy bonus acts on the std below the cap (with the earlier hard
     min(std, cap) the gradient above the cap was 0 and entropy_coef changed nothing)."""
@@ -277,9 +287,8 @@ def test_max_std_cap(env):
 
     from mcarl.ppo.train import STD_INIT_FRAC
 
-    cfg = PPOConfig(num_envs=16, rollout_length=8, num_minibatches=2, num_iterations=3,
-                    network=SMALL_NET, max_std=(0.5, 0.1))
-    tr = make_train(cfg, env, CURRICULUM)
+    tr = small
+    assert tr.config.max_std == (0.5, 0.1) and tr.config.num_iterations == 3
     stds = {}
     for coef in (0.0, 1.0):
         ts = tr.init(jax.random.PRNGKey(0), HParams(entropy_coef=coef))
