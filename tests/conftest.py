@@ -37,23 +37,12 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # compile the env's step ~44 % faster, but two programs of the same float32 math then differ
 # far more -- batch_step vs vmap(step) on one state: qvel 5e-5 apart (9e-5 relative), against
 # 8e-6 for any leaf with the default emitters -- and the equivalence tests (tests/test_env.py,
-# test_ppo_sharding.py) fail; tests would no longer compile as users do.)
-#
-# XLA:CPU's classic runtime (``--xla_cpu_use_thunk_runtime=false``; jaxlib 0.9 still has it,
-# the default is the thunk runtime) compiles these programs faster with the same numbers:
-# tests/test_env.py 79 -> 66 s, test_evaluate + test_systems_physics + test_env_contacts
-# 212 -> 199 s (no persistent cache, one run each, quiet machine), every equivalence test passing
-# (batch_step vs vmap(step), 1 vs 2 devices, MJX vs MuJoCo C). Only with the pinned jaxlib 0.9
-# (a later XLA may drop the flag, and XLA aborts on an unknown flag).
+# test_ppo_sharding.py) fail; tests would no longer compile as users do. XLA:CPU's classic
+# runtime, --xla_cpu_use_thunk_runtime=false: tests/test_env.py 80 / 82 s against 85 / 79 s
+# with the default runtime, alternated on a quiet machine: no gain.)
 if os.environ.get("MCARL_TEST_XLA_OPT", "0") != "default":
     _flags = {"xla_backend_optimization_level": os.environ.get("MCARL_TEST_XLA_OPT", "0"),
               "xla_llvm_disable_expensive_passes": "true"}
-    try:
-        from importlib.metadata import version as _version
-        if _version("jaxlib").startswith("0.9."):
-            _flags["xla_cpu_use_thunk_runtime"] = "false"
-    except Exception:  # noqa: BLE001 - no jaxlib metadata: keep XLA's default runtime
-        pass
     for _name, _value in _flags.items():
         if _name not in os.environ.get("XLA_FLAGS", ""):
             os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
