@@ -3,6 +3,7 @@
     python launch/write_results.py --quickstart=runs/quickstart [--long=runs/long] \
         [--also=TAG=TITLE=RUN_DIR ...] [--bench=runs/bench_env.md] \
         [--bench_sharded=runs/bench_sharded.md] [--bench_eval=runs/bench_eval.md] \
+        [--bench_train=runs/bench_train.txt] \
         [--notes=NOTES.md] \
         [--out=docs/results.md]
 
@@ -556,6 +557,8 @@ def main(argv=None):
                     help="markdown printed by bench/sharded_step.py (2 host devices)")
     ap.add_argument("--bench_eval", default=None,
                     help="markdown printed by bench/eval_time.py (evaluation wall time)")
+    ap.add_argument("--bench_train", default=None,
+                    help="the output of bench/train_throughput.py (mcarl's PPO against brax's)")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
     ap.add_argument("--archive", default="results/runs",
@@ -589,8 +592,9 @@ def main(argv=None):
             shutil.copyfile(path, dst)
         return dst
 
-    args.bench, args.bench_sharded, args.bench_eval = (
-        kept_file(args.bench), kept_file(args.bench_sharded), kept_file(args.bench_eval))
+    args.bench, args.bench_sharded, args.bench_eval, args.bench_train = (
+        kept_file(args.bench), kept_file(args.bench_sharded), kept_file(args.bench_eval),
+        kept_file(args.bench_train))
     lines += run_section(args.quickstart_title, kept(args.quickstart, "quickstart"),
                          "quickstart", docs_dir)
     if args.long:
@@ -623,6 +627,14 @@ def main(argv=None):
                   "`launch/evaluate.py`; MJX against MuJoCo C, the CPU scales' default backend)",
                   "",
                   _read(args.bench_eval).strip(), ""]
+    if args.bench_train and os.path.isfile(args.bench_train):
+        table = _read(args.bench_train).strip().split("\n\n", 1)[-1]  # the table, not the rows
+        lines += ["## Training throughput against brax's PPO", "",
+                  "`python bench/train_throughput.py --envs 256 1024 --iters 3` (one PPO "
+                  "iteration of N x 24 env steps with 5 epochs x 4 minibatches, the same env and "
+                  "network sizes in both; each run a fresh process; ratio = mcarl / brax "
+                  "`ppo.train` steps/s, compile excluded)", "",
+                  "```", table, "```", ""]
     if args.notes and os.path.isfile(args.notes):
         lines += [_read(args.notes).strip(), ""]
     with open(args.out, "w") as f:

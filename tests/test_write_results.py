@@ -180,3 +180,23 @@ def test_ablation_curriculum_table_per_variant_and_seed(tmp_path):
     put("p5", 0, 20, (0.0, 0.0), (0.0, 0.0))
     with pytest.raises(ValueError, match="p5/curriculum_eval_seed0: evaluated with"):
         wr.ablation_curriculum(str(tmp_path), ["p3", "p5"])
+
+
+def test_training_benchmark_section_shows_the_table(tmp_path, monkeypatch):
+    """--bench_train: bench/train_throughput.py's output (JSON rows, a blank line, the table)
+    goes in as its table only, and a copy is kept beside the runs' summaries."""
+    monkeypatch.chdir(tmp_path)
+    _fake_run(tmp_path / "runs" / "qs")
+    (tmp_path / "runs" / "bench_train.txt").write_text(
+        '{"impl": "mcarl", "num_envs": 256, "sps": 3000.0}\n'
+        '{"impl": "brax", "num_envs": 256, "sps": 2000.0}\n\n'
+        "impl   env        N first it s    steps/s  ratio maxrss MB   dev MB\n"
+        "mcarl  go1      256       50.0       3000   1.50      1000      nan\n"
+        "brax   go1      256       40.0       2000             1000      nan\n")
+    out = tmp_path / "docs" / "results.md"
+    wr.main(["--quickstart=runs/qs", "--bench_train=runs/bench_train.txt", f"--out={out}"])
+    doc = out.read_text()
+    section = doc.split("## Training throughput against brax's PPO", 1)[1]
+    assert "mcarl  go1      256       50.0       3000   1.50" in section
+    assert '"impl"' not in section  # the JSON rows stay out
+    assert (tmp_path / "docs" / "results" / "runs" / "bench_train.txt").is_file()
