@@ -25,7 +25,6 @@ python launch/write_results.py --quickstart="$(pick qs14 quickstart)" "${long[@]
   --also "qs_s0=Quickstart without pushes (the README main command before that), seed 0: the command and seed of the archived qs7=$(pick quickstart qs_s0)" \
   --also "qs13=Quickstart without pushes, seed 1 (--config.seed=1)=$(pick qs13 qs13)" \
   --also "qs15=Quickstart recipe with the linear tracking weight doubled (run qs15: qs14's seed 2 and pushes, --config.env.rewards.scales.tracking_lin_vel=6.0; one seed, not adopted)=$(pick qs15 qs15)" \
-  --also "qs16=Quickstart recipe with stand-still episodes and a standing penalty (run qs16: qs14's seed 2 and pushes, --config.env.command.zero_prob=0.1 --config.env.rewards.scales.stand_still=-0.5; one seed, not adopted)=$(pick qs16 qs16)" \
   --ablation "Ablation on the fixed code, quickstart scale without pushes (the recipe it was begun with), 2 seeds per variant=$(pick_root ablation2)" \
   --ablation "P0 against P3 on the paper preset (Table 1's ranges as written, --override=env.morph_preset=paper), quickstart scale without pushes, 2 seeds per variant=$(pick_root ablation_paper)" \
   --bench="$(bench bench_env.md)" --bench_sharded="$(bench bench_sharded.md)" \

@@ -287,17 +287,22 @@ def make_networks(
         x = features(pp, nobs, teacher_latent(pp, nobs), detach=critic_detach)
         return critic_mlp.apply(pp["critic"], x)[..., 0]
 
-    def actor_critic_latents(params, nobs, student_mask=None):
+    def actor_critic_latents(params, nobs, student_mask=None, lat_s=None):
         """(mu, log_std, V, e_t, sg(l_t)) with every encoder evaluated once (the latents are
         None without privileged inputs). ``student_mask`` (bool, broadcastable to the batch
         axes): where set, the *actor* reads the adaptation module's latent l_t (stop-gradient)
         in place of e_t, so PPO also trains the actor on the latent it is deployed with; the
-        critic always reads the privileged e_t."""
+        critic always reads the privileged e_t. ``lat_s``: l_t when the caller has already
+        computed it (the learner shares one forward pass of the adaptation module between the
+        PPO loss and the adaptation step); else it is computed here."""
         pp = params["policy"]
         e = teacher_latent(pp, nobs)
         z = morph_latent(pp, nobs)
-        lat_s = None if e is None else jax.lax.stop_gradient(
-            student_latent(params["adapt"], nobs))
+        if e is None:
+            lat_s = None
+        elif lat_s is None:
+            lat_s = student_latent(params["adapt"], nobs)
+        lat_s = None if lat_s is None else jax.lax.stop_gradient(lat_s)
         lat = e
         if student_mask is not None and e is not None:
             lat = jnp.where(student_mask[..., None], lat_s, e)

@@ -25,12 +25,15 @@ One iteration
    epoch): the same sample count as rsl_rl's shuffle of all T*N samples, stratified by env,
    and -- the reason -- the gather stays inside each env, so with the env axis sharded over
    devices it needs no cross-device traffic and the result does not depend on the device count.
+   The observations are normalised once (the rollout's statistics, see 4) for all epochs.
    Per minibatch (rsl_rl order): forward pass, KL(old || new) on it, adaptive lr update
    (``lr_schedule="adaptive"``; ``"adaptive_iteration"`` applies the same rule once per
    iteration to the iteration's mean KL; ``"fixed"`` none; with student rollouts the rule reads
    the KL of the teacher-latent envs, ``kl_teacher``), PPO loss gradient (global-norm clip 1.0, Adam with the new lr), then one Adam step of the
    adaptation module on MSE(l_t, stop_grad(e_t)) with the updated teacher encoder
-   (walk-these-ways order).
+   (walk-these-ways order); the adaptation module's forward pass is shared by the two (its
+   params and inputs are the same in both: the PPO loss reads l_t under stop-gradient, the
+   adaptation step back-propagates through it with ``jax.vjp``).
 4. The observation normaliser absorbs the rollout's observations *after* the update, so the
    rollout and the update use identical statistics (ratios start at exactly 1); ``init`` seeds
    it with the reset observations.
@@ -312,10 +315,10 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         return env_state, ep_ret, ep_len, trs, evs, last_value, env_metrics
 
     # ----------------------------------------------------------------------------- update
-    def ppo_loss(pp, params, batch, nobs, adv, ret, hp, log_cap):
+    def ppo_loss(pp, params, batch, nobs, adv, ret, hp, log_cap, lat_s):
         full = {"policy": pp, "adapt": params["adapt"]}
         mb_mask = None if student_mask is None else student_mask[:, None]  # [N, T/M]
-        mu, log_std, value, lat_t, lat_s = nets.actor_critic_latents(full, nobs, mb_mask)
+        mu, log_std, value, lat_t, lat_s = nets.actor_critic_latents(full, nobs, mb_mask, lat_s)
         log_std = exploration_log_std(log_std, log_cap)
         logp = diag_gaussian_log_prob(mu, log_std, batch["action"])
         surr = losses.surrogate_loss(logp, batch["logp"], adv, hp.clip_eps)
@@ -345,11 +348,18 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
                           kl_teacher=kl_teacher)
 
     def minibatch_step(carry, mb):
-        params, opt_state, adapt_opt_state, nstate, hp, log_cap = carry
+        params, opt_state, adapt_opt_state, hp, log_cap = carry
         batch, adv, ret = mb
-        nobs = normalize(nstate, batch["obs"], config.norm_std_min, config.norm_clip)
+        nobs = batch["nobs"]  # normalised once per iteration (the statistics are fixed here)
+        lat_s = adapt_vjp = None
+        if ncfg.use_privileged:
+            # One forward pass of the adaptation module serves the PPO loss (ROA term, student
+            # envs' actor input; both stop-gradient) and the adaptation step below: its params
+            # and inputs are the same in both, so its vjp gives the adaptation gradient.
+            lat_s, adapt_vjp = jax.vjp(lambda ap_: nets.student_latent(ap_, nobs),
+                                       params["adapt"])
         (loss, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-            params["policy"], params, batch, nobs, adv, ret, hp, log_cap)
+            params["policy"], params, batch, nobs, adv, ret, hp, log_cap, lat_s)
         lr = opt_state.hyperparams["learning_rate"]
         if config.lr_schedule == "adaptive":
             lr = losses.adaptive_lr(lr, aux["kl_teacher"], hp.desired_kl, config.lr_factor,
@@ -361,11 +371,8 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         ap = params["adapt"]
         if ncfg.use_privileged:
             target = nets.teacher_latent(pp, nobs)
-
-            def ad_loss(ap_):
-                return losses.adaptation_loss(nets.student_latent(ap_, nobs), target)
-
-            aloss, agrads = jax.value_and_grad(ad_loss)(ap)
+            aloss, g_lat = jax.value_and_grad(losses.adaptation_loss)(lat_s, target)
+            (agrads,) = adapt_vjp(g_lat)
             aup, adapt_opt_state = adapt_tx(learning_rate=hp.adapt_learning_rate).update(
                 agrads, adapt_opt_state, ap)
             ap = optax.apply_updates(ap, aup)
@@ -373,7 +380,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             # Scale for reading the MSE: the teacher latent's variance over the minibatch.
             metrics["teacher_latent_var"] = jnp.mean(jnp.var(
                 target.reshape(-1, target.shape[-1]), axis=0))
-        return (dict(policy=pp, adapt=ap), opt_state, adapt_opt_state, nstate, hp, log_cap), metrics
+        return (dict(policy=pp, adapt=ap), opt_state, adapt_opt_state, hp, log_cap), metrics
 
     def update(ts: TrainState, trs: Transition, last_value, key):
         hp = ts.hparams
@@ -385,7 +392,11 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             adv_n = adv
         log_cap = log_std_cap(ts.iteration)
         log_std = exploration_log_std(ts.params["policy"]["log_std"], log_cap)
-        data = dict(obs=trs.obs, action=trs.action, logp=trs.logp, mu=trs.mu, value=trs.value,
+        # The update reads the observations normalised with the rollout's statistics (the
+        # normaliser absorbs this rollout only after the update): normalised once, here, not
+        # once per minibatch and epoch (the history alone is 30 x 48 floats per sample).
+        nobs_all = normalize(ts.normalizer, trs.obs, config.norm_std_min, config.norm_clip)
+        data = dict(nobs=nobs_all, action=trs.action, logp=trs.logp, mu=trs.mu, value=trs.value,
                     log_std=jnp.broadcast_to(log_std, trs.mu.shape))
         # [T, N, ...] -> [N, T, ...] so each env's steps are contiguous on its shard.
         data, adv_n, ret = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (data, adv_n, ret))
@@ -404,8 +415,8 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
 
             return jax.lax.scan(mb_fn, carry, idx)
 
-        carry = (ts.params, ts.opt_state, ts.adapt_opt_state, ts.normalizer, hp, log_cap)
-        (params, opt_state, adapt_opt_state, _, _, _), m = jax.lax.scan(
+        carry = (ts.params, ts.opt_state, ts.adapt_opt_state, hp, log_cap)
+        (params, opt_state, adapt_opt_state, _, _), m = jax.lax.scan(
             epoch, carry, jax.random.split(key, E))
         metrics = jax.tree.map(jnp.mean, m)
         metrics["learning_rate"] = m["learning_rate"][-1, -1]
