@@ -4,6 +4,11 @@ learner vs brax's ``brax.training.agents.ppo.train`` on the same env and network
     python bench/train_throughput.py                       # 256 and 1024 envs, auto env
     python bench/train_throughput.py --envs 4096 --iters 5 --train-seconds 120   # (bench/gpu.sh)
     python bench/train_throughput.py --env toy --no-brax
+    python bench/train_throughput.py --envs 256 1024 --iters 3 --repeats 3   # docs/results.md
+
+``--repeats R`` runs every (implementation, N) R times, alternated (mcarl, brax, mcarl, ...),
+and the table gives the median steps/s, its range and the ratio of the medians: one short
+measurement per side moved by 2x between sessions on this shared 2-core machine.
 
 Env: ``--env auto`` uses the real Go1 joystick env (``mcarl.envs.JoystickEnv``) when it imports
 and builds, else falls back to the toy env (``mcarl.envs.toy``) with a message.
@@ -33,11 +38,16 @@ import subprocess
 import sys
 import time
 
+import statistics
+
 import jax.numpy as jnp
-from brax.envs.base import Env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+from mcarl._quiet import import_mjx  # noqa: E402 -- before brax, which imports mujoco.mjx
+
+import_mjx()
+from brax.envs.base import Env  # noqa: E402
 
 
 def _setup_jax():
@@ -224,6 +234,8 @@ def main():
     ap.add_argument("--rollout", type=int, default=24)
     ap.add_argument("--env", default="auto", choices=["auto", "go1", "toy"])
     ap.add_argument("--no-brax", action="store_true")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of every (implementation, N), alternated; the table's medians")
     ap.add_argument("--train-seconds", type=float, default=0.0,
                     help="after timing, train mcarl at the largest N for this long")
     ap.add_argument("--json", default=None, help="write all results to this file")
@@ -240,35 +252,50 @@ def main():
     for n in a.envs:
         if n % 4:
             raise SystemExit(f"--envs {n}: must be divisible by 4 (minibatches)")
+    if a.repeats < 1:
+        raise SystemExit(f"--repeats {a.repeats}: must be >= 1")
     results = []
-    for i, n in enumerate(a.envs):
-        tsec = a.train_seconds if i == len(a.envs) - 1 else 0.0
-        for impl in (["mcarl"] if a.no_brax else ["mcarl", "brax"]):
-            r = _run_worker([impl, a.env, str(n), str(a.iters), str(a.rollout),
-                             str(tsec if impl == "mcarl" else 0.0)])
-            r.setdefault("impl", impl)
-            r.setdefault("num_envs", n)
-            results.append(r)
-            print(json.dumps({k: v for k, v in r.items() if k != "train_curve"}), flush=True)
+    for rep in range(a.repeats):
+        for i, n in enumerate(a.envs):
+            last = i == len(a.envs) - 1 and rep == a.repeats - 1
+            tsec = a.train_seconds if last else 0.0
+            for impl in (["mcarl"] if a.no_brax else ["mcarl", "brax"]):
+                r = _run_worker([impl, a.env, str(n), str(a.iters), str(a.rollout),
+                                 str(tsec if impl == "mcarl" else 0.0)])
+                r.setdefault("impl", impl)
+                r.setdefault("num_envs", n)
+                r["repeat"] = rep
+                results.append(r)
+                print(json.dumps({k: v for k, v in r.items() if k != "train_curve"}), flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(results, f, indent=1)
-    # Table last.
+    # Table last: per (implementation, N) the median over the repeats.
     print()
-    print(f"{'impl':6} {'env':5} {'N':>6} {'first it s':>10} {'steps/s':>10} {'ratio':>6} "
-          f"{'maxrss MB':>9} {'dev MB':>8}")
-    by = {(r.get("impl"), r.get("num_envs")): r for r in results}
+    print(f"{'impl':6} {'env':5} {'N':>6} {'first it s':>10} {'steps/s':>10} {'range':>13} "
+          f"{'ratio':>6} {'maxrss MB':>9} {'dev MB':>8}")
+    groups = {}
     for r in results:
-        if "error" in r:
-            print(f"{r['impl']:6} {'-':5} {r['num_envs']:>6} ERROR: "
-                  f"{r['error'].strip().splitlines()[-1][:80]}")
+        groups.setdefault((r["impl"], r["num_envs"]), []).append(r)
+    med = {k: statistics.median(r["sps"] for r in g if "sps" in r)
+           for k, g in groups.items() if any("sps" in r for r in g)}
+    for (impl, n), g in groups.items():
+        ok = [r for r in g if "error" not in r]
+        if not ok:
+            print(f"{impl:6} {'-':5} {n:>6} ERROR: {g[0]['error'].strip().splitlines()[-1][:80]}")
             continue
-        other = by.get(("brax", r["num_envs"]))
-        ratio = (r["sps"] / other["sps"]) if (r["impl"] == "mcarl" and other and "sps" in other) \
+        sps = sorted(r["sps"] for r in ok)
+        ratio = med[(impl, n)] / med[("brax", n)] if impl == "mcarl" and ("brax", n) in med \
             else None
-        print(f"{r['impl']:6} {r['env']:5} {r['num_envs']:>6} {r.get('first_iter_s') or 0:10.1f} "
-              f"{r['sps']:10.0f} {'' if ratio is None else f'{ratio:6.2f}':>6} "
-              f"{r['maxrss_mb']:9.0f} {r.get('device_peak_mb', float('nan')):8.0f}")
+        rng = f"{sps[0]:.0f}-{sps[-1]:.0f}" if len(sps) > 1 else ""
+        first = statistics.median(r.get("first_iter_s") or 0.0 for r in ok)
+        print(f"{impl:6} {ok[0]['env']:5} {n:>6} {first:10.1f} {med[(impl, n)]:10.0f} {rng:>13} "
+              f"{'' if ratio is None else f'{ratio:6.2f}':>6} "
+              f"{max(r['maxrss_mb'] for r in ok):9.0f} "
+              f"{max(r.get('device_peak_mb', float('nan')) for r in ok):8.0f}")
+    if len(results) > len(groups):
+        print(f"({a.repeats} runs per row, alternated; steps/s = median, range = min-max, "
+              f"ratio = mcarl median / brax median)")
     for r in results:
         if r.get("train_curve"):
             c = r["train_curve"]
