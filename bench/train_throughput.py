@@ -34,11 +34,10 @@ import functools
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
-
-import statistics
 
 import jax.numpy as jnp
 
