@@ -631,9 +631,10 @@ def main(argv=None):
         table = _read(args.bench_train).strip().split("\n\n", 1)[-1]  # the table, not the rows
         lines += ["## Training throughput against brax's PPO", "",
                   "`python bench/train_throughput.py --envs 256 1024 --iters 3 --repeats 3` "
-                  "(one PPO iteration of N x 24 env steps with 5 epochs x 4 minibatches, the same env and "
-                  "actor / critic sizes in both, mcarl also training its morphology and "
-                  "env-factor encoders and the adaptation module; each run a fresh process; "
+                  "(one PPO iteration of N x 24 env steps with 5 epochs x 4 minibatches, the "
+                  "same env and actor / critic sizes in both, mcarl also training its "
+                  "morphology and env-factor encoders and the adaptation module; each run a "
+                  "fresh process; "
                   "ratio = mcarl / brax `ppo.train` steps/s, compile excluded)", "",
                   "```", table, "```", ""]
     if args.notes and os.path.isfile(args.notes):

@@ -300,9 +300,9 @@ def make_networks(
         z = morph_latent(pp, nobs)
         if e is None:
             lat_s = None
-        elif lat_s is None:
-            lat_s = student_latent(params["adapt"], nobs)
-        lat_s = None if lat_s is None else jax.lax.stop_gradient(lat_s)
+        else:
+            lat_s = jax.lax.stop_gradient(
+                student_latent(params["adapt"], nobs) if lat_s is None else lat_s)
         lat = e
         if student_mask is not None and e is not None:
             lat = jnp.where(student_mask[..., None], lat_s, e)

@@ -29,9 +29,10 @@ One iteration
    Per minibatch (rsl_rl order): forward pass, KL(old || new) on it, adaptive lr update
    (``lr_schedule="adaptive"``; ``"adaptive_iteration"`` applies the same rule once per
    iteration to the iteration's mean KL; ``"fixed"`` none; with student rollouts the rule reads
-   the KL of the teacher-latent envs, ``kl_teacher``), PPO loss gradient (global-norm clip 1.0, Adam with the new lr), then one Adam step of the
-   adaptation module on MSE(l_t, stop_grad(e_t)) with the updated teacher encoder
-   (walk-these-ways order); the adaptation module's forward pass is shared by the two (its
+   the KL of the teacher-latent envs, ``kl_teacher``), PPO loss gradient (global-norm clip
+   1.0, Adam with the new lr), then one Adam step of the adaptation module on
+   MSE(l_t, stop_grad(e_t)) with the updated teacher encoder (walk-these-ways order); the
+   adaptation module's forward pass is shared by the two (its
    params and inputs are the same in both: the PPO loss reads l_t under stop-gradient, the
    adaptation step back-propagates through it with ``jax.vjp``).
 4. The observation normaliser absorbs the rollout's observations *after* the update, so the
