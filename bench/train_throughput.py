@@ -4,7 +4,7 @@ learner vs brax's ``brax.training.agents.ppo.train`` on the same env and network
     python bench/train_throughput.py                       # 256 and 1024 envs, auto env
     python bench/train_throughput.py --envs 4096 --iters 5 --train-seconds 120   # (bench/gpu.sh)
     python bench/train_throughput.py --env toy --no-brax
-    python bench/train_throughput.py --envs 256 1024 --iters 3 --repeats 3   # docs/results.md
+    python bench/train_throughput.py --envs 256 1024 --iters 3 --repeats 2   # docs/results.md
 
 ``--repeats R`` runs every (implementation, N) R times, alternated (mcarl, brax, mcarl, ...),
 and the table gives the median steps/s, its range and the ratio of the medians: one short
@@ -25,6 +25,15 @@ policy and value MLPs [512, 256, 128] ELU on the flat observation [state, privil
 (brax has no encoders; a thin adapter flattens the dict observation). brax's env wrapper is
 its EpisodeWrapper (the episode bookkeeping brax's PPO reads) and VmapWrapper, without its
 AutoResetWrapper: the env resets itself inside ``step``.
+
+Rows: ``mcarl`` trains the paper's networks (above); ``mcarl-plain`` (``--mcarl-nets``) the same
+learner with ``NetworkConfig(use_privileged=False)``: actor / critic [512, 256, 128] on [state,
+clock, z_m], no env-factor encoder and no adaptation module, i.e. brax's work: the ratio of that
+row is the learner and env step against brax's on the same networks. ``MFLOP/step`` is the
+dense-layer arithmetic of one env step (rollout forward + ``num_epochs`` x forward and backward,
+counted as 3 x forward, of every layer a sample passes through; the adaptation module's target
+forward included), from the parameter shapes; divided by the measured time per env step it is
+an upper bound on what the update can take (the env step's own time is in it too).
 
 Each (implementation, N) runs in its own subprocess so ``resource.getrusage`` maxrss is that
 run's peak host memory; on a GPU the device's ``peak_bytes_in_use`` is printed too.
@@ -98,17 +107,34 @@ def _mem():
     return out
 
 
-def worker_mcarl(env_kind, n, iters, T, train_seconds=0.0):
+def dense_mflop(kernel_shapes, epochs):
+    """Dense-layer MFLOP per env step: rollout forward + ``epochs`` x (forward + backward, the
+    backward counted as 2 x forward) of layers with (fan_in, fan_out) ``kernel_shapes``."""
+    fwd = sum(2.0 * a * b for a, b in kernel_shapes)
+    return (1 + 3 * epochs) * fwd / 1e6
+
+
+def worker_mcarl(env_kind, n, iters, T, train_seconds=0.0, nets="paper"):
     jax = _setup_jax()
     from mcarl.networks import NetworkConfig
     from mcarl.ppo import PPOConfig, make_train
 
     env, name = make_env(env_kind)
-    trainer = make_train(PPOConfig(num_envs=n, rollout_length=T, network=NetworkConfig(),
-                                   donate=True), env)
+    cfg = PPOConfig(num_envs=n, rollout_length=T, donate=True,
+                    network=NetworkConfig(use_privileged=nets == "paper"))
+    trainer = make_train(cfg, env)
     t0 = time.time()
     ts = trainer.init(jax.random.PRNGKey(0))
     jax.block_until_ready(ts)
+    shapes = [tuple(x.shape) for x in jax.tree.leaves(ts.params) if x.ndim == 2]
+    mflop = dense_mflop(shapes, cfg.num_epochs)
+    if nets == "paper":
+        # the adaptation module runs no rollout forward (no student envs here); the teacher
+        # latent is computed once more per minibatch as the adaptation target
+        adapt = [tuple(x.shape) for x in jax.tree.leaves(ts.params["adapt"]) if x.ndim == 2]
+        enc = [tuple(x.shape) for x in jax.tree.leaves(ts.params["policy"]["env_enc"])
+               if x.ndim == 2]
+        mflop += (-dense_mflop(adapt, 0) + cfg.num_epochs * dense_mflop(enc, 0))
     t_init = time.time() - t0
     t0 = time.time()
     ts, m = trainer.train_iteration(ts)
@@ -119,8 +145,9 @@ def worker_mcarl(env_kind, n, iters, T, train_seconds=0.0):
         ts, m = trainer.train_iteration(ts)
     jax.block_until_ready(m)
     dt = time.time() - t0
-    res = dict(impl="mcarl", env=name, num_envs=n, init_s=t_init, first_iter_s=t_first,
-               sps=iters * n * T / dt, iter_s=dt / iters, device=str(jax.devices()[0]))
+    res = dict(impl="mcarl" if nets == "paper" else f"mcarl-{nets}", env=name, num_envs=n,
+               init_s=t_init, first_iter_s=t_first, sps=iters * n * T / dt, iter_s=dt / iters,
+               mflop_per_step=mflop, device=str(jax.devices()[0]))
     if train_seconds > 0:
         curve = []
         t0 = time.time()
@@ -209,8 +236,11 @@ def worker_brax(env_kind, n, iters, T):
               learning_rate=1e-3, entropy_cost=0.01, discounting=0.99, gae_lambda=0.95,
               clipping_epsilon=0.2, max_grad_norm=1.0, normalize_observations=True,
               vf_loss_coefficient=1.0, network_factory=net, progress_fn=progress, seed=0)
+    n_in = benv.observation_size
+    mflop = dense_mflop(list(zip((n_in, 512, 256, 128), (512, 256, 128, 2 * env.action_size)))
+                        + list(zip((n_in, 512, 256, 128), (512, 256, 128, 1))), 5)
     res = dict(impl="brax", env=name, num_envs=n, first_iter_s=times[0] if times else None,
-               sps=sps[-1], sps_all=sps, device=str(jax.devices()[0]))
+               sps=sps[-1], sps_all=sps, mflop_per_step=mflop, device=str(jax.devices()[0]))
     res.update(_mem())
     return res
 
@@ -233,6 +263,10 @@ def main():
     ap.add_argument("--rollout", type=int, default=24)
     ap.add_argument("--env", default="auto", choices=["auto", "go1", "toy"])
     ap.add_argument("--no-brax", action="store_true")
+    ap.add_argument("--mcarl-nets", nargs="+", default=["paper", "plain"],
+                    choices=["paper", "plain"],
+                    help="mcarl rows: the paper's networks and/or brax's work (no privileged "
+                         "path: no env-factor encoder, no adaptation module)")
     ap.add_argument("--repeats", type=int, default=1,
                     help="runs of every (implementation, N), alternated; the table's medians")
     ap.add_argument("--train-seconds", type=float, default=0.0,
@@ -242,8 +276,9 @@ def main():
     a = ap.parse_args()
     if a.worker is not None:
         impl, env_kind, n, iters, T, tsec = a.worker
-        if impl == "mcarl":
-            res = worker_mcarl(env_kind, int(n), int(iters), int(T), float(tsec))
+        if impl.startswith("mcarl"):
+            nets = impl.split("-", 1)[1] if "-" in impl else "paper"
+            res = worker_mcarl(env_kind, int(n), int(iters), int(T), float(tsec), nets)
         else:
             res = worker_brax(env_kind, int(n), int(iters), int(T))
         print("RESULT " + json.dumps(res), flush=True)
@@ -258,9 +293,10 @@ def main():
         for i, n in enumerate(a.envs):
             last = i == len(a.envs) - 1 and rep == a.repeats - 1
             tsec = a.train_seconds if last else 0.0
-            for impl in (["mcarl"] if a.no_brax else ["mcarl", "brax"]):
+            impls = ["mcarl" if v == "paper" else f"mcarl-{v}" for v in a.mcarl_nets]
+            for impl in impls + ([] if a.no_brax else ["brax"]):
                 r = _run_worker([impl, a.env, str(n), str(a.iters), str(a.rollout),
-                                 str(tsec if impl == "mcarl" else 0.0)])
+                                 str(tsec if impl == impls[0] else 0.0)])
                 r.setdefault("impl", impl)
                 r.setdefault("num_envs", n)
                 r["repeat"] = rep
@@ -271,8 +307,8 @@ def main():
             json.dump(results, f, indent=1)
     # Table last: per (implementation, N) the median over the repeats.
     print()
-    print(f"{'impl':6} {'env':5} {'N':>6} {'first it s':>10} {'steps/s':>10} {'range':>13} "
-          f"{'ratio':>6} {'maxrss MB':>9} {'dev MB':>8}")
+    print(f"{'impl':11} {'env':5} {'N':>6} {'first it s':>10} {'steps/s':>10} {'range':>13} "
+          f"{'ratio':>6} {'MFLOP/step':>10} {'GFLOP/s':>7} {'maxrss MB':>9} {'dev MB':>8}")
     groups = {}
     for r in results:
         groups.setdefault((r["impl"], r["num_envs"]), []).append(r)
@@ -281,15 +317,17 @@ def main():
     for (impl, n), g in groups.items():
         ok = [r for r in g if "error" not in r]
         if not ok:
-            print(f"{impl:6} {'-':5} {n:>6} ERROR: {g[0]['error'].strip().splitlines()[-1][:80]}")
+            print(f"{impl:11} {'-':5} {n:>6} ERROR: {g[0]['error'].strip().splitlines()[-1][:80]}")
             continue
         sps = sorted(r["sps"] for r in ok)
-        ratio = med[(impl, n)] / med[("brax", n)] if impl == "mcarl" and ("brax", n) in med \
-            else None
+        ratio = med[(impl, n)] / med[("brax", n)] \
+            if impl.startswith("mcarl") and ("brax", n) in med else None
+        mflop = ok[0].get("mflop_per_step", float("nan"))
         rng = f"{sps[0]:.0f}-{sps[-1]:.0f}" if len(sps) > 1 else ""
         first = statistics.median(r.get("first_iter_s") or 0.0 for r in ok)
-        print(f"{impl:6} {ok[0]['env']:5} {n:>6} {first:10.1f} {med[(impl, n)]:10.0f} {rng:>13} "
+        print(f"{impl:11} {ok[0]['env']:5} {n:>6} {first:10.1f} {med[(impl, n)]:10.0f} {rng:>13} "
               f"{'' if ratio is None else f'{ratio:6.2f}':>6} "
+              f"{mflop:10.1f} {mflop * med[(impl, n)] / 1e3:7.0f} "
               f"{max(r['maxrss_mb'] for r in ok):9.0f} "
               f"{max(r.get('device_peak_mb', float('nan')) for r in ok):8.0f}")
     if len(results) > len(groups):

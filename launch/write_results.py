@@ -630,12 +630,15 @@ def main(argv=None):
     if args.bench_train and os.path.isfile(args.bench_train):
         table = _read(args.bench_train).strip().split("\n\n", 1)[-1]  # the table, not the rows
         lines += ["## Training throughput against brax's PPO", "",
-                  "`python bench/train_throughput.py --envs 256 1024 --iters 3 --repeats 3` "
+                  "`python bench/train_throughput.py --envs 256 1024 --iters 3 --repeats 2` "
                   "(one PPO iteration of N x 24 env steps with 5 epochs x 4 minibatches, the "
-                  "same env and actor / critic sizes in both, mcarl also training its "
-                  "morphology and env-factor encoders and the adaptation module; each run a "
-                  "fresh process; "
-                  "ratio = mcarl / brax `ppo.train` steps/s, compile excluded)", "",
+                  "same env and actor / critic sizes in all rows; `mcarl` also trains the "
+                  "paper's morphology and env-factor encoders and adaptation module, "
+                  "`mcarl-plain` is the same learner without the privileged path (no "
+                  "env-factor encoder, no adaptation module: brax's work); each run a fresh "
+                  "process; ratio = row / brax `ppo.train` steps/s, compile excluded; "
+                  "MFLOP/step = dense-layer arithmetic per env step from the parameter "
+                  "shapes, GFLOP/s = that x steps/s)", "",
                   "```", table, "```", ""]
     if args.notes and os.path.isfile(args.notes):
         lines += [_read(args.notes).strip(), ""]
