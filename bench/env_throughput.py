@@ -10,6 +10,8 @@ generated Go1, feet-only collisions) and the same 4 substeps of 0.005 s per env 
                  friction-loss rows, the frictionless joint model before issue 10), to state
                  the cost of the vendor-grade joint model (also its damping / armature / latency
                  factors are in both);
+* ``env/damp`` : the env with the dry friction as implicit damping
+                 (``env.frictionloss_model = "damping"``: no friction-loss rows, envs/config.py);
 * ``mjx``      : a bare ``jax.vmap(mjx.step)`` loop (lax.scan over T x fori_loop(4)) on the
                  base System with the same PD-target sequence, nothing else;
 * ``C``        : ``mujoco.rollout`` on the MjModel of the same MJCF, same controls, over
@@ -59,6 +61,10 @@ def main():
     cfg_nofl.morph_mode = args.morph_mode
     cfg_nofl.frictionloss = False
     env_nofl = JoystickEnv(cfg_nofl)
+    cfg_damp = default_config()
+    cfg_damp.morph_mode = args.morph_mode
+    cfg_damp.frictionloss_model = "damping"
+    env_damp = JoystickEnv(cfg_damp)
     base = env.base_sys
     mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions)
     q_default = np.asarray(mj.key_qpos[0, 7:19])
@@ -83,6 +89,12 @@ def main():
             return jax.lax.scan(lambda s, a: (env_nofl.batch_step(s, a), None), s, acts)[0]
 
         s0_nofl = jax.jit(jax.vmap(env_nofl.reset))(jax.random.split(jax.random.PRNGKey(2), n))
+
+        @jax.jit
+        def damp_roll(s):
+            return jax.lax.scan(lambda s, a: (env_damp.batch_step(s, a), None), s, acts)[0]
+
+        s0_damp = jax.jit(jax.vmap(env_damp.reset))(jax.random.split(jax.random.PRNGKey(2), n))
 
         @jax.jit
         def vmap_roll(s):
@@ -111,6 +123,7 @@ def main():
             rollout.rollout(mj, datas, init, ctrl)
 
         fns = {"env": (env_roll, s0), "env/nofl": (nofl_roll, s0_nofl),
+               "env/damp": (damp_roll, s0_damp),
                "mjx": (bare_roll, s0.pipeline_state)}
         if args.vmap:
             fns["env/vmap"] = (vmap_roll, s0)
@@ -136,13 +149,15 @@ def main():
               + " | compile " + ", ".join(f"{k} {v:.0f}s" for k, v in compile_s.items()),
               flush=True)
 
-    print("\n| envs | env steps/s | env, no joint friction | joint-friction cost | bare MJX | "
+    print("\n| envs | env steps/s | env, no joint friction | joint-friction cost | "
+          "env, friction as damping | speed-up of damping | bare MJX | "
           f"overhead vs MJX | MuJoCo C ({args.threads} thr) | env / C |"
           + (" vmap(step) |" if args.vmap else ""))
-    print("|---|---|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
+    print("|---|---|---|---|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
     for n, sps, _ in rows:
         line = (f"| {n} | {sps['env']:,.0f} | {sps['env/nofl']:,.0f} | "
-                f"{sps['env/nofl'] / sps['env'] - 1:+.1%} | {sps['mjx']:,.0f} | "
+                f"{sps['env/nofl'] / sps['env'] - 1:+.1%} | {sps['env/damp']:,.0f} | "
+                f"{sps['env/damp'] / sps['env']:.2f}x | {sps['mjx']:,.0f} | "
                 f"{sps['mjx'] / sps['env'] - 1:+.1%} | {sps['C']:,.0f} | "
                 f"{sps['env'] / sps['C']:.2f} |")
         if args.vmap:

@@ -29,4 +29,5 @@ python launch/write_results.py --quickstart="$(pick qs14 quickstart)" "${long[@]
   --ablation "P0 against P3 on the paper preset (Table 1's ranges as written, --override=env.morph_preset=paper), quickstart scale without pushes, 2 seeds per variant=$(pick_root ablation_paper)" \
   --bench="$(bench bench_env.md)" --bench_sharded="$(bench bench_sharded.md)" \
   --bench_eval="$(bench bench_eval.md)" --bench_train="$(bench bench_train.txt)" \
+  --bench_friction="$(bench bench_friction.md)" \
   --notes=docs/results_notes.md "$@"

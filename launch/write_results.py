@@ -559,6 +559,9 @@ def main(argv=None):
                     help="markdown printed by bench/eval_time.py (evaluation wall time)")
     ap.add_argument("--bench_train", default=None,
                     help="the output of bench/train_throughput.py (mcarl's PPO against brax's)")
+    ap.add_argument("--bench_friction", default=None,
+                    help="markdown printed by bench/friction_model.py (dry friction as rows vs "
+                         "as damping, MuJoCo C)")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
     ap.add_argument("--archive", default="results/runs",
@@ -592,9 +595,9 @@ def main(argv=None):
             shutil.copyfile(path, dst)
         return dst
 
-    args.bench, args.bench_sharded, args.bench_eval, args.bench_train = (
+    args.bench, args.bench_sharded, args.bench_eval, args.bench_train, args.bench_friction = (
         kept_file(args.bench), kept_file(args.bench_sharded), kept_file(args.bench_eval),
-        kept_file(args.bench_train))
+        kept_file(args.bench_train), kept_file(args.bench_friction))
     lines += run_section(args.quickstart_title, kept(args.quickstart, "quickstart"),
                          "quickstart", docs_dir)
     if args.long:
@@ -614,6 +617,12 @@ def main(argv=None):
     if args.bench and os.path.isfile(args.bench):
         lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024 --repeats 9`",
                   "", _read(args.bench).strip(), ""]
+    if args.bench_friction and os.path.isfile(args.bench_friction):
+        lines += ["## Joint dry friction: MJX's friction-loss rows against implicit damping", "",
+                  "`python bench/friction_model.py` (MuJoCo C, float64: the law of "
+                  "`env.frictionloss_model = \"damping\"` against the rows, and no friction for "
+                  "scale, on the same PD-target sine motions)", "",
+                  _read(args.bench_friction).strip(), ""]
     if args.bench_sharded and os.path.isfile(args.bench_sharded):
         lines += ["## Env step over 2 host devices (shard-local resets)", "",
                   "`python bench/sharded_step.py --envs 256 --steps 10 --repeats 3 "

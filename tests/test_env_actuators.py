@@ -150,3 +150,78 @@ def test_latency_range_validated():
     c.push.max_vel_xy = -1.0
     with pytest.raises(ValueError, match="push.max_vel_xy"):
         cfglib.validate(c)
+
+
+def test_friction_as_damping_matches_mujoco_c_and_has_no_rows():
+    """``frictionloss_model = "damping"``: the MJX System has no friction-loss rows, and the
+    env's step equals ``mj_step`` on the MJCF without dry friction whose leg damping is set,
+    before every physics step, to the scaled damping + the scaled dry friction
+    mu / max(|qdot|, frictionloss_delta) (the documented law, config.py)."""
+    c = _config()
+    c.frictionloss_model = "damping"
+    c.factors.latency = (0.0, 0.0)
+    c.push.interval_s = 0.0
+    env = JoystickEnv(c)
+    rows = JoystickEnv(_config())
+    n_rows = lambda e: int(mujoco.mjx.make_data(e.base_sys)._impl.efc_J.shape[0])  # noqa: E731
+    assert n_rows(rows) - n_rows(env) == 12  # the 12 leg dofs' friction rows are gone
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    from mcarl.envs import factors as faclib
+
+    fac = dict(state.info["factors"])
+    for name, v in SCALES.items():
+        fac[name] = jnp.asarray(v, jnp.float32)
+    fields = faclib.apply(env.sysb.base_fields(), fac, trunk=env.trunk_body,
+                          contact_geoms=env.contact_param_geoms, actuators=env.actuators,
+                          leg_dofs=env.leg_dofs)
+    state = jax.device_put(state.replace(info=dict(state.info, factors=fac, sys=fields)),
+                           jax.devices()[0])
+    actions = 0.8 * jax.random.normal(jax.random.PRNGKey(4), (6, 12))
+    step = jax.jit(env.step)
+    states = [state]
+    for a in actions:
+        states.append(step(states[-1], a))
+    assert not any(float(s.done) for s in states)
+
+    spec = systems.get_spec("go1")
+    m = systems.load_mj_model("go1", frictionloss=False)
+    damp = np.tile(np.asarray(spec.damping) * SCALES["damping"], 4)
+    mu = np.tile(np.asarray(spec.frictionloss) * SCALES["frictionloss"], 4)
+    m.dof_armature[6:] = np.tile(np.asarray(spec.armature) * SCALES["armature"], 4)
+    d = mujoco.MjData(m)
+    s0 = states[0].pipeline_state
+    d.qpos[:] = np.asarray(s0.qpos, np.float64)
+    d.qvel[:] = np.asarray(s0.qvel, np.float64)
+    q0 = np.asarray(env.q_default, np.float64)
+    ctrl = np.asarray(env.true_ctrl, np.float64)
+    scale = ctrl[2] * np.where(np.arange(12) % 3 == 0, ctrl[3], 1.0)
+    free = d.qpos.copy()  # the same motion without any dry friction, for scale
+    df = mujoco.MjData(m)
+    df.qpos[:], df.qvel[:] = d.qpos, d.qvel
+    for t, a in enumerate(np.asarray(actions)):
+        d.ctrl[:] = df.ctrl[:] = q0 + scale * a
+        for _ in range(env.cfg.decimation):
+            m.dof_damping[6:] = damp + mu / np.maximum(np.abs(d.qvel[6:]), c.frictionloss_delta)
+            mujoco.mj_step(m, d)
+            m.dof_damping[6:] = damp
+            mujoco.mj_step(m, df)
+        got = np.asarray(states[t + 1].pipeline_state.qpos)
+        # no stick / slip switches without the rows: MJX and C agree to ~1e-6 rad (measured)
+        np.testing.assert_allclose(got, d.qpos, atol=1e-4, err_msg=f"policy step {t}")
+        free = df.qpos
+    # the friction term is visible at this tolerance (the test can tell it from no friction:
+    # 0.02-0.03 rad apart, measured)
+    assert np.max(np.abs(free[7:] - d.qpos[7:])) > 3e-3, np.abs(free[7:] - d.qpos[7:]).max()
+
+
+def test_frictionloss_model_validated():
+    from mcarl.envs import config as cfglib
+
+    c = default_config()
+    c.frictionloss_model = "tanh"
+    with pytest.raises(ValueError, match="frictionloss_model.*rows"):
+        cfglib.validate(c)
+    c = default_config()
+    c.frictionloss_delta = 0.0
+    with pytest.raises(ValueError, match="frictionloss_delta"):
+        cfglib.validate(c)

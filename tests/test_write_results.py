@@ -200,3 +200,18 @@ def test_training_benchmark_section_shows_the_table(tmp_path, monkeypatch):
     assert "mcarl  go1      256       50.0       3000   1.50" in section
     assert '"impl"' not in section  # the JSON rows stay out
     assert (tmp_path / "docs" / "results" / "runs" / "bench_train.txt").is_file()
+
+
+def test_friction_benchmark_section(tmp_path, monkeypatch):
+    """--bench_friction: bench/friction_model.py's table goes in under its own heading, and a
+    copy is kept beside the runs' summaries."""
+    monkeypatch.chdir(tmp_path)
+    _fake_run(tmp_path / "runs" / "qs")
+    (tmp_path / "runs" / "bench_friction.md").write_text(
+        "| robot | scene | amplitude (rad) | no friction | damping, delta 0.1 |\n"
+        "|---|---|---|---|---|\n| go1 | floating | 0.05 | 0.0047 | 0.0003 |\n")
+    out = tmp_path / "docs" / "results.md"
+    wr.main(["--quickstart=runs/qs", "--bench_friction=runs/bench_friction.md", f"--out={out}"])
+    section = out.read_text().split("## Joint dry friction", 1)[1]
+    assert "| go1 | floating | 0.05 | 0.0047 | 0.0003 |" in section
+    assert (tmp_path / "docs" / "results" / "runs" / "bench_friction.md").is_file()

@@ -19,6 +19,7 @@ from mcarl.systems.specs import ROBOTS  # the one robot list (one spec record ea
 MORPH_MODES = ("random", "fixed")
 PRESETS = ("paper", "span")
 COLLISIONS = ("feet", "all")
+FRICTIONLOSS_MODELS = ("rows", "damping")
 
 # Reward scales (per second; the env multiplies by the policy dt = 0.02 s, as LG does).
 REWARD_SCALES = {
@@ -66,6 +67,16 @@ def default_config() -> ml_collections.ConfigDict:
     # friction-loss rows per env (bench/env_throughput.py measures the cost); False = the
     # frictionless joints of the URDFs (the factors' frictionloss scale then does nothing)
     c.frictionloss = True
+    # How MJX simulates that dry friction mu (N m). "rows": MuJoCo's frictionloss constraint rows
+    # (the reference; the MuJoCo C evaluation and sim2sim always use them). "damping": no rows;
+    # before every physics step each leg dof's damping gets mu / max(|qdot|, frictionloss_delta)
+    # added, which MuJoCo's Euler integrator applies implicitly, so the joint feels
+    # -mu qdot' / max(|qdot|, delta) ~ -mu sign(qdot) when moving and a stiff damper near rest
+    # (stable at any stiffness). bench/env_throughput.py measures both; in MuJoCo C on PD leg
+    # motions it tracks the rows' joint trajectories 4-10x closer than leaving friction out
+    # (docs/results_notes.md). Opt-in: no policy has been trained with it yet.
+    c.frictionloss_model = "rows"
+    c.frictionloss_delta = 0.1       # rad/s, "damping" only
     # Timing (paper "Episode Design": 20 s, dt 0.005; WTW go1_config decimation 4 -> 50 Hz).
     c.sim_dt = 0.005
     c.decimation = 4
@@ -230,6 +241,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
     if c.morph_preset not in PRESETS:
         raise ValueError(f"morph_preset: {c.morph_preset!r}; allowed {PRESETS}")
     _flag("frictionloss", c.frictionloss)
+    if c.get("frictionloss_model", "rows") not in FRICTIONLOSS_MODELS:
+        raise ValueError(f"frictionloss_model: {c.frictionloss_model!r}; allowed "
+                         f"{FRICTIONLOSS_MODELS}")
+    _number("frictionloss_delta", c.get("frictionloss_delta", 0.1), low=0, low_open=True)
     if c.collisions not in COLLISIONS:
         raise ValueError(f"collisions: {c.collisions!r}; allowed {COLLISIONS}")
     _number("sim_dt", c.sim_dt, low=0, low_open=True)

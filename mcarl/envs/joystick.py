@@ -97,14 +97,30 @@ def _where(c, a, b):
     return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
+def friction_as_damping(cfg) -> bool:
+    """Does the env simulate the joints' dry friction as implicit damping (config
+    ``frictionloss_model = "damping"``) rather than MJX's friction-loss rows?"""
+    return bool(cfg.frictionloss) and cfg.get("frictionloss_model", "rows") == "damping"
+
+
 def robot_models(cfg):
     """(MjModel, brax System at ``cfg.sim_dt``) of an env config's robot, with its collision
-    set and joint friction (the env's models; also used by mcarl.api's per-robot copies)."""
+    set and joint friction (the env's models; also used by mcarl.api's per-robot copies).
+
+    With ``frictionloss_model = "damping"`` the System keeps the spec's ``dof_frictionloss``
+    (the per-env friction factors scale it as before) but MJX's static friction-loss flags are
+    cleared, so its solver has no friction rows; ``JoystickEnv`` applies that friction as
+    damping (config.py). The MjModel (MuJoCo C) always has the rows."""
     mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions,
                                frictionloss=cfg.frictionloss)
     base = systems.load_system(cfg.robot, collisions=cfg.collisions,
                                frictionloss=cfg.frictionloss)
-    return mj, base.replace(opt=base.opt.replace(timestep=cfg.sim_dt))
+    base = base.replace(opt=base.opt.replace(timestep=cfg.sim_dt))
+    if friction_as_damping(cfg):
+        impl = base._impl
+        base = base.replace(_impl=impl.replace(
+            dof_hasfrictionloss=np.zeros_like(impl.dof_hasfrictionloss)))
+    return mj, base
 
 
 class JoystickEnv(Env):
@@ -203,8 +219,10 @@ class JoystickEnv(Env):
         # foot-contact layout; both depend only on the model, so they are memoised per model
         # in the process and kept on disk across processes (mcarl/_diskcache.py)
         data0 = mjx.make_data(base)
+        self.friction_damping = friction_as_damping(cfg)
+        self.friction_delta = float(cfg.get("frictionloss_delta", 0.1))
         key = (cfg.robot, repr(cfg.collisions), bool(cfg.frictionloss), float(cfg.sim_dt),
-               self.random_morph)
+               self.random_morph) + (("damping",) if self.friction_damping else ())
         if key not in _MODEL_ANALYSIS:
             _MODEL_ANALYSIS[key] = self._cached_analysis(mj, base, data0, key)
         per_env, self.foot_layout = _MODEL_ANALYSIS[key]
@@ -471,8 +489,16 @@ class JoystickEnv(Env):
         prev_target = self.q_default + scale * info["last_action"]
         hold = faclib.latency_substeps(info["factors"]["latency"], cfg.sim_dt)
 
+        legs = np.asarray(self.leg_dofs)
+
         def substep(i, d):
-            return mjx.step(sys, d.replace(ctrl=jnp.where(i < hold, prev_target, target)))
+            s_i = sys
+            if self.friction_damping:
+                # dry friction mu as implicit damping mu / max(|qdot|, delta) (config.py)
+                extra = sys.dof_frictionloss[legs] / jnp.maximum(jnp.abs(d.qvel[legs]),
+                                                                 self.friction_delta)
+                s_i = sys.replace(dof_damping=sys.dof_damping.at[legs].add(extra))
+            return mjx.step(s_i, d.replace(ctrl=jnp.where(i < hold, prev_target, target)))
 
         data = jax.lax.fori_loop(0, cfg.decimation, substep, data)
 
