@@ -72,9 +72,10 @@ def default_config() -> ml_collections.ConfigDict:
     # before every physics step each leg dof's damping gets mu / max(|qdot|, frictionloss_delta)
     # added, which MuJoCo's Euler integrator applies implicitly, so the joint feels
     # -mu qdot' / max(|qdot|, delta) ~ -mu sign(qdot) when moving and a stiff damper near rest
-    # (stable at any stiffness). bench/env_throughput.py measures both; in MuJoCo C on PD leg
-    # motions it tracks the rows' joint trajectories 4-10x closer than leaving friction out
-    # (docs/results_notes.md). Opt-in: no policy has been trained with it yet.
+    # (stable at any stiffness). bench/env_throughput.py measures both speeds; on PD-driven leg
+    # motions in MuJoCo C (bench/friction_model.py) its joint angles stay 0.2-5 mrad RMS from
+    # the rows' (leaving the friction out: 4-12 mrad; Mini Cheetah standing 20 against 34).
+    # Opt-in (docs/results_notes.md).
     c.frictionloss_model = "rows"
     c.frictionloss_delta = 0.1       # rad/s, "damping" only
     # Timing (paper "Episode Design": 20 s, dt 0.005; WTW go1_config decimation 4 -> 50 Hz).
