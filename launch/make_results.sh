@@ -25,6 +25,7 @@ python launch/write_results.py --quickstart="$(pick qs14 quickstart)" "${long[@]
   --also "qs_s0=Quickstart without pushes (the README main command before that), seed 0: the command and seed of the archived qs7=$(pick quickstart qs_s0)" \
   --also "qs13=Quickstart without pushes, seed 1 (--config.seed=1)=$(pick qs13 qs13)" \
   --also "qs15=Quickstart recipe with the linear tracking weight doubled (run qs15: qs14's seed 2 and pushes, --config.env.rewards.scales.tracking_lin_vel=6.0; one seed, not adopted)=$(pick qs15 qs15)" \
+  --also "qs17=Quickstart recipe with the joints' dry friction as implicit damping in training (run qs17: qs14's seed 2 and pushes, --config.env.frictionloss_model=damping; evaluated in MuJoCo C, whose model has the friction-loss rows; one seed, not adopted)=$(pick qs17 qs17)" \
   --ablation "Ablation on the fixed code, quickstart scale without pushes (the recipe it was begun with), 2 seeds per variant=$(pick_root ablation2)" \
   --ablation "P0 against P3 on the paper preset (Table 1's ranges as written, --override=env.morph_preset=paper), quickstart scale without pushes, 2 seeds per variant=$(pick_root ablation_paper)" \
   --bench="$(bench bench_env.md)" --bench_sharded="$(bench bench_sharded.md)" \
