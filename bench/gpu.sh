@@ -21,7 +21,7 @@ export PYTHONUNBUFFERED=1 JAX_PLATFORMS=${JAX_PLATFORMS:-cuda,cpu}
 OUTDIR=${OUT:-/tmp}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null || true
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
-timeout 290 python3 bench/train_throughput.py --env auto --envs 4096 --iters 5 \
+timeout 290 python3 bench/train_throughput.py --env auto --envs 4096 --iters 5 --mcarl-nets paper \
   --train-seconds 90 --json "$OUTDIR/train_throughput.json"
 rc=$?
 [ $rc -eq 124 ] && echo "gpu.sh: hit the 290 s limit (partial results above)"

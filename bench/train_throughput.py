@@ -32,8 +32,8 @@ clock, z_m], no env-factor encoder and no adaptation module, i.e. brax's work: t
 row is the learner and env step against brax's on the same networks. ``MFLOP/step`` is the
 dense-layer arithmetic of one env step (rollout forward + ``num_epochs`` x forward and backward,
 counted as 3 x forward, of every layer a sample passes through; the adaptation module's target
-forward included), from the parameter shapes; divided by the measured time per env step it is
-an upper bound on what the update can take (the env step's own time is in it too).
+forward included), from the parameter shapes; ``GFLOP/s`` = that x steps/s, a lower bound on
+the rate of the dense arithmetic (the measured time also holds the env step).
 
 Each (implementation, N) runs in its own subprocess so ``resource.getrusage`` maxrss is that
 run's peak host memory; on a GPU the device's ``peak_bytes_in_use`` is printed too.
