@@ -614,28 +614,30 @@ def main(argv=None):
         if os.path.isdir(root):
             root = kept(root, os.path.basename(os.path.normpath(root)))
         lines += ablation_section(title or "Ablation (paper Table 3)", root)
-    if args.bench and os.path.isfile(args.bench):
-        lines += ["## Env throughput", "", "`python bench/env_throughput.py --envs 256 1024 --repeats 9`",
-                  "", _read(args.bench).strip(), ""]
-    if args.bench_friction and os.path.isfile(args.bench_friction):
-        lines += ["## Joint dry friction: MJX's friction-loss rows against implicit damping", "",
-                  "`python bench/friction_model.py` (MuJoCo C, float64: the law of "
-                  "`env.frictionloss_model = \"damping\"` against the rows, and no friction for "
-                  "scale, on the same PD-target sine motions)", "",
-                  _read(args.bench_friction).strip(), ""]
-    if args.bench_sharded and os.path.isfile(args.bench_sharded):
-        lines += ["## Env step over 2 host devices (shard-local resets)", "",
-                  "`python bench/sharded_step.py --envs 256 --steps 10 --repeats 3 "
-                  "--episode-s 0.5` (both paths in one process; the 2 host devices share the "
-                  "machine's 2 cores, so this compares work per env, not speed-up)", "",
-                  _read(args.bench_sharded).strip(), ""]
-    if args.bench_eval and os.path.isfile(args.bench_eval):
-        lines += ["## Evaluation wall time", "",
-                  "`python bench/eval_time.py --run=RUN --modes mjx:3 mujoco:3 --repeats 2` (each "
-                  "mode a fresh process: load, build, compile and roll out, as "
-                  "`launch/evaluate.py`; MJX against MuJoCo C, the CPU scales' default backend)",
-                  "",
-                  _read(args.bench_eval).strip(), ""]
+    def bench_section(path, title, caption):
+        """A benchmark's markdown under its heading, after the command that printed it."""
+        if not path or not os.path.isfile(path):
+            return []
+        return [f"## {title}", "", caption, "", _read(path).strip(), ""]
+
+    lines += bench_section(args.bench, "Env throughput",
+                           "`python bench/env_throughput.py --envs 256 1024 --repeats 9`")
+    lines += bench_section(
+        args.bench_friction,
+        "Joint dry friction: MJX's friction-loss rows against implicit damping",
+        "`python bench/friction_model.py` (MuJoCo C, float64: the law of "
+        "`env.frictionloss_model = \"damping\"` against the rows, and no friction for scale, on "
+        "the same PD-target sine motions)")
+    lines += bench_section(
+        args.bench_sharded, "Env step over 2 host devices (shard-local resets)",
+        "`python bench/sharded_step.py --envs 256 --steps 10 --repeats 3 --episode-s 0.5` (both "
+        "paths in one process; the 2 host devices share the machine's 2 cores, so this compares "
+        "work per env, not speed-up)")
+    lines += bench_section(
+        args.bench_eval, "Evaluation wall time",
+        "`python bench/eval_time.py --run=RUN --modes mjx:3 mujoco:3 --repeats 2` (each mode a "
+        "fresh process: load, build, compile and roll out, as `launch/evaluate.py`; MJX against "
+        "MuJoCo C, the CPU scales' default backend)")
     if args.bench_train and os.path.isfile(args.bench_train):
         table = _read(args.bench_train).strip().split("\n\n", 1)[-1]  # the table, not the rows
         lines += ["## Training throughput against brax's PPO", "",

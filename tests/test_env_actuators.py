@@ -37,14 +37,14 @@ def _config():
     return c
 
 
-@pytest.fixture(scope="module")
-def stepped():
-    env = JoystickEnv(_config())
-    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
-    # the joint-type scales are drawn per episode; overwrite them with known values the way
-    # the env's reset writes them (factors.apply on the base leaves)
+def _reset_with_scales(env):
+    """A reset state of ``env`` whose joint-type scales are SCALES (drawn per episode, so
+    overwritten the way the env's reset writes them: factors.apply on the base leaves),
+    committed to the device as step's own outputs are (one compile of step: an uncommitted
+    first input compiles it a second time for the second call)."""
     from mcarl.envs import factors as faclib
 
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
     fac = dict(state.info["factors"])
     for name, v in SCALES.items():
         fac[name] = jnp.asarray(v, jnp.float32)
@@ -52,17 +52,26 @@ def stepped():
                           contact_geoms=env.contact_param_geoms, actuators=env.actuators,
                           leg_dofs=env.leg_dofs)
     info = dict(state.info, factors=fac, sys=fields)
-    # committed to the device, as step's own outputs: one compile of step (an uncommitted
-    # first input compiles it a second time for the second call)
-    state = jax.device_put(state.replace(info=info), jax.devices()[0])
+    return jax.device_put(state.replace(info=info), jax.devices()[0])
+
+
+def _step_six(env, state):
+    """(the 7 states of 6 steps of random actions from ``state``, the actions [6, 12])."""
     actions = 0.8 * jax.random.normal(jax.random.PRNGKey(4), (6, 12))
     step = jax.jit(env.step)
     states = [state]
     for a in actions:
         states.append(step(states[-1], a))
     assert not any(float(s.done) for s in states)
+    return states, np.asarray(actions)
+
+
+@pytest.fixture(scope="module")
+def stepped():
+    env = JoystickEnv(_config())
+    states, actions = _step_six(env, _reset_with_scales(env))
     pushes = np.asarray([jax.jit(env.push_velocity)(s.info) for s in states[:-1]], np.float64)
-    return env, states, np.asarray(actions), pushes
+    return env, states, actions, pushes
 
 
 def test_joint_arrays_scaled(stepped):
@@ -165,23 +174,7 @@ def test_friction_as_damping_matches_mujoco_c_and_has_no_rows():
     rows = JoystickEnv(_config())
     n_rows = lambda e: int(mujoco.mjx.make_data(e.base_sys)._impl.efc_J.shape[0])  # noqa: E731
     assert n_rows(rows) - n_rows(env) == 12  # the 12 leg dofs' friction rows are gone
-    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
-    from mcarl.envs import factors as faclib
-
-    fac = dict(state.info["factors"])
-    for name, v in SCALES.items():
-        fac[name] = jnp.asarray(v, jnp.float32)
-    fields = faclib.apply(env.sysb.base_fields(), fac, trunk=env.trunk_body,
-                          contact_geoms=env.contact_param_geoms, actuators=env.actuators,
-                          leg_dofs=env.leg_dofs)
-    state = jax.device_put(state.replace(info=dict(state.info, factors=fac, sys=fields)),
-                           jax.devices()[0])
-    actions = 0.8 * jax.random.normal(jax.random.PRNGKey(4), (6, 12))
-    step = jax.jit(env.step)
-    states = [state]
-    for a in actions:
-        states.append(step(states[-1], a))
-    assert not any(float(s.done) for s in states)
+    states, actions = _step_six(env, _reset_with_scales(env))
 
     spec = systems.get_spec("go1")
     m = systems.load_mj_model("go1", frictionloss=False)
@@ -198,7 +191,7 @@ def test_friction_as_damping_matches_mujoco_c_and_has_no_rows():
     free = d.qpos.copy()  # the same motion without any dry friction, for scale
     df = mujoco.MjData(m)
     df.qpos[:], df.qvel[:] = d.qpos, d.qvel
-    for t, a in enumerate(np.asarray(actions)):
+    for t, a in enumerate(actions):
         d.ctrl[:] = df.ctrl[:] = q0 + scale * a
         for _ in range(env.cfg.decimation):
             m.dof_damping[6:] = damp + mu / np.maximum(np.abs(d.qvel[6:]), c.frictionloss_delta)
