@@ -24,11 +24,11 @@ from mcarl import systems  # noqa: E402
 from mcarl.envs import default_config  # noqa: E402
 
 
-def run(m, q0, law, delta, amp, floating, seconds=3.0, freq=2.0):
-    """Joint angles [steps, 12] of a PD-target sine run; law: rows | none | damping."""
+def run(m, q0, mu, law, delta, amp, floating, seconds=3.0, freq=2.0):
+    """Joint angles [steps, 12] of a PD-target sine run; law: rows | none | damping (``mu``: the
+    12 leg dofs' dry friction, N m)."""
     legs = np.arange(6, 18)
     damp0 = m.dof_damping[legs].copy()
-    mu = MU[m]
     d = mujoco.MjData(m)
     d.qpos[:] = q0
     gravity = m.opt.gravity.copy()
@@ -49,8 +49,6 @@ def run(m, q0, law, delta, amp, floating, seconds=3.0, freq=2.0):
     return np.asarray(out)
 
 
-MU = {}
-
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -69,14 +67,14 @@ def main():
         nf = systems.load_mj_model(robot, collisions=cfg.collisions, frictionloss=False)
         for m in (rows, nf):
             m.opt.timestep = cfg.sim_dt
-        MU[rows] = MU[nf] = rows.dof_frictionloss[6:18].copy()
+        mu = rows.dof_frictionloss[6:18].copy()
         q0 = rows.key_qpos[0].copy()
         for floating in (True, False):
             for amp in a.amps:
-                ref = run(rows, q0, "rows", 0.0, amp, floating)
+                ref = run(rows, q0, mu, "rows", 0.0, amp, floating)
                 rms = lambda x: float(np.sqrt(np.mean((x - ref) ** 2)))  # noqa: E731
-                cells = [rms(run(nf, q0, "none", 0.0, amp, floating))]
-                cells += [rms(run(nf, q0, "damping", dl, amp, floating)) for dl in a.deltas]
+                cells = [rms(run(nf, q0, mu, "none", 0.0, amp, floating))]
+                cells += [rms(run(nf, q0, mu, "damping", dl, amp, floating)) for dl in a.deltas]
                 print(f"| {robot} | {'floating' if floating else 'standing'} | {amp} | "
                       + " | ".join(f"{c:.4f}" for c in cells) + " |", flush=True)
 

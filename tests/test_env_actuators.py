@@ -66,6 +66,17 @@ def _step_six(env, state):
     return states, np.asarray(actions)
 
 
+def _c_start(m, env, state):
+    """(MjData of ``m`` at ``state``'s qpos / qvel in float64, the default pose, the PD target
+    scale per joint of the robot's control vector): MuJoCo C set up as the env's step."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(state.pipeline_state.qpos, np.float64)
+    d.qvel[:] = np.asarray(state.pipeline_state.qvel, np.float64)
+    ctrl = np.asarray(env.true_ctrl, np.float64)
+    scale = ctrl[2] * np.where(np.arange(12) % 3 == 0, ctrl[3], 1.0)
+    return d, np.asarray(env.q_default, np.float64), scale
+
+
 @pytest.fixture(scope="module")
 def stepped():
     env = JoystickEnv(_config())
@@ -96,13 +107,7 @@ def test_step_matches_mujoco_c_with_latency_and_pushes(stepped):
     for name, leaf in (("damping", "dof_damping"), ("frictionloss", "dof_frictionloss"),
                        ("armature", "dof_armature")):
         getattr(m, leaf)[6:] = np.tile(np.asarray(getattr(spec, name)) * SCALES[name], 4)
-    d = mujoco.MjData(m)
-    s0 = states[0].pipeline_state
-    d.qpos[:] = np.asarray(s0.qpos, np.float64)
-    d.qvel[:] = np.asarray(s0.qvel, np.float64)
-    q0 = np.asarray(env.q_default, np.float64)
-    ctrl = np.asarray(env.true_ctrl, np.float64)
-    scale = ctrl[2] * np.where(np.arange(12) % 3 == 0, ctrl[3], 1.0)
+    d, q0, scale = _c_start(m, env, states[0])
     hold = int(round(LATENCY / env.cfg.sim_dt))
     assert hold == 2
     prev = q0.copy()
@@ -118,18 +123,14 @@ def test_step_matches_mujoco_c_with_latency_and_pushes(stepped):
         # MJX and C within a few steps even on an unedited model (measured)
         np.testing.assert_allclose(got, d.qpos, atol=3e-3, err_msg=f"policy step {t}")
     # without the latency the trajectory differs (the test can tell the two apart)
-    d2 = mujoco.MjData(m)
-    d2.qpos[:] = np.asarray(s0.qpos, np.float64)
-    d2.qvel[:] = np.asarray(s0.qvel, np.float64)
+    d2 = _c_start(m, env, states[0])[0]
     for t, a in enumerate(actions):
         d2.qvel[0:2] += pushes[t]
         d2.ctrl[:] = q0 + scale * a
         mujoco.mj_step(m, d2, env.cfg.decimation)
     assert np.max(np.abs(d2.qpos - d.qpos)) > 3e-2
     # without the pushes too
-    d3 = mujoco.MjData(m)
-    d3.qpos[:] = np.asarray(s0.qpos, np.float64)
-    d3.qvel[:] = np.asarray(s0.qvel, np.float64)
+    d3 = _c_start(m, env, states[0])[0]
     prev = q0.copy()
     for t, a in enumerate(actions):
         target = q0 + scale * a
@@ -181,16 +182,8 @@ def test_friction_as_damping_matches_mujoco_c_and_has_no_rows():
     damp = np.tile(np.asarray(spec.damping) * SCALES["damping"], 4)
     mu = np.tile(np.asarray(spec.frictionloss) * SCALES["frictionloss"], 4)
     m.dof_armature[6:] = np.tile(np.asarray(spec.armature) * SCALES["armature"], 4)
-    d = mujoco.MjData(m)
-    s0 = states[0].pipeline_state
-    d.qpos[:] = np.asarray(s0.qpos, np.float64)
-    d.qvel[:] = np.asarray(s0.qvel, np.float64)
-    q0 = np.asarray(env.q_default, np.float64)
-    ctrl = np.asarray(env.true_ctrl, np.float64)
-    scale = ctrl[2] * np.where(np.arange(12) % 3 == 0, ctrl[3], 1.0)
-    free = d.qpos.copy()  # the same motion without any dry friction, for scale
-    df = mujoco.MjData(m)
-    df.qpos[:], df.qvel[:] = d.qpos, d.qvel
+    d, q0, scale = _c_start(m, env, states[0])
+    df = _c_start(m, env, states[0])[0]  # the same motion without any dry friction, for scale
     for t, a in enumerate(actions):
         d.ctrl[:] = df.ctrl[:] = q0 + scale * a
         for _ in range(env.cfg.decimation):
@@ -201,10 +194,9 @@ def test_friction_as_damping_matches_mujoco_c_and_has_no_rows():
         got = np.asarray(states[t + 1].pipeline_state.qpos)
         # no stick / slip switches without the rows: MJX and C agree to ~1e-6 rad (measured)
         np.testing.assert_allclose(got, d.qpos, atol=1e-4, err_msg=f"policy step {t}")
-        free = df.qpos
     # the friction term is visible at this tolerance (the test can tell it from no friction:
     # 0.02-0.03 rad apart, measured)
-    assert np.max(np.abs(free[7:] - d.qpos[7:])) > 3e-3, np.abs(free[7:] - d.qpos[7:]).max()
+    assert np.max(np.abs(df.qpos[7:] - d.qpos[7:])) > 3e-3, np.abs(df.qpos[7:] - d.qpos[7:]).max()
 
 
 def test_frictionloss_model_validated():
