@@ -542,6 +542,101 @@ def _ablation_curriculum(root: str, variants, sub: str, name: str) -> List[str]:
         + rows + [""]
 
 
+def _compare_entry(run: str, seed: Optional[int]) -> dict:
+    """One trained policy of a recipe comparison: its evaluation and robustness grid (a run
+    dir's ``eval/`` and ``robustness/``; a num_seeds run's ``eval_seed<k>/`` and
+    ``robustness_seed<k>/``, launch/ablation.py's layout)."""
+    sub = (lambda d: d) if seed is None else (lambda d: f"{d}_seed{seed}")
+    paths = {"eval": os.path.join(run, sub("eval"), "eval.json"),
+             "grid": os.path.join(run, sub("robustness"), "grid.json")}
+    missing = [p for p in paths.values() if not os.path.isfile(p)]
+    if missing:
+        raise FileNotFoundError(f"--compare: {run} (seed {seed}) has no {missing}")
+    with open(paths["eval"]) as f:
+        ev = json.load(f)
+    with open(paths["grid"]) as f:
+        grid = json.load(f)
+    met = falls = n = 0
+    for name, cell in grid["cells"].items():
+        if _is_push(name):
+            continue
+        for rb in grid["robots"]:
+            for c in cell["robots"][rb]["commands"]:
+                if float(c["command"][0]) in TARGET_SPEEDS:
+                    n += 1
+                    met += meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"])
+                    falls += c["fall_rate"] > MAX_FALL
+    sweep = {(r["robot"], float(r["cmd_vx"])): r for r in ev["sweep"]}
+    return dict(ev=ev, met=met, falls=falls, n=n, sweep=sweep)
+
+
+def compare_section(title: str, entries: List[str]) -> List[str]:
+    """Recipes compared over their seeds: per trained policy, the MuJoCo C grid's entries
+    meeting issue 10's targets, the evaluation's speed at 0.5 / 1.0 / 1.5 m/s per robot, its
+    zero-command drift; then each recipe's mean +- std over its policies.
+
+    ``entries``: ``RECIPE:RUN`` or ``RECIPE:RUN#SEED`` (a num_seeds run's seed)."""
+    import numpy as np
+
+    names = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
+    robots = ("go1", "go2", "mini_cheetah", "a1")
+    backends = _ablation().BACKEND_NAMES
+    rows, groups, first = [], {}, None
+    for spec in entries:
+        recipe, _, where = spec.partition(":")
+        run, _, seed = where.partition("#")
+        if not (recipe and run):
+            raise ValueError(f"--compare: need RECIPE:RUN[#SEED], got {spec!r}")
+        e = _compare_entry(run, int(seed) if seed else None)
+        first = first or e
+        if e["n"] != first["n"]:
+            raise ValueError(f"--compare: {run} has a grid of {e['n']} model entries, the "
+                             f"first entry {first['n']}: run the same cells")
+        speeds = []
+        for rb in robots:
+            v = [e["sweep"].get((rb, s)) for s in TARGET_SPEEDS]
+            speeds.append(" / ".join("-" if r is None else f"{float(r['speed_mean']):.2f}"
+                                     + ("*" if float(r["fall_rate"]) > MAX_FALL else "")
+                                     for r in v))
+        z = [e["sweep"].get((rb, 0.0)) for rb in robots]
+        zero = " / ".join("-" if r is None else f"{abs(float(r['heading_change_deg'])):.0f}"
+                          for r in z)
+        shown = shown_path(run)
+        rows.append(f"| {recipe} | `{shown}`{'' if not seed else f' seed {seed}'} | "
+                    f"{backends[e['ev'].get('backend', 'mjx')]} | "
+                    f"{e['met']} | {e['falls']} | " + " | ".join(speeds) + f" | {zero} |")
+        g = groups.setdefault(recipe, dict(met=[], falls=[], ratio={rb: [] for rb in robots}))
+        g["met"].append(e["met"])
+        g["falls"].append(e["falls"])
+        for rb in robots:
+            rs = [abs(float(e["sweep"][(rb, s)]["speed_mean"]) - s) / s for s in TARGET_SPEEDS
+                  if (rb, s) in e["sweep"]]
+            g["ratio"][rb].append(float(np.mean(rs)) if rs else float("nan"))
+    head = (["recipe", "policy", "evaluation", f"grid entries met (of {first['n']})",
+             f"grid entries > {MAX_FALL:.0%} falls"]
+            + [f"{names[rb]} vx at 0.5 / 1 / 1.5" for rb in robots]
+            + ["heading change at 0 m/s (deg, Go1 / Go2 / MC / A1)"])
+    ms = lambda xs: f"{np.mean(xs):.1f} ± {np.std(xs):.1f}"
+    ghead = (["recipe", "policies", "grid entries met", f"grid entries > {MAX_FALL:.0%} falls"]
+             + [f"{names[rb]} tracking error" for rb in robots])
+    grows = [f"| {k} | {len(g['met'])} | {ms(g['met'])} | {ms(g['falls'])} | "
+             + " | ".join(f"{np.mean(g['ratio'][rb]):.2f} ± {np.std(g['ratio'][rb]):.2f}"
+                          for rb in robots) + " |" for k, g in groups.items()]
+    return ([f"## {title}", "",
+             "Per trained policy: the MuJoCo C robustness grid's (model cell, robot, speed) "
+             f"entries at {' / '.join(f'{s:g}' for s in TARGET_SPEEDS)} m/s meeting issue 10's "
+             f"targets (>= {MIN_SPEED_RATIO:.0%} of the command, <= {MAX_FALL:.0%} falls) and "
+             f"those with more than {MAX_FALL:.0%} falls; the evaluation's forward speed (m/s, "
+             f"* = more than {MAX_FALL:.0%} falls) and heading change over the episode at zero "
+             "command.", "",
+             "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+            + rows + ["", "Per recipe, mean ± std over its policies (tracking error: the mean "
+                          "over 0.5 / 1 / 1.5 m/s of the evaluation's |vx - command| / command, "
+                          "overshoot counted as undershoot):", "",
+                      "| " + " | ".join(ghead) + " |", "|" + "|".join("---" for _ in ghead) + "|"]
+            + grows + [""])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quickstart", required=True)
@@ -552,6 +647,9 @@ def main(argv=None):
                     help="TAG=TITLE=RUN_DIR: another run's section (e.g. an earlier recipe)")
     ap.add_argument("--ablation", action="append", default=[],
                     help="TITLE=ROOT: a launch/ablation.py root (its table.md, re-made here)")
+    ap.add_argument("--compare", action="append", default=[],
+                    help="TITLE=RECIPE:RUN[#SEED],RECIPE:RUN[#SEED],...: recipes compared over "
+                         "their seeds (grid and evaluation summaries per policy and per recipe)")
     ap.add_argument("--bench", default=None, help="markdown printed by bench/env_throughput.py")
     ap.add_argument("--bench_sharded", default=None,
                     help="markdown printed by bench/sharded_step.py (2 host devices)")
@@ -614,6 +712,11 @@ def main(argv=None):
         if os.path.isdir(root):
             root = kept(root, os.path.basename(os.path.normpath(root)))
         lines += ablation_section(title or "Ablation (paper Table 3)", root)
+    for spec in args.compare:
+        title, _, rest = spec.rpartition("=")
+        if not (title and rest):
+            ap.error(f"--compare: need TITLE=RECIPE:RUN[#SEED],..., got {spec!r}")
+        lines += compare_section(title, [e.strip() for e in rest.split(",") if e.strip()])
     def bench_section(path, title, caption):
         """A benchmark's markdown under its heading, after the command that printed it."""
         if not path or not os.path.isfile(path):

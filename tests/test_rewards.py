@@ -115,11 +115,43 @@ def test_combine_dt_clip_and_termination_after_clip():
     close(total, -0.01 - 0.2, 1e-6)
 
 
+def test_combine_ji22_style_scales_the_pay_by_the_costs():
+    """negative_sigma > 0 (walk-these-ways only_positive_rewards_ji22_style): P exp(N / sigma),
+    P / N the sums of the positive- / negative-scale terms, termination added after; where the
+    clip gives 0 (costs exceed the pay) the product still ranks a smaller cost higher."""
+    terms = {k: jnp.float32(0.0) for k in rw.TERMS}
+    scales = {k: 0.0 for k in rw.TERMS}
+    terms.update(tracking_lin_vel=jnp.float32(0.5), tracking_ang_vel=jnp.float32(0.8),
+                 torques=jnp.float32(100.0), feet_phase_error=jnp.float32(0.25),
+                 termination=jnp.float32(1.0))
+    scales.update(tracking_lin_vel=3.0, tracking_ang_vel=1.5, torques=-0.02,
+                  feet_phase_error=-4.0, termination=-10.0)
+    dt = 0.02
+    pos = dt * (3.0 * 0.5 + 1.5 * 0.8)                # 0.054
+    neg = dt * (-0.02 * 100.0 - 4.0 * 0.25)           # -0.06
+    total, scaled = rw.combine(terms, scales, dt, only_positive=False, negative_sigma=0.02)
+    close(total, pos * math.exp(neg / 0.02) - 10.0 * dt, 1e-6)
+    close(scaled["feet_phase_error"], -0.02, 1e-6)     # the per-term rewards stay additive
+    clipped, _ = rw.combine(terms, scales, dt, only_positive=True)
+    close(clipped, 0.0 - 10.0 * dt, 1e-6)              # pos + neg < 0: clipped to 0
+    terms["torques"] = jnp.float32(50.0)               # half the torque cost: more reward
+    better, _ = rw.combine(terms, scales, dt, only_positive=False, negative_sigma=0.02)
+    assert float(better) > float(total)
+    # a positive-scale term with a negative value (legged_gym's air time: sum (t_air - 0.5) at
+    # touchdown) is a cost in this env: it joins N, not P
+    terms.update(torques=jnp.float32(100.0), feet_air_time=jnp.float32(-0.3))
+    scales["feet_air_time"] = 1.0
+    total, _ = rw.combine(terms, scales, dt, only_positive=False, negative_sigma=0.02)
+    close(total, pos * math.exp((neg - 0.3 * dt) / 0.02) - 10.0 * dt, 1e-6)
+
+
 def test_feet_phase():
     z = jnp.array([0.0, 0.05, 0.0, 0.02])
     zt = jnp.array([0.0, 0.08, 0.0, 0.08])
     close(rw.feet_phase(z, zt, 0.01), np.exp(-(0.03**2 + 0.06**2) / 0.01), 1e-6)
     close(rw.feet_phase(zt, zt, 0.01), 1.0, 1e-7)
+    close(rw.feet_phase_error(z, zt, 0.01), 1.0 - np.exp(-(0.03**2 + 0.06**2) / 0.01), 1e-6)
+    close(rw.feet_phase_error(zt, zt, 0.01), 0.0, 1e-7)
 
 
 def test_heading_integrates_the_yaw_rate_error_with_a_clip():

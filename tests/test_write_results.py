@@ -1,6 +1,7 @@
 """launch/write_results.py's target lines from hand-made rows (no compile): the issue-11 HACL line
 (the evaluation's fall rate at the commands the curriculum opened beyond its initial box) and
 the robustness grid's lines (push cells reported apart from the model cells' targets)."""
+import json
 import os
 import sys
 
@@ -215,3 +216,50 @@ def test_friction_benchmark_section(tmp_path, monkeypatch):
     section = out.read_text().split("## Joint dry friction", 1)[1]
     assert "| go1 | floating | 0.05 | 0.0047 | 0.0003 |" in section
     assert (tmp_path / "docs" / "results" / "runs" / "bench_friction.md").is_file()
+
+
+def _policy(path, speeds, fall=0.0, heading=3.0, backend="mujoco"):
+    """A trained policy's eval.json (sweep at 0 / 0.5 / 1 / 1.5 m/s: ``speeds``) and a one-cell
+    grid.json (the same speeds and falls), in ``path``."""
+    path.mkdir(parents=True)
+    cmds = (0.0,) + wr.TARGET_SPEEDS
+    sweep = [dict(robot=rb, cmd_vx=v, speed_mean=s, fall_rate=fall if v else 0.0,
+                  heading_change_deg=heading) for rb in ("go1", "go2", "mini_cheetah", "a1")
+             for v, s in zip(cmds, speeds)]
+    (path / "eval.json").write_text(json.dumps(dict(backend=backend, sweep=sweep, table=[])))
+    grid = dict(robots=["go1"], cells={"nominal": dict(robots={"go1": dict(commands=[
+        _cmd(v, s, fall if v else 0.0) for v, s in zip(cmds, speeds)])})})
+    (path / "grid.json").write_text(json.dumps(grid))
+
+
+def test_compare_section_per_policy_and_per_recipe(tmp_path):
+    """--compare: one row per policy (grid entries met / falling, speeds, zero-command heading)
+    and one per recipe with the mean +- std over its policies; a num_seeds run's seeds are read
+    from eval_seed<k> / robustness_seed<k>."""
+    run = tmp_path / "a"
+    _policy(run / "eval", (0.0, 0.5, 1.0, 1.5))          # tracks: 3 of 3 met
+    (run / "robustness").mkdir()
+    (run / "eval" / "grid.json").rename(run / "robustness" / "grid.json")
+    multi = tmp_path / "b"
+    for k, sp in enumerate(((0.1, 0.5, 0.5, 0.5), (0.1, 0.5, 1.0, 1.0))):
+        _policy(multi / f"eval_seed{k}", sp, heading=20.0)
+        (multi / f"robustness_seed{k}").mkdir()
+        (multi / f"eval_seed{k}" / "grid.json").rename(multi / f"robustness_seed{k}" / "grid.json")
+    lines = wr.compare_section("T", [f"x:{run}", f"y:{multi}#0", f"y:{multi}#1"])
+    rows = [ln for ln in lines if ln.startswith("| x |") or ln.startswith("| y |")]
+    assert len(rows) == 5  # 3 policies, 2 recipes
+    assert "| MuJoCo C | 3 | 0 | 0.50 / 1.00 / 1.50 |" in rows[0] and rows[0].endswith(
+        "| 3 / 3 / 3 / 3 |")
+    assert "seed 0 | MuJoCo C | 1 | 0 |" in rows[1] and "seed 1 | MuJoCo C | 2 | 0 |" in rows[2]
+    # recipe y: met 1 and 2 -> 1.5 +- 0.5; tracking error (0 + 0.5 + 0.67) / 3 = 0.39 and
+    # (0 + 0 + 0.33) / 3 = 0.11 -> 0.25 +- 0.14
+    assert rows[4].startswith("| y | 2 | 1.5 ± 0.5 | 0.0 ± 0.0 | 0.25 ± 0.14 |"), rows[4]
+    assert rows[3].startswith("| x | 1 | 3.0 ± 0.0 | 0.0 ± 0.0 | 0.00 ± 0.00 |"), rows[3]
+    falls = tmp_path / "c"
+    _policy(falls / "eval", (0.0, 0.5, 1.0, 1.5), fall=0.5)  # tracks, but half the envs fall
+    (falls / "robustness").mkdir()
+    (falls / "eval" / "grid.json").rename(falls / "robustness" / "grid.json")
+    row = [ln for ln in wr.compare_section("T", [f"z:{falls}"]) if ln.startswith("| z |")][0]
+    assert "| MuJoCo C | 0 | 3 | 0.50* / 1.00* / 1.50* |" in row
+    with pytest.raises(FileNotFoundError, match="robustness_seed2"):
+        wr.compare_section("T", [f"y:{multi}#2"])

@@ -48,6 +48,7 @@ REWARD_SCALES = {
     "feet_phase": 0.0,             # not in the paper: gait-clock foot-height tracking (c.gait)
     "heading": 0.0,                # not in the paper: integrated yaw-rate error (rewards.heading)
     "drift": 0.0,                  # not in the paper: integrated xy velocity error (rewards.drift)
+    "feet_phase_error": 0.0,       # not in the paper: 1 - feet_phase, the gait score as a cost
 }
 assert set(REWARD_SCALES) == set(rw.TERMS)
 
@@ -169,6 +170,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.rewards.scales = ml_collections.ConfigDict(dict(REWARD_SCALES))
     c.rewards.tracking_sigma = 0.25          # LG/WTW rewards.tracking_sigma
     c.rewards.only_positive = True           # LG/WTW rewards.only_positive_rewards
+    # > 0: WTW's only_positive_rewards_ji22_style instead, (sum of the positive scaled terms) x
+    # exp((sum of the negative ones) / negative_sigma) (WTW scripts/train.py: 0.02;
+    # rewards.combine); 0: the plain sum (clipped at 0 with only_positive)
+    c.rewards.negative_sigma = 0.0
     c.rewards.soft_dof_pos_limit = 0.9       # WTW go1_config
     c.rewards.soft_dof_vel_limit = 1.0       # LG/WTW
     c.rewards.soft_torque_limit = 1.0        # LG/WTW
@@ -334,6 +339,13 @@ def validate(c: ml_collections.ConfigDict) -> None:
     _number("rewards.drift_sigma", c.rewards.drift_sigma, low=0, low_open=True)
     _number("rewards.drift_clip", c.rewards.drift_clip, low=0, low_open=True)
     _flag("rewards.only_positive", c.rewards.only_positive)
+    _number("rewards.negative_sigma", c.rewards.negative_sigma, low=0)
+    if c.rewards.negative_sigma > 0 and c.rewards.only_positive:
+        raise ValueError(
+            f"rewards.negative_sigma = {c.rewards.negative_sigma} (the ji22-style product, "
+            "never negative) and rewards.only_positive = True (a clip of the plain sum) are two "
+            "ways of combining the terms: set rewards.only_positive = False, or "
+            "rewards.negative_sigma = 0")
     _number("rewards.base_height_target", c.rewards.base_height_target)  # < 0: per morphology
     _number("rewards.max_contact_force", c.rewards.max_contact_force, low=0, low_open=True)
     for f in ("feet_air_time_target", "min_command", "contact_force_threshold"):

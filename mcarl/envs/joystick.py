@@ -563,7 +563,8 @@ class JoystickEnv(Env):
             foot_z=foot_z, foot_z_target=foot_z_target, heading_error=heading_err,
             drift_error=drift_err)
         terms = rw.all_terms(quant, self.reward_params, self.active_terms)
-        reward, scaled = rw.combine(terms, self.reward_scales, self.dt, cfg.rewards.only_positive)
+        reward, scaled = rw.combine(terms, self.reward_scales, self.dt, cfg.rewards.only_positive,
+                                    float(cfg.rewards.negative_sigma))
         reward = jnp.where(bad, 0.0, reward)
         scaled = {k: jnp.where(bad, 0.0, v) for k, v in scaled.items()}
         ep_sums = {k: info["ep_sums"][k] + scaled[k] for k in rw.TERMS}

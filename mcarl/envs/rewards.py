@@ -211,13 +211,20 @@ def feet_phase(foot_z, foot_z_target, sigma):
     return jnp.exp(-jnp.sum(jnp.square(foot_z - foot_z_target)) / sigma)
 
 
+def feet_phase_error(foot_z, foot_z_target, sigma):
+    """1 - feet_phase, in [0, 1]: the same gait-clock score as a cost (scale < 0), the sign
+    walk-these-ways gives its gait terms (tracking_contacts_shaped_force / _vel are in [-1, 0]):
+    a policy is not paid for stepping in place, it pays less for stepping in time."""
+    return 1.0 - feet_phase(foot_z, foot_z_target, sigma)
+
+
 # The order in which the env evaluates and reports the terms (metrics keys).
 TERMS = (
     "tracking_lin_vel", "tracking_ang_vel", "feet_air_time", "energy", "energy_efficiency",
     "lin_vel_z", "ang_vel_xy", "orientation", "base_height", "torques", "dof_vel", "dof_acc",
     "action_rate", "collision", "termination", "survival", "dof_pos_limits", "dof_vel_limits",
     "torque_limits", "stand_still", "stumble", "feet_contact_forces", "feet_phase", "heading",
-    "drift",
+    "drift", "feet_phase_error",
 )
 
 
@@ -270,6 +277,8 @@ def all_terms(q: dict, params: dict, active=None) -> dict:
         "feet_phase": lambda: feet_phase(q["foot_z"], q["foot_z_target"], params["gait_sigma"]),
         "heading": lambda: heading(q["heading_error"], params["heading_sigma"]),
         "drift": lambda: drift(q["drift_error"], params["drift_sigma"]),
+        "feet_phase_error": lambda: feet_phase_error(q["foot_z"], q["foot_z_target"],
+                                                     params["gait_sigma"]),
     }
     keys = TERMS if active is None else tuple(k for k in TERMS if k in active)
     return {k: fns[k]() for k in keys}
@@ -282,14 +291,23 @@ def active_terms(scales: dict) -> tuple:
                  or k in ("tracking_lin_vel", "tracking_ang_vel"))
 
 
-def combine(terms: dict, scales: dict, dt, only_positive: bool):
+def combine(terms: dict, scales: dict, dt, only_positive: bool, negative_sigma: float = 0.0):
     """Total reward and the scaled per-term rewards (a term missing from ``terms``, one left out
     by ``all_terms(active=...)``, must have scale 0 and counts as 0; a NaN in such a term can
     no longer reach the reward, as 0 * NaN did).
 
-    ``reward_k = scale_k * dt * term_k``; the total is the sum over all terms except termination,
-    clipped at 0 when ``only_positive`` (legged_gym/walk-these-ways ``only_positive_rewards``),
-    and then the termination term is added after the clip, as legged_gym ``compute_reward`` does.
+    ``reward_k = scale_k * dt * term_k``; the total is over all terms except termination:
+
+    * ``negative_sigma == 0``: their sum, clipped at 0 when ``only_positive`` (legged_gym /
+      walk-these-ways ``only_positive_rewards``);
+    * ``negative_sigma > 0``: walk-these-ways' ``only_positive_rewards_ji22_style``,
+      ``P * exp(N / negative_sigma)`` with P the sum of the positive scaled terms and N of the
+      negative ones (walk-these-ways splits by the sign of a scaled term's sum over the batch;
+      here by its sign in this env, the same split for every term of one sign, i.e. all but
+      feet_air_time): the costs scale the pay down instead of cancelling it, so the total is
+      never 0 while anything is earned (its scripts/train.py: sigma_rew_neg 0.02);
+
+    then the termination term is added, after the clip, as legged_gym ``compute_reward`` does.
     """
     missing = [k for k in TERMS if k not in terms and scales[k] != 0.0]
     if missing:
@@ -297,7 +315,12 @@ def combine(terms: dict, scales: dict, dt, only_positive: bool):
                        "computed (all_terms(active=...) must include every non-zero scale)")
     zero = jnp.zeros((), jnp.float32)
     scaled = {k: scales[k] * dt * terms[k] if k in terms else zero for k in TERMS}
-    total = sum(v for k, v in scaled.items() if k != "termination")
-    if only_positive:
-        total = jnp.maximum(total, 0.0)
+    if negative_sigma > 0:
+        pos = sum(jnp.maximum(v, 0.0) for k, v in scaled.items() if k != "termination")
+        neg = sum(jnp.minimum(v, 0.0) for k, v in scaled.items() if k != "termination")
+        total = pos * jnp.exp(neg / negative_sigma)
+    else:
+        total = sum(v for k, v in scaled.items() if k != "termination")
+        if only_positive:
+            total = jnp.maximum(total, 0.0)
     return total + scaled["termination"], scaled
