@@ -256,7 +256,11 @@ def write_table(root: str, variants, args=None) -> str:
         shown = typed if rel.startswith("..") else rel
         desc = (f"`python launch/ablation.py --root={shown} --variants={','.join(variants)} "
                 f"--scale={args.scale} --num_seeds={args.num_seeds}"
+                + (f" --seed={args.seed}" if getattr(args, "seed", 0) else "")
                 + (f" --total_env_steps={args.total_env_steps}" if args.total_env_steps else "")
+                + (f" --grid_cells={args.grid_cells}"
+                   if getattr(args, "grid_cells", DEFAULT_GRID_CELLS) != DEFAULT_GRID_CELLS
+                   else "")
                 + "".join(f" --override={o}" for o in args.override)
                 + (f" --eval_backend={args.eval_backend}"
                    if getattr(args, "eval_backend", "mjx") != "mjx" else "") + "`")

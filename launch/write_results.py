@@ -601,7 +601,9 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
         z = [e["sweep"].get((rb, 0.0)) for rb in robots]
         zero = " / ".join("-" if r is None else f"{abs(float(r['heading_change_deg'])):.0f}"
                           for r in z)
-        shown = shown_path(run)
+        parent = os.path.dirname(os.path.normpath(run))  # a variant of a kept ablation root
+        shown = (os.path.join(shown_path(parent), os.path.basename(os.path.normpath(run)))
+                 if os.path.isfile(os.path.join(parent, ARCHIVE_SOURCE)) else shown_path(run))
         rows.append(f"| {recipe} | `{shown}`{'' if not seed else f' seed {seed}'} | "
                     f"{backends[e['ev'].get('backend', 'mjx')]} | "
                     f"{e['met']} | {e['falls']} | " + " | ".join(speeds) + f" | {zero} |")
