@@ -326,6 +326,15 @@ def _write_code_record(workdir: str, resume: bool) -> None:
         json.dump(records + [_code_record()], f, indent=1)
 
 
+def _first_commit(workdir: str) -> str:
+    """The commit ``workdir``'s run was started with (its code.json's first record), or '?'."""
+    try:
+        with open(os.path.join(workdir, "code.json")) as f:
+            return str(json.load(f)[0].get("commit") or "?")[:12]
+    except (OSError, ValueError, IndexError, AttributeError):
+        return "?"
+
+
 def _flat(d: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
     out: Dict[str, Any] = {}
     for k, v in d.items():
@@ -449,7 +458,15 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
                                 keep=config.run.keep_checkpoints)
     done = 0
     if resume and ckpt.latest_step(manager) is not None:
-        got = ckpt.restore_newest(manager, like=ts, check=_check_finite_params)
+        try:
+            got = ckpt.restore_newest(manager, like=ts, check=_check_finite_params)
+        except ckpt.TemplateMismatchError as e:
+            # not corruption: this code's train state has other leaves (e.g. a reward term
+            # added since, whose episode sums the env state carries) than the run's checkpoints
+            raise ckpt.TemplateMismatchError(
+                f"resume {workdir}: {e}. The code changed since the run was started (at commit "
+                f"{_first_commit(workdir)}, its code.json): finish it with that code (git "
+                "worktree add <dir> <commit>) or train into a new workdir") from e
         # the skipped newer steps (each already logged) are moved aside, so the resumed run
         # saves those steps again instead of skipping the save (saves never overwrite)
         for bad_step, _, _ in got.unreadable:
