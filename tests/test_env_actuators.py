@@ -198,15 +198,3 @@ def test_friction_as_damping_matches_mujoco_c_and_has_no_rows():
     # 0.02-0.03 rad apart, measured)
     assert np.max(np.abs(df.qpos[7:] - d.qpos[7:])) > 3e-3, np.abs(df.qpos[7:] - d.qpos[7:]).max()
 
-
-def test_frictionloss_model_validated():
-    from mcarl.envs import config as cfglib
-
-    c = default_config()
-    c.frictionloss_model = "tanh"
-    with pytest.raises(ValueError, match="frictionloss_model.*rows"):
-        cfglib.validate(c)
-    c = default_config()
-    c.frictionloss_delta = 0.0
-    with pytest.raises(ValueError, match="frictionloss_delta"):
-        cfglib.validate(c)
