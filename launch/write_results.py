@@ -38,6 +38,8 @@ MAX_FALL = 0.05
 def meets_target(speed: float, command: float, fall_rate: float) -> bool:
     """The issue-10 speed and fall targets at one commanded speed."""
     return speed >= MIN_SPEED_RATIO * command and fall_rate <= MAX_FALL
+# mcarl.evaluate.ROBOT_NAMES, not imported: that module imports JAX
+ROBOT_NAMES = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
 MAX_VY0 = 0.05       # m/s at zero command
 MAX_HEADING0 = 10.0  # deg over the evaluation at zero command
 CURVE_COLUMNS = (
@@ -161,6 +163,13 @@ def _is_push(name: str) -> bool:
     return name.startswith("push_")
 
 
+def target_entries(grid: dict):
+    """(cell name, command result) of every (cell, robot) of a robustness grid at the target
+    speeds, pushes included."""
+    return [(name, c) for name, cell in grid["cells"].items() for robot in grid["robots"]
+            for c in cell["robots"][robot]["commands"] if float(c["command"][0]) in TARGET_SPEEDS]
+
+
 def grid_targets(grid: dict) -> List[str]:
     """Target lines for the MuJoCo C robustness grid: every model cell, per robot (the issue-10
     targets), then one line per push cell (not a target: falls after a shove, per robot)."""
@@ -207,8 +216,7 @@ def grid_targets(grid: dict) -> List[str]:
     # one number per grid, to compare runs: the (cell, robot, speed) entries at the target
     # speeds that meet the speed and fall targets, model cells and all cells (pushes too)
     met = [(name, meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"]))
-           for name, cell in grid["cells"].items() for robot in grid["robots"]
-           for c in cell["robots"][robot]["commands"] if float(c["command"][0]) in TARGET_SPEEDS]
+           for name, c in target_entries(grid)]
     model = [ok for name, ok in met if not _is_push(name)]
     lines.append(f"- entries meeting the speed and fall targets: {sum(model)} of {len(model)} "
                  f"in the model cells, {sum(ok for _, ok in met)} of {len(met)} with the push "
@@ -502,8 +510,7 @@ def ablation_curriculum(root: str, variants) -> List[str]:
 
 
 def _ablation_curriculum(root: str, variants, sub: str, name: str) -> List[str]:
-    # mcarl.evaluate.ROBOT_NAMES, not imported: that module imports JAX
-    names = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
+    names = ROBOT_NAMES
     rows, first = [], None
     for v in variants:
         evals = _seed_evals(root, v, sub)
@@ -556,18 +563,12 @@ def _compare_entry(run: str, seed: Optional[int]) -> dict:
         ev = json.load(f)
     with open(paths["grid"]) as f:
         grid = json.load(f)
-    met = falls = n = 0
-    for name, cell in grid["cells"].items():
-        if _is_push(name):
-            continue
-        for rb in grid["robots"]:
-            for c in cell["robots"][rb]["commands"]:
-                if float(c["command"][0]) in TARGET_SPEEDS:
-                    n += 1
-                    met += meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"])
-                    falls += c["fall_rate"] > MAX_FALL
+    model = [c for name, c in target_entries(grid) if not _is_push(name)]
+    met = sum(meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"])
+              for c in model)
+    falls = sum(c["fall_rate"] > MAX_FALL for c in model)
     sweep = {(r["robot"], float(r["cmd_vx"])): r for r in ev["sweep"]}
-    return dict(ev=ev, met=met, falls=falls, n=n, sweep=sweep)
+    return dict(ev=ev, met=met, falls=falls, n=len(model), sweep=sweep)
 
 
 def compare_section(title: str, entries: List[str]) -> List[str]:
@@ -578,8 +579,7 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
     ``entries``: ``RECIPE:RUN`` or ``RECIPE:RUN#SEED`` (a num_seeds run's seed)."""
     import numpy as np
 
-    names = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
-    robots = ("go1", "go2", "mini_cheetah", "a1")
+    names, robots = ROBOT_NAMES, _ablation().ROBOT_ORDER
     backends = _ablation().BACKEND_NAMES
     rows, groups, first = [], {}, None
     for spec in entries:
@@ -607,13 +607,13 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
         rows.append(f"| {recipe} | `{shown}`{'' if not seed else f' seed {seed}'} | "
                     f"{backends[e['ev'].get('backend', 'mjx')]} | "
                     f"{e['met']} | {e['falls']} | " + " | ".join(speeds) + f" | {zero} |")
-        g = groups.setdefault(recipe, dict(met=[], falls=[], ratio={rb: [] for rb in robots}))
+        g = groups.setdefault(recipe, dict(met=[], falls=[], error={rb: [] for rb in robots}))
         g["met"].append(e["met"])
         g["falls"].append(e["falls"])
         for rb in robots:
-            rs = [abs(float(e["sweep"][(rb, s)]["speed_mean"]) - s) / s for s in TARGET_SPEEDS
+            er = [abs(float(e["sweep"][(rb, s)]["speed_mean"]) - s) / s for s in TARGET_SPEEDS
                   if (rb, s) in e["sweep"]]
-            g["ratio"][rb].append(float(np.mean(rs)) if rs else float("nan"))
+            g["error"][rb].append(float(np.mean(er)) if er else float("nan"))
     head = (["recipe", "policy", "evaluation", f"grid entries met (of {first['n']})",
              f"grid entries > {MAX_FALL:.0%} falls"]
             + [f"{names[rb]} vx at 0.5 / 1 / 1.5" for rb in robots]
@@ -622,7 +622,7 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
     ghead = (["recipe", "policies", "grid entries met", f"grid entries > {MAX_FALL:.0%} falls"]
              + [f"{names[rb]} tracking error" for rb in robots])
     grows = [f"| {k} | {len(g['met'])} | {ms(g['met'])} | {ms(g['falls'])} | "
-             + " | ".join(f"{np.mean(g['ratio'][rb]):.2f} ± {np.std(g['ratio'][rb]):.2f}"
+             + " | ".join(f"{np.mean(g['error'][rb]):.2f} ± {np.std(g['error'][rb]):.2f}"
                           for rb in robots) + " |" for k, g in groups.items()]
     return ([f"## {title}", "",
              "Per trained policy: the MuJoCo C robustness grid's (model cell, robot, speed) "
