@@ -93,6 +93,7 @@ def test_default_config_is_the_paper_grid(curricula):
     (lambda c: setattr(c.hacl, "hidden", 0), "'hacl.hidden'"),
     (lambda c: setattr(c.hacl, "lr", -1e-3), "'hacl.lr'"),
     (lambda c: setattr(c.hacl, "lin_threshold", 1.5), "'hacl.lin_threshold'"),
+    (lambda c: setattr(c.hacl, "uniform_mix", 1.5), r"'hacl.uniform_mix' must lie in \[0.0, 1.0\]"),
     (lambda c: setattr(c, "hacl", dict(c.hacl.to_dict(), replay_len=2.5)), "'hacl.replay_len'"),
     (lambda c: delattr(c, "hacl"), "'hacl'"),
 ])
@@ -317,6 +318,35 @@ def test_hacl_weights_keep_the_history():
     last = scores[-1]
     assert last[b] > last[a]      # the latest prediction favours b ...
     assert w[a] > w[b]            # ... the history still favours a
+
+
+def test_hacl_uniform_mix_blends_scores_with_uniform_over_open_bins():
+    """uniform_mix m: the sampling weights are (1 - m) W / sum W + m / n_open on the open bins
+    (0 elsewhere), while the raw scores and the frontier are those of m = 0 for the same events
+    (the predictions do not depend on the weights)."""
+    states = {}
+    for mix in (0.0, 0.5):
+        cfg = tiny_config("hacl", pred_init=0.95, hidden=16, lr=0.03)
+        cfg.hacl.uniform_mix = mix
+        cur = make_curriculum(cfg)
+        update = jax.jit(cur.update)
+        st = jax.jit(cur.init)(jax.random.key(0))
+        centre = 12
+        for k in range(6):  # the centre opens its neighbours, one neighbour then tracks badly
+            ids = jnp.concatenate([jnp.full((32,), centre), jnp.full((32,), 13)])
+            r = jnp.concatenate([jnp.full((32,), 0.95), jnp.full((32,), 0.1)])
+            st = update(st, ids, r, r, jnp.ones((64,), bool))
+        states[mix] = st
+    plain, mixed = states[0.0], states[0.5]
+    np.testing.assert_array_equal(np.asarray(mixed.open), np.asarray(plain.open))
+    np.testing.assert_allclose(np.asarray(mixed.model.score), np.asarray(plain.model.score),
+                               rtol=1e-6)
+    op = np.asarray(plain.open)
+    assert 1 < op.sum() < 25
+    w0 = np.asarray(plain.weights)
+    assert w0[13] < w0[12]  # the badly tracked bin has the smaller score share
+    np.testing.assert_allclose(np.asarray(mixed.weights), np.where(op, 0.5 * w0 + 0.5 / op.sum(), 0),
+                               rtol=1e-5)
 
 
 # ------------------------------------------------------------------------------- baselines

@@ -77,6 +77,7 @@ def default_config(kind: str = "hacl") -> ml_collections.ConfigDict:
         pred_init=0.5,        # prior prediction of a never-observed bin (head bias init)
         input_bins=256,       # most-visited bins of an iteration fed to the LSTM (cost cap)
         frontier_observed=1,  # 1: the bin's last observed mean must also pass the thresholds
+        uniform_mix=0.0,      # sampling p = (1 - mix) W / sum W + mix * uniform over open bins
     ))
     cfg.grid = ml_collections.ConfigDict(dict(
         lin_threshold=0.8, ang_threshold=0.7, step=0.2, radius=1))
@@ -152,7 +153,8 @@ _SECTIONS = {
         radius=dict(low=1, integer=True), replay_len=dict(low=1, integer=True),
         train_steps=dict(low=1, integer=True), pred_init=dict(low=0.0, high=1.0),
         input_bins=dict(low=1, integer=True),
-        frontier_observed=dict(low=0, high=1, integer=True)),
+        frontier_observed=dict(low=0, high=1, integer=True),
+        uniform_mix=dict(low=0.0, high=1.0)),
     "grid": dict(
         lin_threshold=dict(low=0.0, high=1.0), ang_threshold=dict(low=0.0, high=1.0),
         step=dict(low=0.0, high=1.0, low_open=True), radius=dict(low=1, integer=True)),

@@ -72,7 +72,15 @@ With ``s(b) = (r_lin_hat(b) + r_ang_hat(b)) / 2`` (predictions clipped to [0, 1]
    range ends at [-4.2, 4.8] with the prediction alone and [-3.6, 4.2] with both; with 4096
    events per update it ends at [-2.4, 3.6], the cells next to those whose true rewards pass);
 3. the sampling weights are the raw scores normalised over the open bins only:
-   ``p(b) = W(b) / sum_open W`` (``state.weights``).
+   ``p(b) = W(b) / sum_open W`` (``state.weights``), optionally mixed with the uniform
+   distribution over the open bins, ``p = (1 - m) W / sum_open W + m / n_open`` with
+   ``uniform_mix`` m (default 0, the paper's rule). The raw scores favour the bins that have
+   been tracked well longest, i.e. the easy ones: on the quickstart (vx open on [0, 1.5]
+   throughout) the mean commanded vx fell from 0.80 to 0.55-0.58 m/s over the run
+   (docs/results/runs/fric_rows, ``env/cmd_vx``), so the 1.2-1.5 m/s cell the evaluation
+   commands got about a third of a uniform share. m = 1 samples uniformly over what the
+   frontier opened, as walk-these-ways' grid curriculum does once its weights saturate at 1;
+   the scores and the frontier are the same for every m.
 
 An earlier version added ``alpha * s`` to the already normalised weights and normalised again:
 with ~160 open bins that is ``w' = lambda w + (1 - lambda) s / sum(s)`` with lambda ~ 0.06, so
@@ -199,6 +207,7 @@ def make_hacl(cfg: Resolved) -> base.Curriculum:
     min_visits = cfg.p("min_visits")
     train_steps = cfg.p("train_steps")
     frontier_observed = bool(cfg.p("frontier_observed"))
+    mix = cfg.p("uniform_mix")
     net = BinLSTM(n_bins=n_b, hidden=hidden, pred_init=cfg.p("pred_init"),
                   input_bins=cfg.p("input_bins"))
     opt = optax.adam(cfg.p("lr"))
@@ -299,6 +308,8 @@ def make_hacl(cfg: Resolved) -> base.Curriculum:
         raw = jnp.where(new_open & ~open_, share, raw)
         raw = jnp.where(new_open, jnp.maximum(raw, 0.0), 0.0)
         w = base.normalised(raw)
+        if mix > 0.0:
+            w = (1.0 - mix) * w + mix * base.normalised(new_open.astype(jnp.float32))
         low, high = base.open_box(grid, new_open)
 
         model = model.replace(
