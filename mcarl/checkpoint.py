@@ -58,7 +58,10 @@ initialised one) or an abstract one from ``jax.eval_shape(init_fn, ...)`` -- and
 with exactly its pytree structure, shapes, dtypes, weak types and shardings. A template whose
 structure, shapes or dtypes differ from the stored ones raises :class:`TemplateMismatchError`
 (a ``ValueError``) naming the leaf (orbax would otherwise silently cast dtypes). Without a
-template the stored tree comes back as nested dicts/lists of arrays.
+template the stored tree comes back as nested dicts/lists of arrays. :func:`restore_newest`'s
+``fill`` names template leaves (held in dicts) that may be missing from the checkpoint: they are
+taken from the template and listed in ``Restored.filled`` (a resumed run whose code has added a
+logging accumulator since, ``mcarl.run``).
 
 Unreadable checkpoints
 ----------------------
@@ -154,6 +157,7 @@ class Restored(NamedTuple):
     metadata: dict
     step: int
     unreadable: tuple[tuple[int, str, str], ...]  # (step, path, error), newest first
+    filled: tuple[str, ...] = ()  # template leaves the checkpoint lacks, taken from ``like``
 
 
 def _check_positive_int(name: str, value: Any, *, allow_none: bool = False) -> None:
@@ -434,10 +438,20 @@ def _strip_empty(tree: Any) -> Any:
     return jax.tree.map(lambda x: None if _is_empty(x) else x, tree)
 
 
-def _refill_empty(restored: Any, like: Any) -> Any:
+def _refill_empty(restored: Any, like: Any, gaps: list[bool] | None = None) -> Any:
+    """``restored`` with the template's structure: zero-size leaves re-created as zeros, and
+    where ``gaps`` marks a leaf the checkpoint lacks, the template's own value (zeros for an
+    abstract template)."""
     leaves, treedef = jax.tree_util.tree_flatten(like)
+    gaps = gaps or [False] * len(leaves)
     it = iter(jax.tree_util.tree_leaves(restored))
-    out = [jax.numpy.zeros(np.shape(x), x.dtype) if _is_empty(x) else next(it) for x in leaves]
+
+    def take(x, gap):
+        if _is_empty(x) or (gap and isinstance(x, jax.ShapeDtypeStruct)):
+            return jax.numpy.zeros(np.shape(x), x.dtype)
+        return x if gap else next(it)
+
+    out = [take(x, g) for x, g in zip(leaves, gaps)]
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
@@ -478,14 +492,48 @@ def step_path(manager: ocp.CheckpointManager, step: int) -> str:
     return os.path.join(os.fspath(manager.directory), str(int(step)))
 
 
+def _missing_fillable(stored_tree: Any, like: Any,
+                      fill: Callable[[str], bool] | None) -> list[bool]:
+    """Per leaf of ``like`` (flattening order): True where the checkpoint lacks the leaf and
+    ``fill`` accepts its dotted name (see :func:`restore_newest`)."""
+    paths = jax.tree_util.tree_flatten_with_path(like)[0]
+    if fill is None:
+        return [False] * len(paths)
+    stored = {_path_str(p) for p, _ in jax.tree_util.tree_flatten_with_path(stored_tree)[0]}
+    return [not _is_empty(x) and _path_str(p) not in stored and bool(fill(_path_str(p)))
+            for p, x in paths]
+
+
+def _without(tree: Any, drop: set, prefix: tuple = ()) -> Any:
+    """``tree`` without the dict entries at the key paths ``drop`` (paths of leaves held in
+    dicts, e.g. an env state's ``metrics['x']``)."""
+    if not drop or not any(p[:len(prefix)] == prefix for p in drop):
+        return tree
+    if isinstance(tree, dict):
+        return {k: _without(v, drop, prefix + (jax.tree_util.DictKey(k),))
+                for k, v in tree.items() if prefix + (jax.tree_util.DictKey(k),) not in drop}
+    kids, treedef = jax.tree_util.tree_flatten_with_path(tree, is_leaf=lambda x: x is not tree)
+    if not kids or treedef.num_leaves == 1 and kids[0][1] is tree:
+        return tree
+    return jax.tree_util.tree_unflatten(
+        treedef, [_without(x, drop, prefix + p) for p, x in kids])
+
+
 def _read_step(manager: ocp.CheckpointManager, step: int, like: Any,
-               check: Callable[[Any], None] | None) -> tuple[Any, dict]:
-    full_like = like
+               check: Callable[[Any], None] | None,
+               fill: Callable[[str], bool] | None = None) -> tuple[Any, dict, tuple[str, ...]]:
+    full_like, filled = like, ()
     if like is None:
         state_args = ocp.args.StandardRestore()
     else:
-        like = _strip_empty(like)
-        _check_template(manager.item_metadata(step)[STATE].tree, like)
+        stored_tree = manager.item_metadata(step)[STATE].tree
+        gaps = _missing_fillable(stored_tree, like, fill)
+        paths = [p for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+        filled = tuple(_path_str(p) for p, g in zip(paths, gaps) if g)
+        # a gap's dict entry is left out of the restore item (the stored dict has no such
+        # key) and refilled from the template below
+        like = _strip_empty(_without(like, {p for p, g in zip(paths, gaps) if g}))
+        _check_template(stored_tree, like)
         state_args = ocp.args.StandardRestore(like)
     out = manager.restore(
         step,
@@ -494,10 +542,10 @@ def _read_step(manager: ocp.CheckpointManager, step: int, like: Any,
     if like is None:
         state = out[STATE]
     else:
-        state = _refill_empty(_conform(out[STATE], like), full_like)
+        state = _refill_empty(_conform(out[STATE], like), full_like, gaps)
     if check is not None:
         check(state)
-    return state, dict(out[METADATA])
+    return state, dict(out[METADATA]), filled
 
 
 def _newest_readable(manager: ocp.CheckpointManager, read: Callable[[int], Any],
@@ -529,6 +577,7 @@ def _newest_readable(manager: ocp.CheckpointManager, read: Callable[[int], Any],
 def restore_newest(
     manager: ocp.CheckpointManager, like: Any = None, *,
     check: Callable[[Any], None] | None = None,
+    fill: Callable[[str], bool] | None = None,
 ) -> Restored:
     """Restore the newest checkpoint that can be read (see "Unreadable checkpoints").
 
@@ -536,17 +585,21 @@ def restore_newest(
       like: restore template, as for :func:`restore`.
       check: called with each restored state; an exception rejects the step like a read
         error (e.g. non-finite parameters, which a guarded training loop never saves).
+      fill: called with the dotted name (``env_state.info.ep_sums.x``) of each template leaf
+        the checkpoint lacks; where it returns True the leaf is taken from ``like`` instead of
+        failing the template check (a resumed run whose code added a logging accumulator).
+        Every other difference still raises :class:`TemplateMismatchError`.
     Returns:
-      ``Restored(state, metadata, step, unreadable)``; ``unreadable`` lists the newer steps
-      skipped, each ``(step, path, error)``.
+      ``Restored(state, metadata, step, unreadable, filled)``; ``unreadable`` lists the newer
+      steps skipped, each ``(step, path, error)``; ``filled`` the leaves taken from ``like``.
     Raises:
       FileNotFoundError: the directory holds no checkpoint.
       TemplateMismatchError: ``like`` does not match the stored tree (not a fallback case).
       UnreadableCheckpointError: no step can be read; the message lists every path tried.
     """
-    (state, meta), step, skipped = _newest_readable(
-        manager, lambda s: _read_step(manager, s, like, check), "restore")
-    return Restored(state, meta, step, skipped)
+    (state, meta, filled), step, skipped = _newest_readable(
+        manager, lambda s: _read_step(manager, s, like, check, fill), "restore")
+    return Restored(state, meta, step, skipped, filled)
 
 
 def restore(
@@ -571,7 +624,7 @@ def restore(
     if step is None:
         got = restore_newest(manager, like, check=check)
         return got.state, got.metadata
-    return _read_step(manager, _resolve_step(manager, step), like, check)
+    return _read_step(manager, _resolve_step(manager, step), like, check)[:2]
 
 
 def restore_metadata(manager: ocp.CheckpointManager, step: int | None = None) -> dict:

@@ -335,6 +335,18 @@ def _first_commit(workdir: str) -> str:
         return "?"
 
 
+# Train-state leaves a resume may find missing from an older run's checkpoints and start
+# afresh: the env's per-episode sums of the reward terms and its per-step metrics (a reward
+# term added to the code since adds one of each). Both only feed the logs: a new term's episode
+# sum starts at 0 mid-episode, and the metrics are rewritten by the next step. Not the tracking
+# sums ``raw_lin`` / ``raw_ang``: the curriculum reads those.
+RESUME_FILLABLE = ("env_state.info.ep_sums.", "env_state.metrics.")
+
+
+def _resume_fillable(name: str) -> bool:
+    return name.startswith(RESUME_FILLABLE) and not name.endswith((".raw_lin", ".raw_ang"))
+
+
 def _flat(d: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
     out: Dict[str, Any] = {}
     for k, v in d.items():
@@ -459,10 +471,11 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
     done = 0
     if resume and ckpt.latest_step(manager) is not None:
         try:
-            got = ckpt.restore_newest(manager, like=ts, check=_check_finite_params)
+            got = ckpt.restore_newest(manager, like=ts, check=_check_finite_params,
+                                      fill=_resume_fillable)
         except ckpt.TemplateMismatchError as e:
-            # not corruption: this code's train state has other leaves (e.g. a reward term
-            # added since, whose episode sums the env state carries) than the run's checkpoints
+            # not corruption: this code's train state has other leaves (e.g. a changed network
+            # or observation) than the run's checkpoints, beyond the logging accumulators
             raise ckpt.TemplateMismatchError(
                 f"resume {workdir}: {e}. The code changed since the run was started (at commit "
                 f"{_first_commit(workdir)}, its code.json): finish it with that code (git "
@@ -472,6 +485,10 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
         for bad_step, _, _ in got.unreadable:
             ckpt.quarantine(manager, bad_step)
         ts, done = got.state, int(got.step)
+        if got.filled:
+            print(f"resume {workdir}: the checkpoint (commit {_first_commit(workdir)}) lacks "
+                  f"{len(got.filled)} logging accumulator(s) this code has, started at 0: "
+                  f"{', '.join(got.filled[:8])}{' ...' if len(got.filled) > 8 else ''}")
     # One placement for fresh and restored states: init's outputs are uncommitted, orbax's
     # restored arrays committed (some of them), and jit keys its compiled programs on that, so
     # a resumed run compiled the iteration twice more (measured: 2 x 34 s at the test size);

@@ -344,6 +344,32 @@ def test_zero_size_leaves_round_trip(tmp_path):
     checkpoint.close(mgr)
 
 
+def test_fill_takes_missing_accumulators_from_the_template(tmp_path):
+    """restore_newest(fill=...): template leaves the checkpoint lacks and ``fill`` accepts come
+    from the template (zeros for an abstract one) and are named; the stored leaves are read;
+    a lacking leaf ``fill`` refuses still fails the template check."""
+    saved = {"metrics": {"a": jnp.full((2,), 1.0)}, "w": jnp.arange(3.0)}
+    mgr = checkpoint.make_manager(tmp_path / "ck", keep=2, async_save=False)
+    assert checkpoint.save(mgr, 1, saved)
+    checkpoint.wait(mgr)
+    like = {"metrics": {"a": jnp.zeros((2,)), "b": jnp.full((2,), 7.0)}, "w": jnp.zeros(3)}
+    in_metrics = lambda name: name.startswith("metrics.")  # noqa: E731
+    got = checkpoint.restore_newest(mgr, like, fill=in_metrics)
+    assert got.filled == ("metrics.b",)
+    np.testing.assert_array_equal(got.state["metrics"]["a"], np.full(2, 1.0))
+    np.testing.assert_array_equal(got.state["metrics"]["b"], np.full(2, 7.0))
+    np.testing.assert_array_equal(got.state["w"], np.arange(3.0))
+    abstract = jax.eval_shape(lambda: like)
+    got = checkpoint.restore_newest(mgr, abstract, fill=in_metrics)
+    np.testing.assert_array_equal(got.state["metrics"]["b"], np.zeros(2))
+    assert got.state["metrics"]["b"].dtype == jnp.float32
+    with pytest.raises(checkpoint.TemplateMismatchError, match="metrics.b"):
+        checkpoint.restore_newest(mgr, like)  # no fill: as before
+    with pytest.raises(checkpoint.TemplateMismatchError, match="v"):
+        checkpoint.restore_newest(mgr, dict(like, v=jnp.zeros(1)), fill=in_metrics)
+    checkpoint.close(mgr)
+
+
 def _corrupt_step(step_dir):
     """Truncate every array data file of a saved step to half its size (a copy cut short)."""
     data = [os.path.join(d, f) for d, _, fs in os.walk(os.path.join(step_dir, "state"))

@@ -328,6 +328,85 @@ def test_corrupt_newest_checkpoint_falls_back(reference, tmp_path, caplog):
         assert os.path.join(wd, "checkpoints", str(s)) in str(e.value)
 
 
+def _older_code_make_trainer(term):
+    """``run.make_trainer`` as if the code had no reward term ``term`` yet: its train state
+    lacks the term's episode sum and metrics (the leaves a new term adds to the env state).
+    The real step runs in between on the full state (the same compiled program)."""
+    real = _MAKE_TRAINER
+    base = _config()
+
+    def make(config):
+        trainer, env, curriculum, hparams, init, step = real(base)
+        full = jax.eval_shape(init, run._keys(base))
+
+        def strip(ts):
+            es = ts.env_state
+            info = dict(es.info, ep_sums={k: v for k, v in es.info["ep_sums"].items()
+                                          if k != term})
+            metrics = {k: v for k, v in es.metrics.items() if term not in k}
+            return ts.replace(env_state=es.replace(info=info, metrics=metrics))
+
+        def unstrip(ts):
+            es, fes = ts.env_state, full.env_state
+            # committed like the rest of the state, so the step's compiled program is reused
+            where = es.info["ep_sums"]["feet_phase"].sharding
+
+            def zeros(v):
+                return jax.device_put(jnp.zeros(v.shape, v.dtype), where)
+
+            sums = dict(es.info["ep_sums"], **{term: zeros(fes.info["ep_sums"][term])})
+            metrics = dict(es.metrics, **{k: zeros(v) for k, v in fes.metrics.items()
+                                          if term in k})
+            # the real state's key order
+            info = dict(es.info, ep_sums={k: sums[k] for k in fes.info["ep_sums"]})
+            metrics = {k: metrics[k] for k in fes.metrics}
+            return ts.replace(env_state=es.replace(info=info, metrics=metrics))
+
+        def older_step(ts):
+            ts, m = step(unstrip(ts))
+            return strip(ts), m
+
+        return trainer, env, curriculum, hparams, lambda keys: strip(init(keys)), older_step
+
+    return make
+
+
+def test_resume_fills_logging_accumulators_the_checkpoint_lacks(reference, tmp_path,
+                                                                 monkeypatch, capsys):
+    """A run checkpointed by code without the ``feet_phase_error`` term, resumed by code with
+    it: the term's episode sum and metrics start at 0 (named in the output), everything else
+    comes from the checkpoint, and the run ends bit-identical in its parameters to the
+    uninterrupted one (the accumulators feed only the logs). A missing leaf outside them
+    still fails the template check."""
+    wd = str(tmp_path)
+    term = "feet_phase_error"
+    monkeypatch.setattr(run, "make_trainer", _older_code_make_trainer(term))
+    run.train(_config(), wd, progress=False, max_iterations=2)
+    mgr = ckpt.make_manager(os.path.join(wd, "checkpoints"), read_only=True)
+    stored = {ckpt._path_str(p) for p, _ in jax.tree_util.tree_flatten_with_path(
+        ckpt.restore(mgr)[0])[0]}
+    ckpt.close(mgr)
+    assert not any(term in n for n in stored) and "env_state.info.ep_sums.feet_phase" in stored
+    monkeypatch.setattr(run, "make_trainer", _MAKE_TRAINER)
+    capsys.readouterr()
+    out = run.train(_config(), wd, resume=True, progress=False)
+    said = capsys.readouterr().out
+    assert "lacks 3 logging accumulator(s)" in said, said
+    assert f"env_state.info.ep_sums.{term}" in said and f"env_state.metrics.{term}" in said
+    assert out["iterations"] == N_IT
+    for x, y in zip(jax.tree.leaves(out["state"].params),
+                    jax.tree.leaves(reference["state"].params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # outside the accumulators nothing is filled: the curriculum's tracking sums, a template
+    # with a leaf no checkpoint has
+    assert not run._resume_fillable("env_state.info.ep_sums.raw_lin")
+    mgr = ckpt.make_manager(os.path.join(wd, "checkpoints"), read_only=True)
+    like = out["state"].replace(hparams={"extra": jnp.zeros(()), "hp": out["state"].hparams})
+    with pytest.raises(ckpt.TemplateMismatchError, match="hparams.extra"):
+        ckpt.restore_newest(mgr, like=like, fill=run._resume_fillable)
+    ckpt.close(mgr)
+
+
 # --------------------------------------------------------------------------------------------
 # SIGKILL of a launch/train.py process, then --resume
 
