@@ -76,9 +76,9 @@ With ``s(b) = (r_lin_hat(b) + r_ang_hat(b)) / 2`` (predictions clipped to [0, 1]
    distribution over the open bins, ``p = (1 - m) W / sum_open W + m / n_open`` with
    ``uniform_mix`` m (default 0, the paper's rule). The raw scores favour the bins that have
    been tracked well longest, i.e. the easy ones: on the quickstart (vx open on [0, 1.5]
-   throughout) the mean commanded vx fell from 0.80 to 0.55-0.58 m/s over the run
-   (docs/results/runs/fric_rows, ``env/cmd_vx``), so the 1.2-1.5 m/s cell the evaluation
-   commands got about a third of a uniform share. m = 1 samples uniformly over what the
+   throughout) the mean commanded vx fell from 0.80 m/s (uniform weights, at the start) to
+   0.55-0.58 m/s over the run (docs/results/runs/fric_rows, ``env/cmd_vx``), so the fastest
+   commands the evaluation uses were practised least. m = 1 samples uniformly over what the
    frontier opened, as walk-these-ways' grid curriculum does once its weights saturate at 1;
    the scores and the frontier are the same for every m.
 
