@@ -75,12 +75,13 @@ With ``s(b) = (r_lin_hat(b) + r_ang_hat(b)) / 2`` (predictions clipped to [0, 1]
    ``p(b) = W(b) / sum_open W`` (``state.weights``), optionally mixed with the uniform
    distribution over the open bins, ``p = (1 - m) W / sum_open W + m / n_open`` with
    ``uniform_mix`` m (default 0, the paper's rule). The raw scores favour the bins that have
-   been tracked well longest, i.e. the easy ones: on the quickstart (vx open on [0, 1.5]
-   throughout) the mean commanded vx fell from 0.80 m/s (uniform weights, at the start) to
-   0.55-0.58 m/s over the run (docs/results/runs/fric_rows, ``env/cmd_vx``), so the fastest
-   commands the evaluation uses were practised least. m = 1 samples uniformly over what the
-   frontier opened, as walk-these-ways' grid curriculum does once its weights saturate at 1;
-   the scores and the frontier are the same for every m.
+   been tracked well longest, the slow ones: at the end of a quickstart run (vx open on
+   [0, 1.5] throughout; runs/mix05, its score shares recovered from the mixed weights of its
+   last checkpoint) the [0, 0.3] m/s vx cells held 0.28-0.30 of the score mass and the
+   [1.2, 1.5] m/s ones 0.09-0.10, against 0.2 each for uniform, so the fastest commands the
+   evaluation uses were practised least. m = 1 samples uniformly over what the frontier
+   opened, as walk-these-ways' grid curriculum does once its weights saturate at 1; the
+   scores and the frontier are the same for every m.
 
 An earlier version added ``alpha * s`` to the already normalised weights and normalised again:
 with ~160 open bins that is ``w' = lambda w + (1 - lambda) s / sum(s)`` with lambda ~ 0.06, so
