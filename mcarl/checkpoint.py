@@ -492,16 +492,15 @@ def step_path(manager: ocp.CheckpointManager, step: int) -> str:
     return os.path.join(os.fspath(manager.directory), str(int(step)))
 
 
-def _missing_fillable(stored_tree: Any, like: Any,
+def _missing_fillable(stored_tree: Any, flat_like: list,
                       fill: Callable[[str], bool] | None) -> list[bool]:
-    """Per leaf of ``like`` (flattening order): True where the checkpoint lacks the leaf and
-    ``fill`` accepts its dotted name (see :func:`restore_newest`)."""
-    paths = jax.tree_util.tree_flatten_with_path(like)[0]
+    """Per (path, leaf) of the flattened template: True where the checkpoint lacks the leaf
+    and ``fill`` accepts its dotted name (see :func:`restore_newest`)."""
     if fill is None:
-        return [False] * len(paths)
+        return [False] * len(flat_like)
     stored = {_path_str(p) for p, _ in jax.tree_util.tree_flatten_with_path(stored_tree)[0]}
     return [not _is_empty(x) and _path_str(p) not in stored and bool(fill(_path_str(p)))
-            for p, x in paths]
+            for p, x in flat_like]
 
 
 def _without(tree: Any, drop: set, prefix: tuple = ()) -> Any:
@@ -527,8 +526,9 @@ def _read_step(manager: ocp.CheckpointManager, step: int, like: Any,
         state_args = ocp.args.StandardRestore()
     else:
         stored_tree = manager.item_metadata(step)[STATE].tree
-        gaps = _missing_fillable(stored_tree, like, fill)
-        paths = [p for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+        flat = jax.tree_util.tree_flatten_with_path(like)[0]
+        gaps = _missing_fillable(stored_tree, flat, fill)
+        paths = [p for p, _ in flat]
         filled = tuple(_path_str(p) for p, g in zip(paths, gaps) if g)
         # a gap's dict entry is left out of the restore item (the stored dict has no such
         # key) and refilled from the template below

@@ -354,12 +354,10 @@ def _older_code_make_trainer(term):
             def zeros(v):
                 return jax.device_put(jnp.zeros(v.shape, v.dtype), where)
 
-            sums = dict(es.info["ep_sums"], **{term: zeros(fes.info["ep_sums"][term])})
+            info = dict(es.info, ep_sums=dict(es.info["ep_sums"],
+                                              **{term: zeros(fes.info["ep_sums"][term])}))
             metrics = dict(es.metrics, **{k: zeros(v) for k, v in fes.metrics.items()
                                           if term in k})
-            # the real state's key order
-            info = dict(es.info, ep_sums={k: sums[k] for k in fes.info["ep_sums"]})
-            metrics = {k: metrics[k] for k in fes.metrics}
             return ts.replace(env_state=es.replace(info=info, metrics=metrics))
 
         def older_step(ts):
