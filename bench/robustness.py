@@ -37,7 +37,22 @@ push_0.5 / push_1.0    the nominal model, and at t = 4 s the base's horizontal v
                        by 0.5 / 1.0 m/s, the 4 envs of a command pushed forward, left, back
                        and right (``sim2sim.Push``; legged_gym trains with pushes of up to
                        1.0 m/s: LeggedRobotCfg.domain_rand max_push_vel_xy)
+latency_10ms / _20ms   the nominal model, the PD targets applied 10 / 20 ms late (the previous
+                       target holds for 2 / 4 of the 4 physics steps of a policy step;
+                       ``sim2sim`` ``latency``, the env's factors.latency rule); training
+                       draws 0-20 ms (env factors.latency)
+obs_noise_x1 / _x2     the nominal model, uniform sensor noise of 1x / 2x the training
+                       amplitudes on the IMU and joint encoders (``sim2sim`` ``obs_noise``;
+                       legged_gym's noise_scales: angular velocity 0.2 rad/s, gravity 0.05,
+                       joint positions 0.01 rad, joint velocities 1.5 rad/s)
+hardware_deploy        hardware, with 10 ms latency and 1x sensor noise: the vendor-grade
+                       model as a robot's controller sees it
 =====================  ======================================================================
+
+The push, latency, noise and hardware_deploy cells are the deployment cells (``kind``
+"deployment" in grid.json): launch/write_results.py reports them apart from the model cells, so
+a grid's count of entries meeting the targets in the model cells stays comparable with grids
+written before they existed.
 
 Solver iterations with impratio 100: the model's MJX-tuned 4 / 8 iterations do not converge
 with impratio 100 in MuJoCo C and pump energy into the contacts (measured: a zero-action Go2
@@ -142,9 +157,13 @@ def chain(*edits: Callable) -> Callable:
 
 
 # ------------------------------------------------------------------------------ cells
+ROLLOUT_KEYS = ("push", "latency", "obs_noise")  # cell arguments of the rollout, not the model
+DEPLOYMENT_KIND = "deployment"
+
+
 def cells() -> Dict[str, Tuple[str, dict]]:
-    """name -> (description, prepare_model keyword arguments; ``push``: the cell's
-    ``sim2sim.Push``, passed to the rollout instead)."""
+    """name -> (description, prepare_model keyword arguments; ``ROLLOUT_KEYS``: the cell's
+    ``sim2sim.Push``, latency (s) and observation-noise scale, passed to the rollout instead)."""
     from mcarl.sim2sim import Push
 
     out = {"nominal": ("the project's model, full-body collisions", {})}
@@ -178,7 +197,22 @@ def cells() -> Dict[str, Tuple[str, dict]]:
     for v in (0.5, 1.0):
         out[f"push_{v:.1f}"] = (f"nominal model, a {v:g} m/s push at {PUSH_TIME_S:g} s from 4 "
                               "directions", dict(push=Push(PUSH_TIME_S, v)))
+    for ms in (10, 20):
+        out[f"latency_{ms}ms"] = (f"nominal model, PD targets {ms} ms late",
+                                  dict(latency=ms / 1000.0))
+    for k in (1, 2):
+        out[f"obs_noise_x{k}"] = (f"nominal model, {k}x the training sensor noise",
+                                  dict(obs_noise=float(k)))
+    hw = out["hardware"][1]
+    out["hardware_deploy"] = ("hardware, 10 ms latency, 1x the training sensor noise",
+                              dict(hw, latency=0.01, obs_noise=1.0))
     return out
+
+
+def is_deployment(name: str, kwargs: dict) -> bool:
+    """A cell that changes what the controller sees or when (pushes, latency, sensor noise),
+    not only the model."""
+    return any(k in kwargs for k in ROLLOUT_KEYS)
 
 
 # ------------------------------------------------------------------------------ outputs
@@ -281,14 +315,17 @@ def main(argv=None):
 
     policy = mcarl.load_policy(args.run, seed=args.train_seed)
     keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
-    kw = {c: {k: v for k, v in all_cells[c][1].items() if k != "push"} for c in names}
+    kw = {c: {k: v for k, v in all_cells[c][1].items() if k not in ROLLOUT_KEYS}
+          for c in names}
     models = [s2s.prepare_model(r, name=f"{c}/{r}", **kw[c]) for c, r in keys]
     pushes = [all_cells[c][1].get("push") for c, _ in keys]
     t_sim = time.time()
     results = s2s.evaluate(policy, models, commands, num_envs=args.num_envs,
                            seconds=args.seconds, settle_seconds=args.settle_seconds,
                            seed=args.seed, threads=args.threads, push=pushes,
-                           heading_hold=args.heading_hold)
+                           heading_hold=args.heading_hold,
+                           latency=[all_cells[c][1].get("latency", 0.0) for c, _ in keys],
+                           obs_noise=[all_cells[c][1].get("obs_noise", 0.0) for c, _ in keys])
     sim_s = time.time() - t_sim
     grid = dict(run=os.path.abspath(args.run), policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,
@@ -298,7 +335,9 @@ def main(argv=None):
                 batch_envs=len(models) * len(commands) * args.num_envs,
                 simulate_s=round(sim_s, 1), cells={})
     for (c, r), res in zip(keys, results):
-        cell = grid["cells"].setdefault(c, dict(description=all_cells[c][0], robots={}))
+        kind = DEPLOYMENT_KIND if is_deployment(c, all_cells[c][1]) else "model"
+        cell = grid["cells"].setdefault(c, dict(description=all_cells[c][0], kind=kind,
+                                                robots={}))
         cell["robots"][r] = res.to_dict()
     md = grid_markdown(grid, robots, commands)
     with open(os.path.join(out, "grid.json"), "w") as f:

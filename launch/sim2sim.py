@@ -9,6 +9,8 @@
         --mjcf=mujoco_menagerie/unitree_go1/scene.xml                   # any quadruped MJCF
     python launch/sim2sim.py --run=runs/quickstart --push_speed=1.0 --push_time=4  # shoves
     python launch/sim2sim.py --run=runs/quickstart --heading_hold=1.0   # with a heading loop
+    python launch/sim2sim.py --run=runs/quickstart --latency=0.02 --obs_noise=1  # 20 ms late,
+                                                        # training-size sensor noise
     python launch/sim2sim.py --run=runs/quickstart --mjcf=my_robot.xml --joint_map=map.json \\
         --out=runs/quickstart/sim2sim --video=runs/quickstart/sim2sim/go1.mp4
 
@@ -65,6 +67,11 @@ _PUSH_SPEED = flags.DEFINE_float("push_speed", None, "push: the base's horizonta
 _PUSH_TIME = flags.DEFINE_float("push_time", 4.0, "push time (s)")
 _HOLD = flags.DEFINE_float("heading_hold", None, "gain (1/s) of an operator's heading loop "
                            "added to the yaw-rate command (sim2sim.heading_hold_commands)")
+_LATENCY = flags.DEFINE_float("latency", 0.0, "action latency (s): the previous PD target "
+                              "holds for round(latency / timestep) physics steps of each policy "
+                              "step, as the env's factors.latency; 0 to the policy step")
+_OBS_NOISE = flags.DEFINE_float("obs_noise", 0.0, "uniform observation noise, x the training "
+                                "config's amplitudes (IMU, joint encoders); 0: none")
 _PUSH_ANGLE = flags.DEFINE_float("push_angle", None, "push direction (deg from the heading, 90 "
                                  "= left); default: the envs of a command spread over 360 deg")
 
@@ -98,6 +105,8 @@ def main(argv):
     if _PUSH_SPEED.value is not None:
         push = s2s.Push(_PUSH_TIME.value, _PUSH_SPEED.value, _PUSH_ANGLE.value)
         push.check(_SECONDS.value)  # before anything is built
+    s2s._per_model(_LATENCY.value, "--latency", 1, "s")
+    s2s._per_model(_OBS_NOISE.value, "--obs_noise", 1, "x the training amplitudes")
     # the model first: a bad MJCF / joint map fails before the policy is loaded
     model = s2s.prepare_model(_ROBOT.value, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
                               options=options or None, collisions=_COLLISIONS.value)
@@ -106,7 +115,8 @@ def main(argv):
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
                           threads=_THREADS.value, joint_noise=_JOINT_NOISE.value,
                           video=_VIDEO.value, video_command=_VIDEO_CMD.value, push=push,
-                          heading_hold=_HOLD.value)
+                          heading_hold=_HOLD.value, latency=_LATENCY.value,
+                          obs_noise=_OBS_NOISE.value)
     md = res.markdown()
     print(md)
     print(f"wall time {res.settings['wall_s']:.1f} s")

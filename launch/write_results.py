@@ -159,8 +159,11 @@ def hacl_frontier(cfg: dict, metrics: List[Dict[str, str]],
             f"m/s): {'PASS' if ok else 'FAIL'} (target < 10 %).", ""]
 
 
-def _is_push(name: str) -> bool:
-    return name.startswith("push_")
+def _is_deployment(name: str, cell: dict) -> bool:
+    """A deployment cell of a robustness grid (pushes, action latency, sensor noise:
+    bench/robustness.py ``kind``); grids written before the kind existed had only push cells
+    of that sort."""
+    return cell.get("kind") == "deployment" or name.startswith("push_")
 
 
 def target_entries(grid: dict):
@@ -174,7 +177,7 @@ def grid_targets(grid: dict) -> List[str]:
     """Target lines for the MuJoCo C robustness grid: every model cell, per robot (the issue-10
     targets), then one line per push cell (not a target: falls after a shove, per robot)."""
     lines = []
-    model_cells = {n: c for n, c in grid["cells"].items() if not _is_push(n)}
+    model_cells = {n: c for n, c in grid["cells"].items() if not _is_deployment(n, c)}
     for robot in grid["robots"]:
         worst_ratio, worst_fall, fails, drift = 1e9, 0.0, [], []
         for name, cell in model_cells.items():
@@ -203,23 +206,32 @@ def grid_targets(grid: dict) -> List[str]:
             txt += "; zero-command drift over target in: " + ", ".join(drift[:6])
         lines.append(txt)
     for name, cell in grid["cells"].items():
-        if not _is_push(name):
+        if not _is_deployment(name, cell):
             continue
+        speeds = " / ".join(f"{float(c['command'][0]):g}" for c in
+                            cell["robots"][grid["robots"][0]]["commands"])
         per = []
         for robot in grid["robots"]:
             cs = cell["robots"][robot]["commands"]
-            per.append(f"{robot} " + " / ".join(f"{c['fall_rate']:.0%}" for c in cs))
-        speeds = " / ".join(f"{float(c['command'][0]):g}" for c in
-                            cell["robots"][grid["robots"][0]]["commands"])
-        lines.append(f"- {name} ({cell['description']}): fall rate at {speeds} m/s: "
+            if name.startswith("push_"):  # falls after the shove
+                per.append(f"{robot} " + " / ".join(f"{c['fall_rate']:.0%}" for c in cs))
+            else:  # latency / sensor noise: speed and falls, as the model cells
+                per.append(f"{robot} " + " / ".join(
+                    f"{c['speed_mean'] + 0.0:.2f} {c['fall_rate']:.0%}".replace("-0.00", "0.00")
+                    for c in cs))
+        what = "fall rate" if name.startswith("push_") else "speed (m/s) and fall rate"
+        lines.append(f"- {name} ({cell['description']}): {what} at {speeds} m/s: "
                      + "; ".join(per))
     # one number per grid, to compare runs: the (cell, robot, speed) entries at the target
-    # speeds that meet the speed and fall targets, model cells and all cells (pushes too)
+    # speeds that meet the speed and fall targets, model cells and all cells (deployment too)
+    cells = grid["cells"]
     met = [(name, meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"]))
            for name, c in target_entries(grid)]
-    model = [ok for name, ok in met if not _is_push(name)]
+    model = [ok for name, ok in met if not _is_deployment(name, cells[name])]
+    extra = ("push" if all(n.startswith("push_") for n, c in cells.items()
+                           if _is_deployment(n, c)) else "deployment")
     lines.append(f"- entries meeting the speed and fall targets: {sum(model)} of {len(model)} "
-                 f"in the model cells, {sum(ok for _, ok in met)} of {len(met)} with the push "
+                 f"in the model cells, {sum(ok for _, ok in met)} of {len(met)} with the {extra} "
                  "cells")
     return lines
 
@@ -563,7 +575,8 @@ def _compare_entry(run: str, seed: Optional[int]) -> dict:
         ev = json.load(f)
     with open(paths["grid"]) as f:
         grid = json.load(f)
-    model = [c for name, c in target_entries(grid) if not _is_push(name)]
+    model = [c for name, c in target_entries(grid)
+             if not _is_deployment(name, grid["cells"][name])]
     met = sum(meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"])
               for c in model)
     falls = sum(c["fall_rate"] > MAX_FALL for c in model)

@@ -53,16 +53,29 @@ Control and observation (as mcarl/envs/joystick.py, from the policy's env config
 One policy step = ``substeps = policy_dt / timestep`` physics steps (ValueError unless an
 integer within 1e-6), policy_dt = ``sim_dt * decimation`` of the training config (0.02 s).
 Action ``a`` -> ``clip(a, +-clip_actions)``; PD target = ``q_default + action_scale *
-(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step (no action
-latency: the env factors' nominal value). Observations are built with the env's own functions
-(``observations.state_obs`` / ``history_init`` / ``history_push``): ``state`` from the base
-quaternion and velocities of the free joint (angular velocity in the base frame, gravity
-projected into it) and the mapped joints, no observation noise; ``history`` filled with copies
+(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step. Observations
+are built with the env's own functions (``observations.state_obs`` / ``history_init`` /
+``history_push``): ``state`` from the base quaternion and velocities of the free joint (angular
+velocity in the base frame, gravity projected into it) and the mapped joints; ``history`` filled with copies
 of the first observation; ``clock`` (gait frequency > 0) sin(2 pi (phase + offset_i)) with the
 phase starting at 0 and advancing by ``frequency * dt`` per step; ``morph`` / ``ctrl`` the
 vectors (the spec's true ones or the user's) normalised with the training preset's ranges;
 ``robot_id`` the one-hot of ``robot``. The policy is jitted once and applied once per step to
 the whole batch (every env of every command and model).
+
+Deployment effects (both off by default, as the env's nominal factors; a number for every model
+or a list with one per model):
+
+* ``latency`` (s): the previous PD target is held for the first ``round(latency / timestep)``
+  physics steps of each policy step (the model's own timestep), the new one for the rest, as
+  the env's ``factors.latency`` (joystick.py; at the first step the previous target is the
+  default pose). 0 <= latency <= the policy step; training draws 0-20 ms.
+* ``obs_noise`` (k >= 0): uniform noise of k x the training config's amplitudes
+  (``observations.noise_amplitudes`` with the noise on: legged_gym's noise_scales x noise_level
+  x obs scale; angular velocity, gravity, joint positions and velocities; none on the command
+  and the last action) is added to ``state`` before the env's clip, drawn per env and step from
+  ``seed`` (the same draws for every model); the history holds the noisy observations, as in
+  training.
 
 Initial state
 -------------
@@ -121,6 +134,7 @@ where it did not fall.
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import dataclasses
 import functools
 import json
@@ -543,7 +557,8 @@ def prepare_model(robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, 
 
 @functools.lru_cache(maxsize=8)
 def _policy_step_fn(obs_json: str, history_len: int, gait_offsets: Optional[Tuple[float, ...]]):
-    """jit(fn(policy, raw, history, first, phase, fixed) -> (obs, action)) for a batch [N]."""
+    """jit(fn(policy, raw, history, first, phase, fixed, noise) -> (obs, action)) for a batch
+    [N]; ``noise`` [N, 45] is added to the state observation before its clip."""
     import jax
     import jax.numpy as jnp
 
@@ -556,9 +571,12 @@ def _policy_step_fn(obs_json: str, history_len: int, gait_offsets: Optional[Tupl
     def state(w, g, c, q, qd, a):
         return obslib.state_obs(w, g, c, q, qd, a, obs_cfg, no_noise, None)
 
-    def fn(policy, raw, history, first, phase, fixed):
+    def fn(policy, raw, history, first, phase, fixed, noise):
         s = jax.vmap(state)(raw["w_base"], raw["gravity"], raw["command"], raw["q_rel"],
                             raw["qdot"], raw["last_action"])
+        # noise [N, 45] (zeros: none): added before the clip, as observations.state_obs does
+        # (the clip at obs.clip = 100 leaves every noiseless entry as it is)
+        s = jnp.clip(s + noise, -obs_cfg.clip, obs_cfg.clip)
         init = jax.vmap(lambda x: obslib.history_init(x, history_len))(s)
         hist = jnp.where(first, init, jax.vmap(obslib.history_push)(history, s))
         obs = dict(fixed, state=s, history=hist)
@@ -600,6 +618,10 @@ class _PolicyIO:
                    else None)
         self.fn = _policy_step_fn(json.dumps(_jsonable(cfg.obs.to_dict()), sort_keys=True),
                                   self.history_len, offsets)
+        # the training noise amplitudes (as if obs.add_noise): obs_noise k scales them
+        obs_on = copy.deepcopy(cfg.obs)
+        obs_on.add_noise = True
+        self.noise_amp = obslib.noise_amplitudes(obs_on)
 
     def fixed_obs(self, morphs, ctrls, robots) -> Dict[str, np.ndarray]:
         """morph / ctrl (normalised with the training preset) and robot_id of each env."""
@@ -662,7 +684,8 @@ class _Batch:
     """Every env of every (model, command): MjData, commands, vectors, the raw state rows."""
 
     def __init__(self, io: _PolicyIO, models: Sequence[Sim2SimModel], commands, num_envs: int,
-                 seed: int, joint_noise: float, init_qpos=None, init_qvel=None):
+                 seed: int, joint_noise: float, init_qpos=None, init_qvel=None,
+                 hold_steps: Optional[Sequence[int]] = None):
         self.io, self.models = io, list(models)
         C, n = len(commands), num_envs
         self.C, self.n = C, n
@@ -671,6 +694,8 @@ class _Batch:
         self.commands = np.tile(np.repeat(np.asarray(commands, np.float32), n, axis=0),
                                 (len(models), 1))
         self.substeps = [mm.substeps(io.dt) for mm in models]
+        # action latency: physics steps of each policy step the previous target still holds
+        self.hold = [0] * len(models) if hold_steps is None else [int(h) for h in hold_steps]
         rng = np.random.default_rng(seed)
         noise = (rng.uniform(-joint_noise, joint_noise, (n, 12)) if joint_noise > 0
                  else np.zeros((n, 12)))
@@ -735,13 +760,19 @@ class _Batch:
 
     def step_envs(self, idx, targets, bad) -> None:
         """Advance envs ``idx`` one policy step with the model's actuator inputs ``targets``
-        [N, 12] (PD position targets, written to ``data.ctrl``); marks divergence in ``bad``
-        (runs in worker threads: mj_step releases the GIL)."""
+        [N, 12] (PD position targets, written to ``data.ctrl`` after the model's ``hold``
+        latency steps); marks divergence in ``bad`` (runs in worker threads: mj_step releases
+        the GIL)."""
         for i in idx:
-            mm = self.models[self.model_of[i]]
+            k = self.model_of[i]
+            mm = self.models[k]
             d = self.datas[i]
+            hold = self.hold[k]
+            if hold > 0:  # data.ctrl still holds the previous policy step's targets
+                mujoco.mj_step(mm.model, d, nstep=hold)
             d.ctrl[mm.actuators] = targets[i]
-            mujoco.mj_step(mm.model, d, nstep=self.substeps[self.model_of[i]])
+            if self.substeps[k] > hold:
+                mujoco.mj_step(mm.model, d, nstep=self.substeps[k] - hold)
             if any(d.warning[w].number for w in _BAD_WARNINGS) or not _read(mm, d, self.raw[i]):
                 bad[i] = True
 
@@ -832,22 +863,30 @@ def heading_hold_commands(commands, yaw, yaw_start, t: float, gain: float, xp=np
     return xp.concatenate([cmd[:, :2], wz], axis=1)
 
 
+def _one_per_model(x, name: str, n_models: int, is_item: Callable[[Any], bool],
+                   what: str) -> list:
+    """``x`` for every model, or a list of ``n_models`` items, one per model; ``is_item`` tells
+    an item, ``what`` names it in the error."""
+    if is_item(x):
+        return [x] * n_models
+    if isinstance(x, Sequence) and not isinstance(x, str):
+        out = list(x)
+        if len(out) != n_models:
+            raise ValueError(f"{name}: a list needs one {what} per model ({n_models}), got "
+                             f"{len(out)}")
+        bad = [v for v in out if not is_item(v)]
+        if not bad:
+            return out
+        raise ValueError(f"{name}: expected a {what} in the list, got {bad[0]!r}")
+    raise ValueError(f"{name} must be a {what} or a list of them (one per model); got {x!r}")
+
+
 def _pushes(push, n_models: int, seconds: float) -> List[Optional[Push]]:
     """One ``Push`` or None per model from evaluate's ``push`` argument."""
-    if push is None or isinstance(push, Push):
-        out = [push] * n_models
-    elif isinstance(push, Sequence) and not isinstance(push, str):
-        out = list(push)
-        if len(out) != n_models:
-            raise ValueError(f"push: a list needs one Push or None per model ({n_models}), got "
-                             f"{len(out)}")
-    else:
-        raise ValueError(f"push must be None, a Push or a list of them (one per model); got "
-                         f"{type(push).__name__}")
+    out = _one_per_model(push, "push", n_models, lambda p: p is None or isinstance(p, Push),
+                         "Push or None")
     for p in out:
         if p is not None:
-            if not isinstance(p, Push):
-                raise ValueError(f"push: expected Push or None, got {type(p).__name__}")
             p.check(seconds)
     return out
 
@@ -902,7 +941,10 @@ class Sim2SimResult:
             lines += [f"**{self.name}** ({self.source}; MuJoCo C, timestep {s['timestep']} s x "
                       f"{s['substeps']}, {s['cone']} cone, impratio {s['impratio']:g}; "
                       f"{s['num_envs']} envs, {s['seconds']:g} s, settle "
-                      f"{s['settle_seconds']:g} s)", ""]
+                      f"{s['settle_seconds']:g} s"
+                      + (f"; latency {s['latency'] * 1e3:g} ms" if s.get("latency") else "")
+                      + (f"; obs noise x{s['obs_noise']:g}" if s.get("obs_noise") else "")
+                      + ")", ""]
         lines += ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
         for c in self.commands:
             cmd = ", ".join(f"{v:g}" for v in c.command)
@@ -979,6 +1021,31 @@ def _check_count(name, v, low=1):
         raise ValueError(f"{name} must be an int >= {low}; got {v!r}")
 
 
+def _per_model(x, name: str, n_models: int, unit: str) -> List[float]:
+    """One finite number >= 0 per model from a number or a sequence of ``n_models`` numbers."""
+    def number(v):
+        return (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+                and math.isfinite(float(v)))
+
+    out = [float(v) for v in _one_per_model(x, name, n_models, number,
+                                            f"finite number ({unit})")]
+    if min(out) < 0:
+        raise ValueError(f"{name} must be >= 0 ({unit}); got {x!r}")
+    return out
+
+
+def latency_steps(models: Sequence[Sim2SimModel], latency, policy_dt: float) -> List[int]:
+    """Physics steps each model holds the previous PD target for: round(latency / timestep),
+    the env's rule (factors.latency_substeps) with the model's timestep; ValueError when a
+    latency is negative or longer than the policy step."""
+    lat = _per_model(latency, "latency", len(models), "s")
+    for mm, v in zip(models, lat):
+        if v > policy_dt + 1e-9:
+            raise ValueError(f"latency: {v:g} s for {mm.name}; allowed 0 to the policy step "
+                             f"{policy_dt:g} s (the training range is at most one step)")
+    return [int(round(v / float(mm.model.opt.timestep))) for mm, v in zip(models, lat)]
+
+
 def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, *,
              num_envs: int = 4, seconds: float = 8.0, settle_seconds: float = 2.0,
              seed: int = 0, threads: int = 2, joint_noise: Optional[float] = None,
@@ -987,7 +1054,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
              video_model: int = 0, video_command: int = -1,
              record: bool = False, push=None,
              heading_hold: Optional[float] = None,
-             contact_bodies: Sequence[str] = ()) -> List[Sim2SimResult]:
+             contact_bodies: Sequence[str] = (), latency=0.0,
+             obs_noise=0.0) -> List[Sim2SimResult]:
     """Run ``policy`` on every model x command x env in one batch; one result per model.
 
     The policy is applied once per policy step to all ``len(models) * len(commands) *
@@ -1001,6 +1069,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     command given. None: the policy observes the command as given. ``contact_bodies``: body
     kinds of ``CONTACT_BODIES`` whose geoms below the floor count as a fall (the env's
     ``termination.contact_bodies``); () (default): the height and tilt tests only.
+    ``latency`` (s) and ``obs_noise`` (x the training amplitudes): the deployment effects of
+    the module docstring, a number or one per model.
     """
     from mcarl import evaluate as ev
 
@@ -1034,9 +1104,23 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     jn = float(io.cfg.init.joint_noise) if joint_noise is None else float(joint_noise)
     if jn < 0:
         raise ValueError(f"joint_noise must be >= 0, got {jn}")
+    lat = _per_model(latency, "latency", len(models), "s")
+    hold = latency_steps(models, lat, io.dt)
+    noise_k = _per_model(obs_noise, "obs_noise", len(models), "x the training amplitudes")
     t_start = time.time()
-    B = _Batch(io, models, cmds, num_envs, seed, jn, init_qpos, init_qvel)
+    B = _Batch(io, models, cmds, num_envs, seed, jn, init_qpos, init_qvel, hold_steps=hold)
     N, dt = B.N, io.dt
+    # observation noise: per-env half-widths [N, 45]; one draw per (command, env) and step,
+    # the same for every model
+    noise_amp = np.asarray(noise_k)[B.model_of][:, None] * io.noise_amp[None, :]
+    noise_rng = np.random.default_rng([int(seed), 1]) if np.any(noise_amp > 0) else None
+    zero_noise = np.zeros((N, io.state_size), np.float32)
+
+    def noise():
+        if noise_rng is None:
+            return zero_noise
+        u = noise_rng.uniform(-1.0, 1.0, (B.C * B.n, io.state_size))
+        return (np.tile(u, (len(models), 1)) * noise_amp).astype(np.float32)
     T = int(round(seconds / dt))
     cos_tilt = math.cos(math.radians(max_tilt_deg))
     floor_z = np.array([models[k].floor_z for k in B.model_of])
@@ -1077,7 +1161,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
 
     try:
         obs, act = io.fn(policy, B.raw_obs(last_a, commands_at(0)), history, True, phase,
-                         B.fixed)
+                         B.fixed, noise())
         for t in range(T):
             a = np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions)
             bad = alive & ~np.all(np.isfinite(a), axis=1)
@@ -1121,7 +1205,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             last_a = a
             phase = np.mod(phase + dphase, np.float32(1.0)).astype(np.float32)
             obs, act = io.fn(policy, B.raw_obs(last_a, commands_at(t + 1)), obs["history"], False,
-                             phase, B.fixed)
+                             phase, B.fixed, noise())
     finally:
         if pool is not None:
             pool.shutdown()
@@ -1146,6 +1230,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                         max_tilt_deg=float(max_tilt_deg), policy_step=int(policy.step),
                         push=None if pushes[k] is None else dataclasses.asdict(pushes[k]),
                         heading_hold=None if heading_hold is None else float(heading_hold),
+                        latency=lat[k], latency_substeps=hold[k], obs_noise=noise_k[k],
                         batch_envs=N, threads=int(threads), wall_s=round(wall, 2))
         qpos = None
         if record:
@@ -1183,7 +1268,7 @@ def initial_obs(policy, model: Sim2SimModel, qpos=None, qvel=None,
     B = _Batch(io, [model], parse_commands([command]), 1, 0, 0.0, qpos, qvel)
     obs, _ = io.fn(policy, B.raw_obs(np.zeros((1, 12))),
                    np.zeros((1, io.history_len, io.state_size), np.float32), True,
-                   np.zeros(1, np.float32), B.fixed)
+                   np.zeros(1, np.float32), B.fixed, np.zeros((1, io.state_size), np.float32))
     return {k: np.asarray(v)[0] for k, v in obs.items()}
 
 
@@ -1195,7 +1280,8 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
             joint_noise: Optional[float] = None, min_height: float = MIN_HEIGHT,
             max_tilt_deg: float = MAX_TILT_DEG, record: bool = False,
             push: Optional[Push] = None,
-            heading_hold: Optional[float] = None) -> Sim2SimResult:
+            heading_hold: Optional[float] = None, latency: float = 0.0,
+            obs_noise: float = 0.0) -> Sim2SimResult:
     """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
 
     ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
@@ -1209,7 +1295,8 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
                     joint_noise=joint_noise, init_qpos=init_qpos, init_qvel=init_qvel,
                     min_height=min_height,
                     max_tilt_deg=max_tilt_deg, video=video, video_command=video_command,
-                    record=record, push=push, heading_hold=heading_hold)[0]
+                    record=record, push=push, heading_hold=heading_hold, latency=latency,
+                    obs_noise=obs_noise)[0]
 
 
 class _CallableModule(types.ModuleType):

@@ -11,6 +11,11 @@
 * A user MJCF with other joint names, flipped knee axes and motor actuators runs through a
   joint map and reproduces the project's model.
 * Divergence (exploding PD gains, NaN actions) is a fall, not a crash.
+* Deployment effects: with the env's action latency pinned at 10 ms, MuJoCo C with the same
+  ``latency`` reproduces the MJX trajectory (the comparison above) and without it, or at 20 ms,
+  departs several times further; ``obs_noise`` adds k x the training amplitudes to ``state``
+  (and the history) on the IMU and encoder entries only, the same draws for every model of a
+  batch, other draws for another seed; bad values fail before any rollout, naming the field.
 * ``contact_bodies`` (the env's trunk / hip termination in MuJoCo C): its geometric test equals
   ``mj_geomDistance`` < 0 per env; a robot started upside down falls with it, not without.
 
@@ -36,6 +41,7 @@ COMMANDS = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.3, 0.0], [0.0, 0.
                     np.float32)
 SECONDS, SETTLE, DT = 2.0, 0.5, 0.02
 HOLD = 1.0  # the MJX vs MuJoCo C comparison runs with an operator's heading loop in both
+LATENCY = 0.01  # ... and with the PD targets 10 ms (2 of 4 physics steps) late in both
 OBS_KEYS = ("state", "history", "clock", "morph", "ctrl", "robot_id", "privileged")
 
 
@@ -47,9 +53,12 @@ def policy():
 @pytest.fixture(scope="module")
 def mjx(policy):
     """MJX rollout of Go1 (feet-only collisions, the env's options), one env per command, with
-    the env's initial joint noise and a base-velocity noise (a non-trivial first state)."""
+    the env's initial joint noise and a base-velocity noise (a non-trivial first state) and an
+    action latency of LATENCY (the env factor's range pinned: its nominal value is clipped into
+    it)."""
     cfg = copy.deepcopy(policy.config.env)
     cfg.init.base_vel_noise = 0.3
+    cfg.factors.latency = (LATENCY, LATENCY)
     steps = int(round(SECONDS / DT))
     tr = jax.device_get(api.rollout(policy, robot="go1", commands=COMMANDS, num_envs=4,
                                     steps=steps, env_config=cfg, obs_keys=OBS_KEYS,
@@ -68,11 +77,12 @@ def mjx(policy):
 def test_matches_mjx_env(policy, mjx):
     tr, qpos0, qvel0 = mjx
     fl = bool(policy.config.env.get("frictionloss", True))  # the env's joint model
-    res = s2s.sim2sim(policy, "go1", collisions="feet", frictionloss=fl, commands=COMMANDS,
-                      num_envs=1, seconds=SECONDS, settle_seconds=SETTLE, joint_noise=0.0,
-                      init_qpos=qpos0[:, None], init_qvel=qvel0[:, None], record=True,
-                      heading_hold=HOLD)
+    kw = dict(collisions="feet", frictionloss=fl, commands=COMMANDS, num_envs=1,
+              seconds=SECONDS, settle_seconds=SETTLE, joint_noise=0.0, init_qpos=qpos0[:, None],
+              init_qvel=qvel0[:, None], record=True, heading_hold=HOLD)
+    res = s2s.sim2sim(policy, "go1", latency=LATENCY, **kw)
     assert res.settings["heading_hold"] == HOLD
+    assert res.settings["latency"] == LATENCY and res.settings["latency_substeps"] == 2
     want = ev.per_env_stats(tr.base_lin_vel[..., 0], tr.dones, tr.terminated, COMMANDS[:, 0],
                             DT, SETTLE, vy=tr.base_lin_vel[..., 1], wz=tr.base_ang_vel[..., 2],
                             cmd_wz=COMMANDS[:, 2], quat=tr.qpos[..., 3:7])
@@ -89,6 +99,13 @@ def test_matches_mjx_env(policy, mjx):
     assert np.abs(q[..., 7:] - tr.qpos[..., 7:]).max() < 0.02
     assert np.abs(q[..., :3] - tr.qpos[..., :3]).max() < 0.005
     assert res.settings["substeps"] == 4 and res.settings["cone"] == "pyramidal"
+    # the latency is what makes them agree: without it (or 20 ms late) MuJoCo C departs several
+    # times further (measured on a quickstart policy: 0.004 rad matched, 0.13-0.15 rad not)
+    matched = np.abs(q[..., 7:] - tr.qpos[..., 7:]).max()
+    for other in (0.0, 0.02):
+        q_o = s2s.sim2sim(policy, "go1", latency=other, **kw).qpos[1:, :, 0]
+        far = np.abs(q_o[..., 7:] - tr.qpos[..., 7:]).max()
+        assert far > 3 * matched, (other, far, matched)
     d = res.to_dict()
     json.dumps(d, allow_nan=False)
     assert [c["command"] for c in d["commands"]] == COMMANDS.tolist()
@@ -264,6 +281,73 @@ def test_push_in_a_rollout(policy):
                      push=[None, None])
     with pytest.raises(ValueError, match="push.speed must be >= 0"):
         s2s.Push(1.0, -1.0).check(2.0)
+
+
+# ------------------------------------------------------------------------------ latency, sensor noise
+def test_obs_noise_enters_the_state_and_the_history(policy):
+    """The noise sim2sim draws is added to ``state`` (and so to the history) at k x the
+    training amplitudes: angular velocity, gravity, joint positions and velocities only."""
+    from mcarl.envs import observations as obslib
+
+    io = s2s._PolicyIO(policy)
+    on = copy.deepcopy(policy.config.env.obs)
+    on.add_noise = True
+    want_amp = obslib.noise_amplitudes(on)
+    np.testing.assert_array_equal(io.noise_amp, want_amp)
+    L = obslib.STATE_LAYOUT
+    for k in ("ang_vel", "gravity", "dof_pos", "dof_vel"):
+        assert np.all(io.noise_amp[L[k]] > 0), k
+    for k in ("command", "last_action"):
+        assert not np.any(io.noise_amp[L[k]]), k
+    m = s2s.prepare_model("go1")
+    B = s2s._Batch(io, [m], s2s.parse_commands([0.5]), 2, 0, 0.0)
+    raw = B.raw_obs(np.zeros((2, 12)))
+    hist = np.zeros((2, io.history_len, io.state_size), np.float32)
+    phase = np.zeros(2, np.float32)
+    zero = np.zeros((2, io.state_size), np.float32)
+    clean, a0 = io.fn(policy, raw, hist, True, phase, B.fixed, zero)
+    u = np.random.default_rng(0).uniform(-1, 1, (2, io.state_size)).astype(np.float32)
+    noisy, a1 = io.fn(policy, raw, hist, True, phase, B.fixed, u * io.noise_amp)
+    np.testing.assert_allclose(noisy["state"], np.asarray(clean["state"]) + u * io.noise_amp,
+                               atol=1e-6)
+    np.testing.assert_allclose(noisy["history"][:, -1], noisy["state"], atol=0)
+    assert np.abs(np.asarray(a1) - np.asarray(a0)).max() > 0  # the policy sees it
+
+
+def test_latency_and_noise_in_a_rollout(policy):
+    m = s2s.prepare_model("go1")
+    kw = dict(num_envs=2, seconds=1.0, settle_seconds=0.5, seed=4)
+    base, zero, noisy, again, late = s2s.evaluate(
+        policy, [m] * 5, COMMANDS[1:2], **kw, latency=[0.0, 0.0, 0.0, 0.0, 0.02],
+        obs_noise=[0.0, 0.0, 1.0, 1.0, 0.0])
+    assert zero.commands[0].per_env == base.commands[0].per_env
+    # the same draws for every model of a batch: the two noisy models are one rollout twice
+    assert noisy.commands[0].per_env == again.commands[0].per_env
+    assert noisy.commands[0].per_env["speed"] != base.commands[0].per_env["speed"]
+    assert late.commands[0].per_env["speed"] != base.commands[0].per_env["speed"]
+    assert (noisy.settings["obs_noise"], late.settings["latency"],
+            late.settings["latency_substeps"]) == (1.0, 0.02, 4)
+    assert base.settings["latency"] == 0.0 and base.settings["obs_noise"] == 0.0
+    # another seed draws other noise
+    other = s2s.evaluate(policy, [m], COMMANDS[1:2], **dict(kw, seed=5), obs_noise=1.0)[0]
+    assert other.commands[0].per_env["speed"] != noisy.commands[0].per_env["speed"]
+    assert "latency 20 ms" in late.markdown() and "obs noise x1" in noisy.markdown()
+
+
+def test_bad_latency_and_noise_raise_before_any_rollout(policy):
+    m = s2s.prepare_model("go1")
+    run = dict(num_envs=1, seconds=1.0, settle_seconds=0.5)
+    for kw, msg in ((dict(latency=-0.01), r"latency must be >= 0 \(s\)"),
+                    (dict(latency=0.03), r"latency: 0.03 s for go1; allowed 0 to the policy "
+                                         r"step 0.02 s"),
+                    (dict(latency=[0.0, 0.01]), r"latency: a list needs one finite number "
+                                                r"\(s\) per model \(1\), got 2"),
+                    (dict(obs_noise=[1.0, None]), r"obs_noise: a list needs one"),
+                    (dict(latency="10ms"), "latency must be a finite number"),
+                    (dict(obs_noise=-1.0), r"obs_noise must be >= 0"),
+                    (dict(obs_noise=float("nan")), "obs_noise must be a finite number")):
+        with pytest.raises(ValueError, match=msg):
+            s2s.evaluate(policy, [m], COMMANDS[:1], **run, **kw)
 
 
 # ------------------------------------------------------------------------------ body contacts

@@ -1,6 +1,7 @@
 """launch/write_results.py's target lines from hand-made rows (no compile): the issue-11 HACL line
 (the evaluation's fall rate at the commands the curriculum opened beyond its initial box) and
-the robustness grid's lines (push cells reported apart from the model cells' targets)."""
+the robustness grid's lines (push, latency and sensor-noise cells reported apart from the model
+cells' targets)."""
 import json
 import os
 import sys
@@ -64,6 +65,29 @@ def test_push_cells_are_reported_apart_from_the_model_targets():
                          "go1 25% / 50% / 0% / 100%")
     grid["cells"]["nominal"]["robots"]["go1"]["commands"][1] = _cmd(0.5, 0.3, 0.0)
     assert "FAIL" in wr.grid_targets(grid)[0] and "nominal@0.5" in wr.grid_targets(grid)[0]
+
+
+def test_latency_and_noise_cells_are_deployment_cells():
+    """bench/robustness.py marks latency / sensor-noise cells kind="deployment": their speeds
+    and falls get a line of their own and stay out of the model cells' targets and count."""
+    good = [_cmd(0.0, 0.0, 0.0), _cmd(0.5, 0.5, 0.0), _cmd(1.0, 1.0, 0.0), _cmd(1.5, 1.5, 0.0)]
+    late = [_cmd(0.0, -0.004, 0.0, hd=30.0), _cmd(0.5, 0.2, 0.0), _cmd(1.0, 1.0, 0.5),
+            _cmd(1.5, 1.5, 0.0)]
+    grid = dict(robots=["go1"], cells={
+        "nominal": dict(description="-", kind="model", robots={"go1": dict(commands=good)}),
+        "latency_20ms": dict(description="20 ms late", kind="deployment",
+                             robots={"go1": dict(commands=late)})})
+    robot_line, late_line, count = wr.grid_targets(grid)
+    assert robot_line.startswith("- go1: PASS") and "over 1 cells" in robot_line
+    assert late_line == ("- latency_20ms (20 ms late): speed (m/s) and fall rate at "
+                         "0 / 0.5 / 1 / 1.5 m/s: go1 0.00 0% / 0.20 0% / 1.00 50% / 1.50 0%")
+    assert count == ("- entries meeting the speed and fall targets: 3 of 3 in the model cells, "
+                     "4 of 6 with the deployment cells")
+    # without the kind, a cell that is not a push is a model cell (grids written before it)
+    del grid["cells"]["latency_20ms"]["kind"]
+    robot_line, count = wr.grid_targets(grid)
+    assert "FAIL" in robot_line and "latency_20ms@0.5" in robot_line
+    assert "4 of 6 in the model cells" in count
 
 
 def test_archive_keeps_the_summaries_not_the_checkpoints(tmp_path):
