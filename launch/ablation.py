@@ -16,7 +16,8 @@ can be killed and re-run at any point and continues where it stopped):
    full-body collisions; ``--eval_backend``, one for every variant: MJX by default, as the
    tables made so far, or MuJoCo C) into ``<root>/<variant>/eval_seed<s>/``;
 3. run every seed through the MuJoCo C sim-to-sim robustness grid (``bench/robustness.py``,
-   the ``--grid_cells`` subset) into ``<root>/<variant>/robustness_seed<s>/``;
+   the ``--grid_cells`` subset) into ``<root>/<variant>/robustness_seed<s>/``; a grid that
+   lacks a cell asked for (e.g. one added to the bench since) is made again with all of them;
 4. write ``<root>/table.md`` (and ``table.json``): the Table 3 cells (mean +- std over seeds of
    the per-seed cell, in the paper's format, the paper's row beside ours), the grid's walking
    summary per variant, and the fall rates.
@@ -103,10 +104,18 @@ def evaluate(variant: str, wd: str, args) -> None:
 def grid(variant: str, wd: str, args) -> None:
     if not args.grid_cells:
         return
+    want = [c.strip() for c in args.grid_cells.split(",")]
     for s in range(args.num_seeds):
         out = os.path.join(wd, f"robustness_seed{s}")
-        if os.path.exists(os.path.join(out, "grid.json")):
-            continue
+        path = os.path.join(out, "grid.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                have = json.load(f)["cells"]
+            if all(c in have for c in want):
+                continue
+            # cells asked for that the grid lacks (added since): the whole grid again, one batch
+            # (deterministic: the cells it had come out the same)
+            print(f"[ablation] {path} lacks {[c for c in want if c not in have]}: re-run")
         _run([sys.executable, os.path.join(REPO, "bench", "robustness.py"), f"--run={wd}",
               f"--train_seed={s}", f"--out={out}", f"--cells={args.grid_cells}"])
 

@@ -4,6 +4,7 @@ The Table 3 cell of a variant is mean ± std over its seeds' cells; a variant tr
 earlier invocation keeps its row when a later invocation runs other variants; one not trained
 yet is "pending"; the paper's values stand in brackets.
 """
+import argparse
 import json
 import os
 import sys
@@ -81,3 +82,19 @@ def test_relative_root_is_the_callers(tmp_path, monkeypatch):
     assert f"--workdir={want}" in cmds[0]          # train
     assert want in cmds[1]                          # evaluate
     assert os.path.isfile(os.path.join(str(tmp_path), "rel", "abl", "table.md"))
+
+
+def test_grid_reruns_only_when_cells_are_missing(tmp_path, monkeypatch):
+    """A seed's grid.json with every cell asked for is kept; one lacking a cell asked for (cells
+    added since it was written) is made again with the whole list."""
+    wd = str(tmp_path / "p3")
+    for s, cells in ((0, ["nominal", "latency_20ms"]), (1, ["nominal"])):
+        os.makedirs(os.path.join(wd, f"robustness_seed{s}"))
+        with open(os.path.join(wd, f"robustness_seed{s}", "grid.json"), "w") as f:
+            json.dump(dict(cells={c: {} for c in cells}), f)
+    cmds = []
+    monkeypatch.setattr(ablation, "_run", cmds.append)
+    args = argparse.Namespace(num_seeds=2, grid_cells="nominal, latency_20ms")
+    ablation.grid("p3", wd, args)
+    assert len(cmds) == 1 and "--train_seed=1" in cmds[0]
+    assert "--cells=nominal, latency_20ms" in cmds[0]
