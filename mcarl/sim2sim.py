@@ -53,11 +53,12 @@ Control and observation (as mcarl/envs/joystick.py, from the policy's env config
 One policy step = ``substeps = policy_dt / timestep`` physics steps (ValueError unless an
 integer within 1e-6), policy_dt = ``sim_dt * decimation`` of the training config (0.02 s).
 Action ``a`` -> ``clip(a, +-clip_actions)``; PD target = ``q_default + action_scale *
-(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step. Observations
-are built with the env's own functions (``observations.state_obs`` / ``history_init`` /
-``history_push``): ``state`` from the base quaternion and velocities of the free joint (angular
-velocity in the base frame, gravity projected into it) and the mapped joints; ``history`` filled with copies
-of the first observation; ``clock`` (gait frequency > 0) sin(2 pi (phase + offset_i)) with the
+(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step (from the
+``latency``-th physics step with a latency, below). Observations are built with the env's own
+functions (``observations.state_obs`` / ``history_init`` / ``history_push``): ``state`` from
+the base quaternion and velocities of the free joint (angular velocity in the base frame,
+gravity projected into it) and the mapped joints; ``history`` filled with copies of the first
+observation; ``clock`` (gait frequency > 0) sin(2 pi (phase + offset_i)) with the
 phase starting at 0 and advancing by ``frequency * dt`` per step; ``morph`` / ``ctrl`` the
 vectors (the spec's true ones or the user's) normalised with the training preset's ranges;
 ``robot_id`` the one-hot of ``robot``. The policy is jitted once and applied once per step to
@@ -1275,17 +1276,18 @@ def initial_obs(policy, model: Sim2SimModel, qpos=None, qvel=None,
 def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, ctrl=None,
             commands=DEFAULT_COMMANDS, num_envs: int = 4, seconds: float = 8.0,
             settle_seconds: float = 2.0, seed: int = 0, options=None,
-            collisions: str = "all", frictionloss: bool = True, model_edit=None, video: Optional[str] = None,
-            video_command: int = -1, threads: int = 2, init_qpos=None, init_qvel=None,
-            joint_noise: Optional[float] = None, min_height: float = MIN_HEIGHT,
-            max_tilt_deg: float = MAX_TILT_DEG, record: bool = False,
-            push: Optional[Push] = None,
+            collisions: str = "all", frictionloss: bool = True, model_edit=None,
+            video: Optional[str] = None, video_command: int = -1, threads: int = 2,
+            init_qpos=None, init_qvel=None, joint_noise: Optional[float] = None,
+            min_height: float = MIN_HEIGHT, max_tilt_deg: float = MAX_TILT_DEG,
+            record: bool = False, push: Optional[Push] = None,
             heading_hold: Optional[float] = None, latency: float = 0.0,
             obs_noise: float = 0.0) -> Sim2SimResult:
     """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
 
     ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
-    frictionloss, model_edit) build the model, ``evaluate`` arguments the rollout; see the module docstring.
+    frictionloss, model_edit) build the model, ``evaluate`` arguments the rollout (latency and
+    obs_noise included); see the module docstring.
     """
     mm = prepare_model(robot, mjcf=mjcf, joint_map=joint_map, morph=morph, ctrl=ctrl,
                        options=options, collisions=collisions, frictionloss=frictionloss,

@@ -283,7 +283,7 @@ def test_push_in_a_rollout(policy):
         s2s.Push(1.0, -1.0).check(2.0)
 
 
-# ------------------------------------------------------------------------------ latency, sensor noise
+# ------------------------------------------------------------------- latency, sensor noise
 def test_obs_noise_enters_the_state_and_the_history(policy):
     """The noise sim2sim draws is added to ``state`` (and so to the history) at k x the
     training amplitudes: angular velocity, gravity, joint positions and velocities only."""
