@@ -209,7 +209,7 @@ def cells() -> Dict[str, Tuple[str, dict]]:
     return out
 
 
-def is_deployment(name: str, kwargs: dict) -> bool:
+def is_deployment(kwargs: dict) -> bool:
     """A cell that changes what the controller sees or when (pushes, latency, sensor noise),
     not only the model."""
     return any(k in kwargs for k in ROLLOUT_KEYS)
@@ -335,7 +335,7 @@ def main(argv=None):
                 batch_envs=len(models) * len(commands) * args.num_envs,
                 simulate_s=round(sim_s, 1), cells={})
     for (c, r), res in zip(keys, results):
-        kind = DEPLOYMENT_KIND if is_deployment(c, all_cells[c][1]) else "model"
+        kind = DEPLOYMENT_KIND if is_deployment(all_cells[c][1]) else "model"
         cell = grid["cells"].setdefault(c, dict(description=all_cells[c][0], kind=kind,
                                                 robots={}))
         cell["robots"][r] = res.to_dict()

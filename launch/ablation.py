@@ -17,7 +17,8 @@ can be killed and re-run at any point and continues where it stopped):
    tables made so far, or MuJoCo C) into ``<root>/<variant>/eval_seed<s>/``;
 3. run every seed through the MuJoCo C sim-to-sim robustness grid (``bench/robustness.py``,
    the ``--grid_cells`` subset) into ``<root>/<variant>/robustness_seed<s>/``; a grid that
-   lacks a cell asked for (e.g. one added to the bench since) is made again with all of them;
+   lacks a cell asked for (e.g. one added to the bench since) is made again with its own cells
+   and the new ones;
 4. write ``<root>/table.md`` (and ``table.json``): the Table 3 cells (mean +- std over seeds of
    the per-seed cell, in the paper's format, the paper's row beside ours), the grid's walking
    summary per variant, and the fall rates.
@@ -108,16 +109,22 @@ def grid(variant: str, wd: str, args) -> None:
     for s in range(args.num_seeds):
         out = os.path.join(wd, f"robustness_seed{s}")
         path = os.path.join(out, "grid.json")
+        cells = want
         if os.path.exists(path):
-            with open(path) as f:
-                have = json.load(f)["cells"]
-            if all(c in have for c in want):
+            try:
+                with open(path) as f:
+                    have = list(json.load(f)["cells"])
+            except (ValueError, KeyError):  # a grid cut off mid-write: made again
+                have = []
+            if have and all(c in have for c in want):
                 continue
-            # cells asked for that the grid lacks (added since): the whole grid again, one batch
-            # (deterministic: the cells it had come out the same)
+            # cells asked for that the grid lacks (added since): the grid again, one batch, with
+            # the cells it had too (deterministic on this machine: they came out the same for
+            # runs/mix05's 19 cells, docs/results_notes.md)
+            cells = have + [c for c in want if c not in have]
             print(f"[ablation] {path} lacks {[c for c in want if c not in have]}: re-run")
         _run([sys.executable, os.path.join(REPO, "bench", "robustness.py"), f"--run={wd}",
-              f"--train_seed={s}", f"--out={out}", f"--cells={args.grid_cells}"])
+              f"--train_seed={s}", f"--out={out}", f"--cells={','.join(cells)}"])
 
 
 # ----------------------------------------------------------------------------------- table

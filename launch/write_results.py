@@ -168,14 +168,15 @@ def _is_deployment(name: str, cell: dict) -> bool:
 
 def target_entries(grid: dict):
     """(cell name, command result) of every (cell, robot) of a robustness grid at the target
-    speeds, pushes included."""
+    speeds, deployment cells (pushes, latency, sensor noise) included."""
     return [(name, c) for name, cell in grid["cells"].items() for robot in grid["robots"]
             for c in cell["robots"][robot]["commands"] if float(c["command"][0]) in TARGET_SPEEDS]
 
 
 def grid_targets(grid: dict) -> List[str]:
     """Target lines for the MuJoCo C robustness grid: every model cell, per robot (the issue-10
-    targets), then one line per push cell (not a target: falls after a shove, per robot)."""
+    targets), then one line per deployment cell (not a target: falls after a shove; speeds and
+    falls with latency or sensor noise, per robot), then the count of entries met."""
     lines = []
     model_cells = {n: c for n, c in grid["cells"].items() if not _is_deployment(n, c)}
     for robot in grid["robots"]:

@@ -53,8 +53,9 @@ Control and observation (as mcarl/envs/joystick.py, from the policy's env config
 One policy step = ``substeps = policy_dt / timestep`` physics steps (ValueError unless an
 integer within 1e-6), policy_dt = ``sim_dt * decimation`` of the training config (0.02 s).
 Action ``a`` -> ``clip(a, +-clip_actions)``; PD target = ``q_default + action_scale *
-(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step (from the
-``latency``-th physics step with a latency, below). Observations are built with the env's own
+(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step (with a
+``latency``, below: from physics step round(latency / timestep) of the policy step, counting
+from 0). Observations are built with the env's own
 functions (``observations.state_obs`` / ``history_init`` / ``history_push``): ``state`` from
 the base quaternion and velocities of the free joint (angular velocity in the base frame,
 gravity projected into it) and the mapped joints; ``history`` filled with copies of the first
@@ -870,6 +871,8 @@ def _one_per_model(x, name: str, n_models: int, is_item: Callable[[Any], bool],
     an item, ``what`` names it in the error."""
     if is_item(x):
         return [x] * n_models
+    if isinstance(x, np.ndarray) and x.ndim == 1:
+        x = x.tolist()
     if isinstance(x, Sequence) and not isinstance(x, str):
         out = list(x)
         if len(out) != n_models:
@@ -1044,7 +1047,9 @@ def latency_steps(models: Sequence[Sim2SimModel], latency, policy_dt: float) -> 
         if v > policy_dt + 1e-9:
             raise ValueError(f"latency: {v:g} s for {mm.name}; allowed 0 to the policy step "
                              f"{policy_dt:g} s (the training range is at most one step)")
-    return [int(round(v / float(mm.model.opt.timestep))) for mm, v in zip(models, lat)]
+    # in float32, as the env (factors.latency_substeps): the same step count at a tie
+    return [int(np.round(np.float32(v) / np.float32(mm.model.opt.timestep)))
+            for mm, v in zip(models, lat)]
 
 
 def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, *,
@@ -1108,6 +1113,9 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     lat = _per_model(latency, "latency", len(models), "s")
     hold = latency_steps(models, lat, io.dt)
     noise_k = _per_model(obs_noise, "obs_noise", len(models), "x the training amplitudes")
+    if max(noise_k) > 0 and not np.any(io.noise_amp > 0):
+        raise ValueError("obs_noise: the policy's training config has no noise to scale "
+                         f"(obs.noise_level = {io.cfg.obs.noise_level}); pass obs_noise=0")
     t_start = time.time()
     B = _Batch(io, models, cmds, num_envs, seed, jn, init_qpos, init_qvel, hold_steps=hold)
     N, dt = B.N, io.dt

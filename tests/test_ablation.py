@@ -86,15 +86,20 @@ def test_relative_root_is_the_callers(tmp_path, monkeypatch):
 
 def test_grid_reruns_only_when_cells_are_missing(tmp_path, monkeypatch):
     """A seed's grid.json with every cell asked for is kept; one lacking a cell asked for (cells
-    added since it was written) is made again with the whole list."""
+    added since it was written) is made again with its own cells and the new ones; one cut off
+    mid-write is made again."""
     wd = str(tmp_path / "p3")
-    for s, cells in ((0, ["nominal", "latency_20ms"]), (1, ["nominal"])):
+    for s, cells in ((0, ["nominal", "latency_20ms"]), (1, ["damping_0", "nominal"])):
         os.makedirs(os.path.join(wd, f"robustness_seed{s}"))
         with open(os.path.join(wd, f"robustness_seed{s}", "grid.json"), "w") as f:
             json.dump(dict(cells={c: {} for c in cells}), f)
+    os.makedirs(os.path.join(wd, "robustness_seed2"))
+    with open(os.path.join(wd, "robustness_seed2", "grid.json"), "w") as f:
+        f.write('{"cells": {"nomi')
     cmds = []
     monkeypatch.setattr(ablation, "_run", cmds.append)
-    args = argparse.Namespace(num_seeds=2, grid_cells="nominal, latency_20ms")
+    args = argparse.Namespace(num_seeds=3, grid_cells="nominal, latency_20ms")
     ablation.grid("p3", wd, args)
-    assert len(cmds) == 1 and "--train_seed=1" in cmds[0]
-    assert "--cells=nominal, latency_20ms" in cmds[0]
+    assert len(cmds) == 2
+    assert "--train_seed=1" in cmds[0] and "--cells=damping_0,nominal,latency_20ms" in cmds[0]
+    assert "--train_seed=2" in cmds[1] and "--cells=nominal,latency_20ms" in cmds[1]
