@@ -131,7 +131,9 @@ without the joints' dry friction (frictionloss) the two agree to 1e-7 rad, with 
 ~1e-4 rad at each stick-slip transition. The 489-iteration CPU quickstart policy on Go1
 (feet-only and full-body contacts, 4 envs at 0 / 0.5 / 1 / 1.5 m/s) fell at the same commands
 in both (all envs at 1.5 m/s, about 2 s in) and walked at the same speeds (within 0.02 m/s)
-where it did not fall.
+where it did not fall. With the env's action latency pinned at 10 ms and ``latency=0.01``
+here, a quickstart policy's (runs/mix05) MJX and MuJoCo C trajectories agree within 0.0044 rad
+and 1.3 mm over 2 s; at 0 or 20 ms here they are 0.13-0.15 rad apart.
 """
 from __future__ import annotations
 
