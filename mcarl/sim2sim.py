@@ -1044,13 +1044,15 @@ def latency_steps(models: Sequence[Sim2SimModel], latency, policy_dt: float) -> 
     """Physics steps each model holds the previous PD target for: round(latency / timestep),
     the env's rule (factors.latency_substeps) with the model's timestep; ValueError when a
     latency is negative or longer than the policy step."""
+    from mcarl.envs import factors as faclib
+
     lat = _per_model(latency, "latency", len(models), "s")
     for mm, v in zip(models, lat):
         if v > policy_dt + 1e-9:
             raise ValueError(f"latency: {v:g} s for {mm.name}; allowed 0 to the policy step "
                              f"{policy_dt:g} s (the training range is at most one step)")
-    # in float32, as the env (factors.latency_substeps): the same step count at a tie
-    return [int(np.round(np.float32(v) / np.float32(mm.model.opt.timestep)))
+    # the env's own rounding (float32), so a tie gives the same step count
+    return [int(faclib.latency_substeps(v, float(mm.model.opt.timestep)))
             for mm, v in zip(models, lat)]
 
 
@@ -1112,8 +1114,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     jn = float(io.cfg.init.joint_noise) if joint_noise is None else float(joint_noise)
     if jn < 0:
         raise ValueError(f"joint_noise must be >= 0, got {jn}")
-    lat = _per_model(latency, "latency", len(models), "s")
-    hold = latency_steps(models, lat, io.dt)
+    hold = latency_steps(models, latency, io.dt)
+    lat = _per_model(latency, "latency", len(models), "s")  # (validated by latency_steps)
     noise_k = _per_model(obs_noise, "obs_noise", len(models), "x the training amplitudes")
     if max(noise_k) > 0 and not np.any(io.noise_amp > 0):
         raise ValueError("obs_noise: the policy's training config has no noise to scale "
