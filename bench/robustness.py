@@ -280,7 +280,8 @@ def grid_heatmap(grid: dict, robots, commands, path: str) -> None:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--run", required=True, help="run dir (or checkpoint step dir)")
-    ap.add_argument("--out", default=None, help="output dir (default <run>/robustness)")
+    ap.add_argument("--out", default=None, help="output dir (default <run>/robustness; "
+                    "<run>/robustness_seed<s> for --train_seed=s of a num_seeds > 1 run)")
     ap.add_argument("--num_envs", type=int, default=4, help="envs per cell, robot and command")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--settle_seconds", type=float, default=2.0)
@@ -310,10 +311,15 @@ def main(argv=None):
     if bad:
         ap.error(f"unknown robots {bad}; available: {ROBOTS}")
     commands = [float(v) for v in args.commands.split(",")]
-    out = args.out or os.path.join(args.run, "robustness")
-    os.makedirs(out, exist_ok=True)
-
     policy = mcarl.load_policy(args.run, seed=args.train_seed)
+    if args.out is None:  # seed s of a num_seeds > 1 run: robustness_seed<s> (ablation.py's name)
+        from mcarl.evaluate import seed_of_run
+
+        s = seed_of_run(args.run, args.train_seed)
+        out = os.path.join(args.run, "robustness" + ("" if s is None else f"_seed{s}"))
+    else:
+        out = args.out
+    os.makedirs(out, exist_ok=True)
     keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
     kw = {c: {k: v for k, v in all_cells[c][1].items() if k not in ROLLOUT_KEYS}
           for c in names}

@@ -6,6 +6,7 @@
     python launch/evaluate.py --runs=runs/p0,runs/p3,runs/p4 --out=runs/compare    # several runs
     python launch/evaluate.py --runs=runs/p3_go1,runs/p3_go2 --reuse   # reuse <run>/eval/ tables
     python launch/evaluate.py --run=runs/p3 --per_robot    # the former path: a compile per robot
+    python launch/evaluate.py --run=runs/quickstart --latency=0.01   # every env 10 ms late
     python launch/evaluate.py --run=runs/quickstart --backend=mjx   # in MJX (MuJoCo C is the
                                                                     # CPU scales' default)
 
@@ -16,7 +17,9 @@ noise off unless ``--noisy``; all robots through one compiled MJX rollout, or on
 batch with ``--backend=mujoco``, the quickstart and long scales' default); the flags override
 ``config.eval``. Per (robot, command) the sweep holds forward speed, lateral drift vy,
 yaw-rate error, heading change and fall rate.
-Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}``.
+Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}`` (``eval_seed<s>``
+for seed s of a num_seeds > 1 run; ``eval_heading_hold`` / ``eval_latency_<ms>ms`` with those
+flags: ``mcarl.evaluate.eval_dir_name``).
 
 Then (into ``--out``, default ``<run>/eval`` for one run, ``runs/eval_compare`` for several):
 ``table.md`` (one Table 3 line per run, then each run's sweep table) / ``table.csv`` (one Table
@@ -58,6 +61,10 @@ _OUT = flags.DEFINE_string("out", None, "output dir of the comparison files")
 _WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (default 1)")
 _HOLD = flags.DEFINE_float("heading_hold", None, "gain (1/s) of an operator's heading loop on "
                            "the yaw-rate command (default config.eval.heading_hold: none)")
+_LATENCY = flags.DEFINE_float("latency", None, "action latency (s) of every env, 0 to one "
+                              "policy step: the previous PD target holds for round(latency / "
+                              "sim_dt) physics steps, the env's rule; written to "
+                              "<run>/eval_latency_<ms>ms (default config.eval.latency: none)")
 _PER_CALL = flags.DEFINE_integer("speeds_per_call", None, "speeds per compiled call; the sweep "
                                  "stops after the call in which every robot failed (0 = all "
                                  "speeds in one call; default config.eval.speeds_per_call)")
@@ -68,23 +75,24 @@ _PER_ROBOT = flags.DEFINE_bool("per_robot", False, "compile one rollout per robo
                                "path) instead of all robots in one program")
 
 
-def _eval_dir():
+def _eval_dir(run):
     from mcarl import evaluate as ev
 
-    return ev.eval_dir_name(_PATH.value, _HOLD.value)
+    return ev.eval_dir_name(_PATH.value, _HOLD.value, _LATENCY.value,
+                            ev.seed_of_run(run, _SEED.value))
 
 
 def _table_of(run):
     """(Table 3 rows, sweep rows) of a run: evaluated now, or read back with --reuse."""
     from mcarl import evaluate as ev
 
-    path = os.path.join(run, _eval_dir(), "table.csv")
+    path = os.path.join(run, _eval_dir(run), "table.csv")
     if _REUSE.value and os.path.isfile(path):
         rows = ev.read_csv(path)
         for r in rows:
             for k in ("variant", "inputs", "curriculum", "train_robot", "robot"):
                 r[k] = "" if r.get(k) is None else str(r[k])
-        sweep_path = os.path.join(run, _eval_dir(), "sweep.csv")
+        sweep_path = os.path.join(run, _eval_dir(run), "sweep.csv")
         sweep = ev.read_csv(sweep_path) if os.path.isfile(sweep_path) else []
         for r in sweep:
             r["robot"] = str(r["robot"])
@@ -96,7 +104,8 @@ def _table_of(run):
         num_envs=_NUM_ENVS.value, seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
         noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value,
         collisions=_COLLISIONS.value, per_robot=_PER_ROBOT.value,
-        speeds_per_call=_PER_CALL.value, heading_hold=_HOLD.value, backend=_BACKEND.value)
+        speeds_per_call=_PER_CALL.value, heading_hold=_HOLD.value, latency=_LATENCY.value,
+        backend=_BACKEND.value)
     print(f"{run}: wrote {res.out_dir}")
     return res.table, res.sweep
 
@@ -123,7 +132,7 @@ def main(argv):
     evaluated = [_table_of(r) for r in runs]
     tables = [t for t, _ in evaluated]
     robots = list(dict.fromkeys(row["robot"] for t in tables for row in t))
-    out = _OUT.value or (os.path.join(runs[0], _eval_dir()) if len(runs) == 1
+    out = _OUT.value or (os.path.join(runs[0], _eval_dir(runs[0])) if len(runs) == 1
                          else os.path.join("runs", "eval_compare"))
     os.makedirs(out, exist_ok=True)
 

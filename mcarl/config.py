@@ -294,6 +294,9 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         # gain (1/s) of an operator's heading loop on the yaw-rate command (None: the policy
         # alone; 1.0: launch/evaluate.py --heading_hold=1, see mcarl/sim2sim.py)
         heading_hold=None,
+        # action latency (s) of every evaluation env (mcarl/evaluate.py, "Action latency"):
+        # None = the env's own factor (0 ms, the training range's edge); 0.01: --latency=0.01
+        latency=None,
         # the simulator of the evaluation rollouts (mcarl/evaluate.py, "Backends"): "mjx" (the
         # training env, one compiled program) or "mujoco" (MuJoCo C, same MJCF; the CPU scales)
         backend="mjx",
@@ -399,7 +402,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
                  f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}, "
                  f"got {v!r}")
     from mcarl.evaluate import settings_from_config
-    settings_from_config(c)  # eval section: robots, speeds, counts, durations, fall rate
+    # eval section: robots, speeds, counts, durations, fall rate, latency within a policy step
+    settings_from_config(c).check_latency(c.env)
 
 
 def ppo_config(c: ml_collections.ConfigDict):

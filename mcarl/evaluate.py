@@ -27,6 +27,16 @@ sweep computes are the one-call sweep's rows. Env-factor randomisation and obser
 are off (nominal friction, payload, motor strength, ...) unless ``noisy=True``; the initial
 joint-angle noise of the config stays, so the envs differ.
 
+Action latency (config ``eval.latency``; ``launch/evaluate.py --latency``): None (default)
+leaves the env's own latency factor -- none without ``noisy``, the training range with it; a
+number of seconds (0 up to one policy step) runs every env of the sweep that late, by the
+env's rule (the previous PD target held for ``round(latency / sim_dt)`` physics steps of each
+policy step, ``envs.factors.latency_substeps``): in MJX the factor's range is pinned to
+``(latency, latency)``, in MuJoCo C it is ``sim2sim.evaluate(latency=...)``, the same rule
+(tests/test_sim2sim.py compares the two at 10 ms). The training range is 0-20 ms, so the
+default 0 ms is its edge; a robot's own loop delay (a few ms to ~20 ms) is read with this.
+The output goes to ``<run>/eval_latency_<ms>ms`` (``eval_dir_name``).
+
 Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
 -------------------------------------------------------------------
 * ``mjx`` (the paper and test scales): the rollouts above, in the training env (MJX, float32):
@@ -136,6 +146,9 @@ class Settings:
     # gain (1/s) of an operator's heading loop on the yaw-rate command (api.rollout
     # heading_hold, sim2sim.heading_hold_commands); None = the policy alone
     heading_hold: Optional[float] = None
+    # action latency (s) of every env (module doc, "Action latency"); None = the env's own
+    # latency factor (0 without noisy, its training range with it)
+    latency: Optional[float] = None
     # the simulator of the rollouts (module doc, "Backends"): "mjx" (the training env, one
     # compiled program) or "mujoco" (MuJoCo C through mcarl.sim2sim on the same MJCF)
     backend: str = "mjx"
@@ -176,6 +189,22 @@ class Settings:
         if h is not None and (isinstance(h, bool) or not isinstance(h, (int, float))
                               or not (np.isfinite(h) and h > 0)):
             raise ValueError(f"eval.heading_hold: must be None or a gain > 0 (1/s), got {h!r}")
+        lat = self.latency
+        if lat is not None and (isinstance(lat, bool) or not isinstance(lat, (int, float))
+                                or not (np.isfinite(lat) and lat >= 0)):
+            raise ValueError(f"eval.latency: must be None or a number of seconds >= 0 (up to "
+                             f"one policy step), got {lat!r}")
+        return self
+
+    def check_latency(self, env_config) -> "Settings":
+        """``latency`` against the policy step of ``env_config`` (decimation x sim_dt): the
+        env holds a stale target for at most one policy step."""
+        if self.latency is not None:
+            step = float(env_config.decimation * env_config.sim_dt)
+            if self.latency > step + 1e-9:
+                raise ValueError(f"eval.latency: {self.latency!r} s is more than one policy "
+                                 f"step ({step:g} s = decimation {env_config.decimation} x "
+                                 f"sim_dt {env_config.sim_dt:g}); allowed [0, {step:g}] s")
         return self
 
 
@@ -195,6 +224,8 @@ def settings_from_config(config, **overrides) -> Settings:
         kw["speeds_per_call"] = e.speeds_per_call  # validate() checks it is an int
     if e.get("heading_hold") is not None:
         kw["heading_hold"] = e.heading_hold
+    if e.get("latency") is not None:
+        kw["latency"] = e.latency
     if "backend" in e:  # runs trained before the field existed evaluate in MJX
         kw["backend"] = e.backend
     for k, v in overrides.items():
@@ -340,12 +371,16 @@ class EvalResult:
 def eval_env_config(robot: str, base_env, settings: Settings):
     """The env config of the evaluation rollouts of ``robot``: ``api.env_config_for`` of the
     base env config (a run's ``config.env``; None = env defaults) with ``settings.collisions``
-    and an episode longer than the evaluation."""
+    and an episode longer than the evaluation; with ``settings.latency`` set, the latency
+    factor's range pinned to it (nominal factors are clipped into their ranges)."""
     from mcarl import api
     from mcarl.envs import config as ecfg
 
     base = ecfg.default_config() if base_env is None else copy.deepcopy(base_env)
     base.collisions = settings.collisions
+    if settings.latency is not None:
+        settings.check_latency(base)
+        base.factors.latency = (float(settings.latency), float(settings.latency))
     dt = float(base.sim_dt * base.decimation)
     return api.env_config_for(robot, base, noisy=settings.noisy,
                               episode_seconds=settings.seconds + 2 * dt)
@@ -412,6 +447,10 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
     from mcarl import api
 
     settings.validate()
+    env0 = env_config if env_config is not None else (
+        policy.config.env if policy is not None else None)
+    if env0 is not None:
+        settings.check_latency(env0)  # before any model is built or compiled
     if settings.backend == "mujoco":
         if per_robot:
             raise ValueError("per_robot: the one-program / per-robot choice is MJX's; "
@@ -502,7 +541,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
                                num_envs=settings.num_envs, seconds=settings.seconds,
                                settle_seconds=settings.settle_seconds, seed=seed,
                                threads=threads or default_threads(),
-                               heading_hold=settings.heading_hold, **fall)
+                               heading_hold=settings.heading_hold,
+                               latency=settings.latency or 0.0, **fall)
         out = {}
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
@@ -625,9 +665,33 @@ EVAL_DIRS = {"student": "eval", "teacher": "eval_teacher"}
 HOLD_SUFFIX = "_heading_hold"  # <run>/eval_heading_hold: the evaluation with a heading loop
 
 
-def eval_dir_name(policy_path: str, heading_hold=None) -> str:
-    """The default output dir name (in the run dir) of an evaluation."""
-    return EVAL_DIRS[policy_path] + ("" if heading_hold is None else HOLD_SUFFIX)
+def eval_dir_name(policy_path: str, heading_hold=None, latency=None, seed=None) -> str:
+    """The default output dir name (in the run dir) of an evaluation: ``eval``, then
+    ``_heading_hold`` with a heading loop, ``_latency_<ms>ms`` with a latency set and
+    ``_seed<s>`` for one seed of a ``num_seeds > 1`` run (``seed``; None for a one-seed run), e.g.
+    ``eval_latency_10ms``, ``eval_heading_hold_latency_2.5ms``, ``eval_seed1`` (the name
+    launch/ablation.py gives its per-seed evaluations)."""
+    out = EVAL_DIRS[policy_path] + ("" if heading_hold is None else HOLD_SUFFIX)
+    if latency is not None:
+        out += f"_latency_{round(float(latency) * 1000.0, 6):g}ms"
+    if seed is not None:
+        out += f"_seed{int(seed)}"
+    return out
+
+
+def seed_of_run(run: str, seed: int) -> Optional[int]:
+    """``seed`` where the run at ``run`` (a run dir or checkpoint path) trained several seeds in
+    one program (its ``config.json`` has ``num_seeds > 1``), else None: the seed part of the
+    default output dirs, so that evaluating seed 1 does not overwrite seed 0's files."""
+    from mcarl import api
+
+    run_dir, _, _ = api.resolve_checkpoint(run)
+    path = os.path.join(run_dir if run_dir is not None else os.path.abspath(run), "config.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        n = int(json.load(f).get("num_seeds", 1) or 1)
+    return int(seed) if n > 1 else None
 
 
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
@@ -637,7 +701,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate,
-    speeds_per_call, heading_hold, backend
+    speeds_per_call, heading_hold, latency, backend
     (None = the run's ``config.eval`` value; the teacher path, ``noisy=True`` and
     ``per_robot`` exist in MJX only, so without a ``backend`` they evaluate there). Both
     backends write the same ``<run>/eval/`` (``eval.json`` names the backend).
@@ -679,7 +743,9 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     if write:
         if out_dir is None:
             base = run_dir if run_dir is not None else os.path.abspath(run)
-            out_dir = os.path.join(base, eval_dir_name(policy_path, settings.heading_hold))
+            seed_part = seed if int(config.get("num_seeds", 1) or 1) > 1 else None
+            out_dir = os.path.join(base, eval_dir_name(policy_path, settings.heading_hold,
+                                                       settings.latency, seed_part))
         os.makedirs(out_dir, exist_ok=True)
         _write_csv(os.path.join(out_dir, "sweep.csv"), sweep, SWEEP_FIELDS)
         _write_csv(os.path.join(out_dir, "table.csv"), table, TABLE_FIELDS)

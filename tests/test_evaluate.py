@@ -415,6 +415,24 @@ def test_bad_eval_settings():
             api.rollout(None, "go1", heading_hold=bad)
     assert ev.eval_dir_name("student", 1.0) == "eval_heading_hold"
     assert ev.eval_dir_name("student") == "eval"
+    for bad in (-0.001, float("nan"), True, "10ms"):
+        with pytest.raises(ValueError, match="eval.latency"):
+            ev.Settings(("go1",), (1.0,), 2, 1.0, 0.2, latency=bad).validate()
+    assert ev.eval_dir_name("student", None, 0.01) == "eval_latency_10ms"
+    assert ev.eval_dir_name("teacher", 1.0, 0.0025) == "eval_teacher_heading_hold_latency_2.5ms"
+
+
+def test_default_dirs_name_the_seed_of_a_several_seed_run(tmp_path):
+    """A num_seeds > 1 run's evaluations go to eval_seed<s> (launch/ablation.py's names), so
+    evaluating seed 1 does not overwrite seed 0; a one-seed run keeps eval/."""
+    for n, want in ((1, None), (2, 1)):
+        run = tmp_path / f"run{n}"
+        (run / "checkpoints" / "7" / "state").mkdir(parents=True)
+        (run / "config.json").write_text(json.dumps({"num_seeds": n}))
+        assert ev.seed_of_run(str(run), 1) == want
+        assert ev.seed_of_run(str(run / "checkpoints" / "7"), 1) == want  # a step dir
+    assert ev.eval_dir_name("student", None, None, 1) == "eval_seed1"
+    assert ev.eval_dir_name("student", 1.0, 0.02, 0) == "eval_heading_hold_latency_20ms_seed0"
 
 
 def test_default_eval_speeds():
@@ -773,3 +791,54 @@ def test_mujoco_backend(evaluated, tmp_path):
         ev.evaluate_policy(policy, s, per_robot=True)
     with pytest.raises(ValueError, match="needs backend='mjx'"):
         ev.evaluate(run["workdir"], backend="mujoco", policy_path="teacher", write=False, **TINY)
+
+
+def test_latency_setting(evaluated, tmp_path):
+    """eval.latency: in MuJoCo C the sweep's rows are those of one direct sim2sim.evaluate call
+    with that latency (and not the 0 ms rows), written to <run>/eval_latency_10ms with the
+    latency in eval.json; in MJX the evaluation env's latency factor is pinned to it (the
+    nominal factor the env then applies is the latency; tests/test_sim2sim.py shows the env at
+    a pinned 10 ms matches MuJoCo C at 10 ms); more than one policy step, in the settings or
+    the run config, fails naming the field before anything is built."""
+    from mcarl import config as mcfg
+    from mcarl import sim2sim
+    from mcarl.envs import factors
+
+    run, _ = evaluated
+    tiny = dict(TINY, robots=("go1", "a1"), speeds_per_call=0)  # one call: the direct batch
+    res = ev.evaluate(run["workdir"], backend="mujoco", latency=0.01, **tiny)
+    assert res.out_dir == os.path.join(run["workdir"], "eval_latency_10ms")
+    with open(os.path.join(res.out_dir, "eval.json")) as f:
+        assert json.load(f)["settings"]["latency"] == 0.01
+    res0 = ev.evaluate(run["workdir"], backend="mujoco", write=False, **tiny)
+    policy = api.load_policy(run["workdir"])
+    models = ev.mujoco_models(res.settings, policy.config.env)
+    direct = sim2sim.evaluate(policy, models, commands=list(SPEEDS), num_envs=2, seconds=1.0,
+                              settle_seconds=0.2, seed=0, latency=0.01,
+                              **ev.mujoco_fall_tests(policy.config.env))
+    moved = 0.0
+    for robot, r in zip(("go1", "a1"), direct):
+        rows = [x for x in res.sweep if x["robot"] == robot]
+        rows0 = [x for x in res0.sweep if x["robot"] == robot]
+        for row, row0, c in zip(rows, rows0, r.commands):
+            assert row["speed_mean"] == pytest.approx(c.speed_mean, abs=1e-12)
+            assert row["fall_rate"] == c.fall_rate
+            assert row["yaw_rate_error"] == pytest.approx(c.yaw_rate_error, abs=1e-12)
+            moved = max(moved, abs(row["speed_mean"] - row0["speed_mean"]))
+    assert moved > 1e-4, moved  # the latency reached the rollouts
+
+    s = dataclasses.replace(res.settings, backend="mjx")
+    env = ev.eval_env_config("go1", policy.config.env, s)
+    assert tuple(env.factors.latency) == (0.01, 0.01) and not env.factors.randomize
+    got = factors.nominal(factors.ranges_from_config(env.factors))["latency"]
+    assert float(got) == pytest.approx(0.01)
+    assert int(factors.latency_substeps(got, env.sim_dt)) == 2  # 10 ms at 5 ms steps
+    assert tuple(ev.eval_env_config("go1", policy.config.env, res0.settings).factors.latency) \
+        == tuple(policy.config.env.factors.latency)  # None: the run's own range
+    for backend in ("mjx", "mujoco"):
+        with pytest.raises(ValueError, match="eval.latency: 0.05 s is more than one policy"):
+            ev.evaluate_policy(policy, dataclasses.replace(s, backend=backend, latency=0.05))
+    c = copy.deepcopy(policy.config)
+    c.eval.latency = 0.05
+    with pytest.raises(ValueError, match="eval.latency"):
+        mcfg.validate(c)
