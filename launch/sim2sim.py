@@ -11,6 +11,8 @@
     python launch/sim2sim.py --run=runs/quickstart --heading_hold=1.0   # with a heading loop
     python launch/sim2sim.py --run=runs/quickstart --latency=0.02 --obs_noise=1  # 20 ms late,
                                                         # training-size sensor noise
+    python launch/sim2sim.py --run=runs/quickstart --robot=a1 --commands=1.5 --obs_noise=1 \
+        --noise_sensors=gravity                     # one sensor's noise (the same draws)
     python launch/sim2sim.py --run=runs/quickstart --mjcf=my_robot.xml --joint_map=map.json \\
         --out=runs/quickstart/sim2sim --video=runs/quickstart/sim2sim/go1.mp4
 
@@ -72,6 +74,8 @@ _LATENCY = flags.DEFINE_float("latency", 0.0, "action latency (s): the previous 
                               "step, as the env's factors.latency; 0 to the policy step")
 _OBS_NOISE = flags.DEFINE_float("obs_noise", 0.0, "uniform observation noise, x the training "
                                 "config's amplitudes (IMU, joint encoders); 0: none")
+_NOISE_SENSORS = flags.DEFINE_list("noise_sensors", None, "the sensors --obs_noise reaches, "
+                                   "of ang_vel, gravity, dof_pos, dof_vel (default all)")
 _PUSH_ANGLE = flags.DEFINE_float("push_angle", None, "push direction (deg from the heading, 90 "
                                  "= left); default: the envs of a command spread over 360 deg")
 
@@ -107,6 +111,8 @@ def main(argv):
         push.check(_SECONDS.value)  # before anything is built
     s2s._per_model(_LATENCY.value, "--latency", 1, "s")
     s2s._per_model(_OBS_NOISE.value, "--obs_noise", 1, "x the training amplitudes")
+    sensors = s2s.NOISE_SENSORS if _NOISE_SENSORS.value is None else tuple(_NOISE_SENSORS.value)
+    s2s.noise_mask(sensors)  # a bad name fails here, naming the allowed ones
     # the model first: a bad MJCF / joint map fails before the policy is loaded
     model = s2s.prepare_model(_ROBOT.value, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
                               options=options or None, collisions=_COLLISIONS.value)
@@ -116,7 +122,7 @@ def main(argv):
                           threads=_THREADS.value, joint_noise=_JOINT_NOISE.value,
                           video=_VIDEO.value, video_command=_VIDEO_CMD.value, push=push,
                           heading_hold=_HOLD.value, latency=_LATENCY.value,
-                          obs_noise=_OBS_NOISE.value)
+                          obs_noise=_OBS_NOISE.value, noise_sensors=sensors)
     md = res.markdown()
     print(md)
     print(f"wall time {res.settings['wall_s']:.1f} s")

@@ -77,7 +77,10 @@ or a list with one per model):
   x obs scale; angular velocity, gravity, joint positions and velocities; none on the command
   and the last action) is added to ``state`` before the env's clip, drawn per env and step from
   ``seed`` (the same draws for every model); the history holds the noisy observations, as in
-  training.
+  training. ``noise_sensors`` (default all of ``NOISE_SENSORS``: ang_vel, gravity, dof_pos,
+  dof_vel) picks the sensors that get it; the others' entries of the same draws are dropped,
+  so a run with one sensor's noise sees exactly that sensor's noise of the all-sensor run
+  (which sensor's noise a policy tolerates, paired).
 
 Initial state
 -------------
@@ -165,6 +168,7 @@ MIN_HEIGHT = 0.15      # m, base height above the floor below which an env has f
 MAX_TILT_DEG = 60.0    # deg between the base z axis and the world z axis
 CLEARANCE = 1e-3       # m, lowest robot point above the floor at the start
 OPTION_FIELDS = ("timestep", "iterations", "ls_iterations", "impratio", "cone")
+NOISE_SENSORS = ("ang_vel", "gravity", "dof_pos", "dof_vel")  # ``evaluate(noise_sensors=...)``
 CONTACT_BODIES = ("trunk", "hip", "thigh", "calf")  # ``evaluate(contact_bodies=...)``
 PD_PREFIX = "mcarl_pd_"
 _HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
@@ -950,6 +954,8 @@ class Sim2SimResult:
                       f"{s['settle_seconds']:g} s"
                       + (f"; latency {s['latency'] * 1e3:g} ms" if s.get("latency") else "")
                       + (f"; obs noise x{s['obs_noise']:g}" if s.get("obs_noise") else "")
+                      + (f" ({', '.join(s['noise_sensors'])})" if s.get("obs_noise") and tuple(
+                          s.get("noise_sensors", NOISE_SENSORS)) != NOISE_SENSORS else "")
                       + ")", ""]
         lines += ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
         for c in self.commands:
@@ -1056,6 +1062,30 @@ def latency_steps(models: Sequence[Sim2SimModel], latency, policy_dt: float) -> 
             for mm, v in zip(models, lat)]
 
 
+def _noise_sensors(sensors) -> tuple:
+    """``noise_sensors`` checked: a non-empty sequence of ``NOISE_SENSORS`` names."""
+    if isinstance(sensors, str):
+        raise ValueError(f"noise_sensors: {sensors!r} is a string; allowed a sequence of "
+                         f"{NOISE_SENSORS}, e.g. ({sensors!r},)")
+    sensors = tuple(sensors)
+    bad = [x for x in sensors if x not in NOISE_SENSORS]
+    if bad or not sensors:
+        raise ValueError(f"noise_sensors: {'unknown ' + repr(bad) if bad else 'empty'}; "
+                         f"allowed a non-empty sequence of {NOISE_SENSORS}")
+    return tuple(x for x in NOISE_SENSORS if x in sensors)
+
+
+def noise_mask(sensors: Sequence[str] = NOISE_SENSORS) -> np.ndarray:
+    """[45] float32: 1 on the ``state`` entries of ``sensors`` (observations.STATE_LAYOUT),
+    0 elsewhere."""
+    from mcarl.envs import observations as obslib
+
+    mask = np.zeros(obslib.STATE_SIZE, np.float32)
+    for x in _noise_sensors(sensors):
+        mask[obslib.STATE_LAYOUT[x]] = 1.0
+    return mask
+
+
 def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, *,
              num_envs: int = 4, seconds: float = 8.0, settle_seconds: float = 2.0,
              seed: int = 0, threads: int = 2, joint_noise: Optional[float] = None,
@@ -1065,7 +1095,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
              record: bool = False, push=None,
              heading_hold: Optional[float] = None,
              contact_bodies: Sequence[str] = (), latency=0.0,
-             obs_noise=0.0) -> List[Sim2SimResult]:
+             obs_noise=0.0,
+             noise_sensors: Sequence[str] = NOISE_SENSORS) -> List[Sim2SimResult]:
     """Run ``policy`` on every model x command x env in one batch; one result per model.
 
     The policy is applied once per policy step to all ``len(models) * len(commands) *
@@ -1080,7 +1111,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     kinds of ``CONTACT_BODIES`` whose geoms below the floor count as a fall (the env's
     ``termination.contact_bodies``); () (default): the height and tilt tests only.
     ``latency`` (s) and ``obs_noise`` (x the training amplitudes): the deployment effects of
-    the module docstring, a number or one per model.
+    the module docstring, a number or one per model; ``noise_sensors``: the sensors of
+    ``NOISE_SENSORS`` that get the noise (every model).
     """
     from mcarl import evaluate as ev
 
@@ -1120,12 +1152,14 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     if max(noise_k) > 0 and not np.any(io.noise_amp > 0):
         raise ValueError("obs_noise: the policy's training config has no noise to scale "
                          f"(obs.noise_level = {io.cfg.obs.noise_level}); pass obs_noise=0")
+    sensors = _noise_sensors(noise_sensors)
     t_start = time.time()
     B = _Batch(io, models, cmds, num_envs, seed, jn, init_qpos, init_qvel, hold_steps=hold)
     N, dt = B.N, io.dt
     # observation noise: per-env half-widths [N, 45]; one draw per (command, env) and step,
     # the same for every model
-    noise_amp = np.asarray(noise_k)[B.model_of][:, None] * io.noise_amp[None, :]
+    noise_amp = (np.asarray(noise_k)[B.model_of][:, None]
+                 * (io.noise_amp * noise_mask(sensors))[None, :])
     noise_rng = np.random.default_rng([int(seed), 1]) if np.any(noise_amp > 0) else None
     zero_noise = np.zeros((N, io.state_size), np.float32)
 
@@ -1244,6 +1278,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                         push=None if pushes[k] is None else dataclasses.asdict(pushes[k]),
                         heading_hold=None if heading_hold is None else float(heading_hold),
                         latency=lat[k], latency_substeps=hold[k], obs_noise=noise_k[k],
+                        noise_sensors=list(sensors),
                         batch_envs=N, threads=int(threads), wall_s=round(wall, 2))
         qpos = None
         if record:
@@ -1294,12 +1329,13 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
             min_height: float = MIN_HEIGHT, max_tilt_deg: float = MAX_TILT_DEG,
             record: bool = False, push: Optional[Push] = None,
             heading_hold: Optional[float] = None, latency: float = 0.0,
-            obs_noise: float = 0.0) -> Sim2SimResult:
+            obs_noise: float = 0.0,
+            noise_sensors: Sequence[str] = NOISE_SENSORS) -> Sim2SimResult:
     """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
 
     ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
-    frictionloss, model_edit) build the model, ``evaluate`` arguments the rollout (latency and
-    obs_noise included); see the module docstring.
+    frictionloss, model_edit) build the model, ``evaluate`` arguments the rollout (latency,
+    obs_noise and noise_sensors included); see the module docstring.
     """
     mm = prepare_model(robot, mjcf=mjcf, joint_map=joint_map, morph=morph, ctrl=ctrl,
                        options=options, collisions=collisions, frictionloss=frictionloss,
@@ -1310,7 +1346,7 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
                     min_height=min_height,
                     max_tilt_deg=max_tilt_deg, video=video, video_command=video_command,
                     record=record, push=push, heading_hold=heading_hold, latency=latency,
-                    obs_noise=obs_noise)[0]
+                    obs_noise=obs_noise, noise_sensors=noise_sensors)[0]
 
 
 class _CallableModule(types.ModuleType):

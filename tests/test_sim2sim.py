@@ -358,6 +358,36 @@ def test_latency_and_noise_in_a_rollout(policy):
     assert "latency 20 ms" in late.markdown() and "obs noise x1" in noisy.markdown()
 
 
+def test_noise_sensors_pick_entries_of_the_same_draws(policy):
+    """``noise_sensors``: the mask covers exactly the sensors' STATE_LAYOUT entries; a rollout
+    with gravity noise only departs from the noiseless one and from the all-sensor one, and
+    the four sensors named one by one are the all-sensor rollout; the settings and the
+    markdown name the sensors."""
+    from mcarl.envs import observations as obslib
+
+    L = obslib.STATE_LAYOUT
+    np.testing.assert_array_equal(s2s.noise_mask(), s2s.noise_mask(s2s.NOISE_SENSORS))
+    for x in s2s.NOISE_SENSORS:
+        m = s2s.noise_mask((x,))
+        assert m[L[x]].min() == 1.0 and m.sum() == np.ones(obslib.STATE_SIZE)[L[x]].sum(), x
+    assert not s2s.noise_mask()[L["command"]].any() and not s2s.noise_mask()[
+        L["last_action"]].any()
+    m = s2s.prepare_model("go1")
+    kw = dict(num_envs=2, seconds=1.0, settle_seconds=0.5, seed=4, joint_noise=0.0)
+    base, every = s2s.evaluate(policy, [m] * 2, COMMANDS[1:2], **kw, obs_noise=[0.0, 1.0])
+    (grav,) = s2s.evaluate(policy, [m], COMMANDS[1:2], **kw, obs_noise=1.0,
+                           noise_sensors=("gravity",))
+    (named,) = s2s.evaluate(policy, [m], COMMANDS[1:2], **kw, obs_noise=1.0,
+                            noise_sensors=("dof_vel", "dof_pos", "gravity", "ang_vel"))
+    sp = lambda r: r.commands[0].per_env["speed"]  # noqa: E731
+    assert sp(grav) != sp(base) and sp(grav) != sp(every)
+    assert named.commands[0].per_env == every.commands[0].per_env
+    assert grav.settings["noise_sensors"] == ["gravity"]
+    assert every.settings["noise_sensors"] == list(s2s.NOISE_SENSORS)
+    assert "obs noise x1 (gravity)" in grav.markdown()
+    assert "obs noise x1)" in every.markdown()
+
+
 def test_bad_latency_and_noise_raise_before_any_rollout(policy):
     m = s2s.prepare_model("go1")
     run = dict(num_envs=1, seconds=1.0, settle_seconds=0.5)
@@ -370,7 +400,11 @@ def test_bad_latency_and_noise_raise_before_any_rollout(policy):
                     (dict(obs_noise=[None]), r"obs_noise: expected a finite number"),
                     (dict(latency="10ms"), "latency must be a finite number"),
                     (dict(obs_noise=-1.0), r"obs_noise must be >= 0"),
-                    (dict(obs_noise=float("nan")), "obs_noise must be a finite number")):
+                    (dict(obs_noise=float("nan")), "obs_noise must be a finite number"),
+                    (dict(noise_sensors="gravity"), r"noise_sensors: 'gravity' is a string"),
+                    (dict(noise_sensors=("imu",)), r"noise_sensors: unknown \['imu'\]; "
+                                                   r"allowed a non-empty sequence of"),
+                    (dict(noise_sensors=()), r"noise_sensors: empty")):
         with pytest.raises(ValueError, match=msg):
             s2s.evaluate(policy, [m], COMMANDS[:1], **run, **kw)
 
