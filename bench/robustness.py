@@ -45,6 +45,9 @@ obs_noise_x1 / _x2     the nominal model, uniform sensor noise of 1x / 2x the tr
                        amplitudes on the IMU and joint encoders (``sim2sim`` ``obs_noise``;
                        legged_gym's noise_scales: angular velocity 0.2 rad/s, gravity 0.05,
                        joint positions 0.01 rad, joint velocities 1.5 rad/s)
+obs_noise_<sensor>     1x the training noise on one sensor only (ang_vel, gravity, dof_pos,
+                       dof_vel; ``sim2sim`` ``noise_sensors``: that sensor's entries of the
+                       obs_noise_x1 cell's draws): which sensor's noise a policy tolerates
 hardware_deploy        hardware, with 10 ms latency and 1x sensor noise: the vendor-grade
                        model as a robot's controller sees it
 =====================  ======================================================================
@@ -157,14 +160,16 @@ def chain(*edits: Callable) -> Callable:
 
 
 # ------------------------------------------------------------------------------ cells
-ROLLOUT_KEYS = ("push", "latency", "obs_noise")  # cell arguments of the rollout, not the model
+# cell arguments of the rollout, not of the model
+ROLLOUT_KEYS = ("push", "latency", "obs_noise", "noise_sensors")
 DEPLOYMENT_KIND = "deployment"
 
 
 def cells() -> Dict[str, Tuple[str, dict]]:
     """name -> (description, prepare_model keyword arguments; ``ROLLOUT_KEYS``: the cell's
-    ``sim2sim.Push``, latency (s) and observation-noise scale, passed to the rollout instead)."""
-    from mcarl.sim2sim import Push
+    ``sim2sim.Push``, latency (s), observation-noise scale and noisy sensors, passed to the
+    rollout instead)."""
+    from mcarl.sim2sim import NOISE_SENSORS, Push
 
     out = {"nominal": ("the project's model, full-body collisions", {})}
     for v in (0, 1, 2, 3):
@@ -203,6 +208,9 @@ def cells() -> Dict[str, Tuple[str, dict]]:
     for k in (1, 2):
         out[f"obs_noise_x{k}"] = (f"nominal model, {k}x the training sensor noise",
                                   dict(obs_noise=float(k)))
+    for sensor in NOISE_SENSORS:
+        out[f"obs_noise_{sensor}"] = (f"nominal model, 1x the training noise on {sensor} only",
+                                      dict(obs_noise=1.0, noise_sensors=(sensor,)))
     hw = out["hardware"][1]
     out["hardware_deploy"] = ("hardware, 10 ms latency, 1x the training sensor noise",
                               dict(hw, latency=0.01, obs_noise=1.0))
@@ -331,7 +339,10 @@ def main(argv=None):
                            seed=args.seed, threads=args.threads, push=pushes,
                            heading_hold=args.heading_hold,
                            latency=[all_cells[c][1].get("latency", 0.0) for c, _ in keys],
-                           obs_noise=[all_cells[c][1].get("obs_noise", 0.0) for c, _ in keys])
+                           obs_noise=[all_cells[c][1].get("obs_noise", 0.0) for c, _ in keys],
+                           noise_sensors=[all_cells[c][1].get("noise_sensors",
+                                                              s2s.NOISE_SENSORS)
+                                          for c, _ in keys])
     sim_s = time.time() - t_sim
     grid = dict(run=os.path.abspath(args.run), policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,

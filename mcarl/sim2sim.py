@@ -1075,6 +1075,20 @@ def _noise_sensors(sensors) -> tuple:
     return tuple(x for x in NOISE_SENSORS if x in sensors)
 
 
+def _noise_sensors_per_model(x, n_models: int) -> List[tuple]:
+    """``noise_sensors`` of each model: one sequence of names (every model) or a list of
+    ``n_models`` sequences (one per model)."""
+    if isinstance(x, str):
+        return [_noise_sensors(x)]  # raises: a string is not a sequence of names
+    x = list(x)
+    if not x or all(isinstance(v, str) for v in x):  # (an empty one raises: "empty")
+        return [_noise_sensors(x)] * n_models
+    if len(x) != n_models:
+        raise ValueError(f"noise_sensors: a sequence of {NOISE_SENSORS} names (every model) or "
+                         f"a list of one such sequence per model ({n_models}), got {x!r}")
+    return [_noise_sensors(v) for v in x]
+
+
 def noise_mask(sensors: Sequence[str] = NOISE_SENSORS) -> np.ndarray:
     """[45] float32: 1 on the ``state`` entries of ``sensors`` (observations.STATE_LAYOUT),
     0 elsewhere."""
@@ -1112,7 +1126,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     ``termination.contact_bodies``); () (default): the height and tilt tests only.
     ``latency`` (s) and ``obs_noise`` (x the training amplitudes): the deployment effects of
     the module docstring, a number or one per model; ``noise_sensors``: the sensors of
-    ``NOISE_SENSORS`` that get the noise (every model).
+    ``NOISE_SENSORS`` that get the noise, one sequence of names (every model) or one per
+    model.
     """
     from mcarl import evaluate as ev
 
@@ -1152,14 +1167,15 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     if max(noise_k) > 0 and not np.any(io.noise_amp > 0):
         raise ValueError("obs_noise: the policy's training config has no noise to scale "
                          f"(obs.noise_level = {io.cfg.obs.noise_level}); pass obs_noise=0")
-    sensors = _noise_sensors(noise_sensors)
+    sensors = _noise_sensors_per_model(noise_sensors, len(models))
     t_start = time.time()
     B = _Batch(io, models, cmds, num_envs, seed, jn, init_qpos, init_qvel, hold_steps=hold)
     N, dt = B.N, io.dt
     # observation noise: per-env half-widths [N, 45]; one draw per (command, env) and step,
     # the same for every model
+    masks = np.stack([noise_mask(x) for x in sensors])  # [models, 45]
     noise_amp = (np.asarray(noise_k)[B.model_of][:, None]
-                 * (io.noise_amp * noise_mask(sensors))[None, :])
+                 * io.noise_amp[None, :] * masks[B.model_of])
     noise_rng = np.random.default_rng([int(seed), 1]) if np.any(noise_amp > 0) else None
     zero_noise = np.zeros((N, io.state_size), np.float32)
 
@@ -1278,7 +1294,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                         push=None if pushes[k] is None else dataclasses.asdict(pushes[k]),
                         heading_hold=None if heading_hold is None else float(heading_hold),
                         latency=lat[k], latency_substeps=hold[k], obs_noise=noise_k[k],
-                        noise_sensors=list(sensors),
+                        noise_sensors=list(sensors[k]),
                         batch_envs=N, threads=int(threads), wall_s=round(wall, 2))
         qpos = None
         if record:

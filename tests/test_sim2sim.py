@@ -361,8 +361,8 @@ def test_latency_and_noise_in_a_rollout(policy):
 def test_noise_sensors_pick_entries_of_the_same_draws(policy):
     """``noise_sensors``: the mask covers exactly the sensors' STATE_LAYOUT entries; a rollout
     with gravity noise only departs from the noiseless one and from the all-sensor one, and
-    the four sensors named one by one are the all-sensor rollout; the settings and the
-    markdown name the sensors."""
+    the four sensors named in another order are the all-sensor rollout (per model, in one
+    batch); the settings and the markdown name the sensors."""
     from mcarl.envs import observations as obslib
 
     L = obslib.STATE_LAYOUT
@@ -375,10 +375,10 @@ def test_noise_sensors_pick_entries_of_the_same_draws(policy):
     m = s2s.prepare_model("go1")
     kw = dict(num_envs=2, seconds=1.0, settle_seconds=0.5, seed=4, joint_noise=0.0)
     base, every = s2s.evaluate(policy, [m] * 2, COMMANDS[1:2], **kw, obs_noise=[0.0, 1.0])
-    (grav,) = s2s.evaluate(policy, [m], COMMANDS[1:2], **kw, obs_noise=1.0,
-                           noise_sensors=("gravity",))
-    (named,) = s2s.evaluate(policy, [m], COMMANDS[1:2], **kw, obs_noise=1.0,
-                            noise_sensors=("dof_vel", "dof_pos", "gravity", "ang_vel"))
+    # one sequence per model: gravity only, and the four named in another order
+    grav, named = s2s.evaluate(policy, [m] * 2, COMMANDS[1:2], **kw, obs_noise=1.0,
+                               noise_sensors=[("gravity",),
+                                              ("dof_vel", "dof_pos", "gravity", "ang_vel")])
     sp = lambda r: r.commands[0].per_env["speed"]  # noqa: E731
     assert sp(grav) != sp(base) and sp(grav) != sp(every)
     assert named.commands[0].per_env == every.commands[0].per_env
@@ -404,7 +404,10 @@ def test_bad_latency_and_noise_raise_before_any_rollout(policy):
                     (dict(noise_sensors="gravity"), r"noise_sensors: 'gravity' is a string"),
                     (dict(noise_sensors=("imu",)), r"noise_sensors: unknown \['imu'\]; "
                                                    r"allowed a non-empty sequence of"),
-                    (dict(noise_sensors=()), r"noise_sensors: empty")):
+                    (dict(noise_sensors=()), r"noise_sensors: empty"),
+                    (dict(noise_sensors=[("gravity",), ("ang_vel",)]),
+                     r"noise_sensors: a sequence of .* or a list of one such sequence per "
+                     r"model \(1\)")):
         with pytest.raises(ValueError, match=msg):
             s2s.evaluate(policy, [m], COMMANDS[:1], **run, **kw)
 
