@@ -497,7 +497,76 @@ def ablation_section(title: str, root: str) -> List[str]:
     if args is not None and os.path.isfile(os.path.join(root, ARCHIVE_SOURCE)):
         args.root = shown_path(root)  # the command as it was typed, not the archive's path
     md = ablation.write_table(root, meta["variants"], args)
-    return [f"## {title}", "", md.strip(), ""] + ablation_curriculum(root, meta["variants"])
+    return ([f"## {title}", "", md.strip(), ""] + ablation_latency(root, meta["variants"])
+            + ablation_curriculum(root, meta["variants"]))
+
+
+def _latency_dirs(wd: str) -> Dict[float, Dict[int, str]]:
+    """{latency (s): {seed: dir}} of a variant's evaluations at a latency
+    (``eval_latency_<ms>ms_seed<k>/eval.json``, launch/evaluate.py --latency --seed)."""
+    import re
+
+    out: Dict[float, Dict[int, str]] = {}
+    for d in sorted(os.listdir(wd)) if os.path.isdir(wd) else []:
+        m = re.fullmatch(r"eval_latency_([0-9.]+)ms_seed(\d+)", d)
+        if m and os.path.isfile(os.path.join(wd, d, "eval.json")):
+            with open(os.path.join(wd, d, "eval.json")) as f:
+                lat = json.load(f)["settings"].get("latency")
+            if lat is not None:
+                out.setdefault(float(lat), {})[int(m.group(2))] = os.path.join(wd, d)
+    return out
+
+
+def ablation_latency(root: str, variants) -> List[str]:
+    """Table 3 at an action latency, beside the 0 ms evaluation (``eval_seed<k>``), for each
+    variant of an ablation root whose seeds were evaluated with ``launch/evaluate.py
+    --latency`` (``<variant>/eval_latency_<ms>ms_seed<k>/``); [] where none was."""
+    ablation = _ablation()
+    robots, titles = ablation.ROBOT_ORDER, ablation.ROBOT_TITLES
+    rows, backends = [], set()
+    for v in variants:
+        wd = os.path.join(root, v)
+        lats = _latency_dirs(wd)
+        if not lats:
+            continue
+        seeds0 = {int(d[len("eval_seed"):]): os.path.join(wd, d) for d in os.listdir(wd)
+                  if d.startswith("eval_seed") and d[len("eval_seed"):].isdigit()
+                  and os.path.isfile(os.path.join(wd, d, "eval.json"))}
+        for lat, dirs in [(0.0, seeds0)] + sorted(lats.items()):
+            cells = []
+            for r in robots:
+                got, falls = [], []
+                for k in sorted(dirs):
+                    with open(os.path.join(dirs[k], "eval.json")) as f:
+                        ev = json.load(f)
+                    backends.add(ev.get("backend", "mjx"))
+                    t = {row["robot"]: row for row in ev["table"]}
+                    if r in t:
+                        got.append(float(t[r]["speed_mean"]))
+                        falls.append(max((float(x["fall_rate"]) for x in ev["sweep"]
+                                          if x["robot"] == r and any(
+                                              abs(float(x["cmd_vx"]) - c) < 1e-6
+                                              for c in ablation.GRID_SPEEDS)), default=0.0))
+                if got:
+                    m, sd = ablation._mean_std(got)
+                    cells.append(f"{m:.2f} ± {sd:.2f} ({ablation._mean_std(falls)[0]:.0%})")
+                else:
+                    cells.append("-")
+            rows.append(f"| {v.upper()} | {lat * 1000:g} ms | {len(dirs)} | "
+                        + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    where = " and ".join(ablation.BACKEND_NAMES.get(b, b) for b in sorted(backends))
+    shown = shown_path(root)
+    return ["### Table 3 at an action latency", "",
+            f"`python launch/evaluate.py --run={shown}/<variant> --seed=<k> --latency=<s>` "
+            "(every env's PD targets that late, the env's latency rule; mcarl/evaluate.py "
+            f"\"Action latency\"), {where}, written to `<variant>/eval_latency_<ms>ms_seed<k>`; "
+            "0 ms is the variant's evaluation above (the training range is 0-20 ms). Per "
+            "robot: the Table 3 cell, mean ± std over seeds, and in brackets the worst fall "
+            "rate at 0.5 / 1.0 / 1.5 m/s (mean over seeds).", "",
+            "| Variant | latency | seeds | " + " | ".join(titles[r] for r in robots) + " |",
+            "|---|---|---|" + "---|" * len(robots)] + rows + [""]
 
 
 def _seed_evals(root: str, variant: str, sub: str = "curriculum_eval") -> List[dict]:

@@ -287,3 +287,34 @@ def test_compare_section_per_policy_and_per_recipe(tmp_path):
     assert "| MuJoCo C | 0 | 3 | 0.50* / 1.00* / 1.50* |" in row
     with pytest.raises(FileNotFoundError, match="robustness_seed2"):
         wr.compare_section("T", [f"y:{multi}#2"])
+
+
+def test_ablation_latency_table_beside_the_0ms_cells(tmp_path):
+    """eval_latency_<ms>ms_seed<k>/ of a variant: one row per latency, the variant's 0 ms row
+    (eval_seed<k>) first, each robot's Table 3 cell mean +- std over seeds and the worst fall
+    rate at 0.5-1.5 m/s (mean over seeds); variants without such evaluations are left out, and
+    a root without any gives no section."""
+
+    def put(variant, sub, seed, go1_cell, go1_falls, latency=None):
+        d = tmp_path / variant / (f"{sub}_seed{seed}")
+        d.mkdir(parents=True)
+        sweep = [dict(robot="go1", cmd_vx=v, fall_rate=f) for v, f in
+                 zip((0.0, 0.5, 1.0, 1.5, 2.0), (0.0,) + go1_falls + (1.0,))]
+        (d / "eval.json").write_text(json.dumps(dict(
+            backend="mujoco", settings=dict(latency=latency), sweep=sweep,
+            table=[dict(robot="go1", speed_mean=go1_cell)])))
+
+    assert wr.ablation_latency(str(tmp_path), ["p3"]) == []
+    put("p3", "eval", 0, 1.0, (0.0, 0.0, 0.25))
+    put("p3", "eval", 1, 0.8, (0.0, 0.0, 0.0))
+    assert wr.ablation_latency(str(tmp_path), ["p3"]) == []  # no latency evaluation yet
+    put("p3", "eval_latency_10ms", 0, 1.2, (0.0, 0.5, 0.0), latency=0.01)
+    put("p3", "eval_latency_10ms", 1, 1.0, (0.0, 0.0, 0.0), latency=0.01)
+    put("p3", "eval_latency_20ms", 0, 0.5, (1.0, 1.0, 1.0), latency=0.02)
+    put("p0", "eval", 0, 0.1, (0.0, 0.0, 0.0))  # no latency evaluations: no row
+    lines = wr.ablation_latency(str(tmp_path), ["p0", "p3"])
+    rows = [ln for ln in lines if ln.startswith("| P")]
+    assert rows == ["| P3 | 0 ms | 2 | 0.90 ± 0.10 (12%) | - | - | - |",
+                    "| P3 | 10 ms | 2 | 1.10 ± 0.10 (25%) | - | - | - |",
+                    "| P3 | 20 ms | 1 | 0.50 ± 0.00 (100%) | - | - | - |"]
+    assert "--latency=<s>" in lines[2] and "MuJoCo C" in lines[2]
