@@ -14,7 +14,9 @@ can be killed and re-run at any point and continues where it stopped):
    checkpoint (``launch/train.py --resume``); ``train_done.json`` marks a finished one;
 2. evaluate every seed's deployed student in the project's evaluation (``mcarl.evaluate``,
    full-body collisions; ``--eval_backend``, one for every variant: MJX by default, as the
-   tables made so far, or MuJoCo C) into ``<root>/<variant>/eval_seed<s>/``;
+   tables made so far, or MuJoCo C) into ``<root>/<variant>/eval_seed<s>/``, and at each
+   action latency of ``--eval_latencies`` (seconds; ``mcarl.evaluate``'s ``latency``) into
+   ``<root>/<variant>/eval_latency_<ms>ms_seed<s>/``;
 3. run every seed through the MuJoCo C sim-to-sim robustness grid (``bench/robustness.py``,
    the ``--grid_cells`` subset) into ``<root>/<variant>/robustness_seed<s>/``; a grid that
    lacks a cell asked for (e.g. one added to the bench since) is made again with its own cells
@@ -66,17 +68,32 @@ def _run(cmd: List[str]) -> None:
 
 
 # ----------------------------------------------------------------------------------- steps
-def train(variant: str, wd: str, args) -> None:
-    done = os.path.join(wd, "train_done.json")
-    if os.path.exists(done):
-        return
+def train_cmd(variant: str, wd: str, args) -> List[str]:
+    """launch/train.py's command line of a variant."""
     cmd = [sys.executable, os.path.join(HERE, "train.py"),
            f"--config={os.path.join(REPO, 'configs', variant + '.py')}:{args.scale}",
            f"--workdir={wd}", f"--config.num_seeds={args.num_seeds}",
            f"--config.seed={args.seed}"]
     if args.total_env_steps:
         cmd.append(f"--config.total_env_steps={args.total_env_steps}")
-    cmd += [f"--config.{o}" for o in args.override]
+    return cmd + [f"--config.{o}" for o in args.override]
+
+
+def validate(variants, args) -> None:
+    """Every variant's config with its overrides and each --eval_latencies value, checked by
+    launch/train.py --validate_only before anything trains (a latency longer than the policy
+    step fails here, naming eval.latency, not after hours of training)."""
+    for v in variants:
+        for lat in [None] + parse_latencies(args.eval_latencies):
+            extra = [] if lat is None else [f"--config.eval.latency={lat!r}"]
+            _run(train_cmd(v, os.path.join(args.root, v), args) + extra + ["--validate_only"])
+
+
+def train(variant: str, wd: str, args) -> None:
+    done = os.path.join(wd, "train_done.json")
+    if os.path.exists(done):
+        return
+    cmd = train_cmd(variant, wd, args)
     ck = os.path.join(wd, "checkpoints")
     resumed_from = 0  # the newest checkpoint a resumed invocation starts from
     if os.path.isdir(ck):
@@ -90,16 +107,41 @@ def train(variant: str, wd: str, args) -> None:
                        resumed_from=resumed_from), f)
 
 
+def latency_dir(latency: float, seed: int) -> str:
+    """``mcarl.evaluate.eval_dir_name("student", latency=latency, seed=seed)`` without importing
+    jax (tests/test_ablation.py checks the two agree)."""
+    return f"eval_latency_{round(float(latency) * 1000.0, 6):g}ms_seed{int(seed)}"
+
+
+def parse_latencies(text: str) -> List[float]:
+    """``--eval_latencies``: comma separated seconds, each >= 0 ('' = none)."""
+    out = []
+    for v in (x.strip() for x in text.split(",")):
+        if not v:
+            continue
+        try:
+            lat = float(v)
+        except ValueError:
+            lat = float("nan")
+        if not lat >= 0 or lat == float("inf"):
+            raise ValueError(f"--eval_latencies: {v!r} is not a number of seconds >= 0 "
+                             "(e.g. --eval_latencies=0.01,0.02)")
+        out.append(lat)
+    return out
+
+
 def evaluate(variant: str, wd: str, args) -> None:
     for s in range(args.num_seeds):
-        out = os.path.join(wd, f"eval_seed{s}")
-        if os.path.exists(os.path.join(out, "eval.json")):
-            continue
-        _run([sys.executable, "-c",
-              "import sys; from mcarl import evaluate as ev; "
-              "ev.evaluate(sys.argv[1], seed=int(sys.argv[2]), out_dir=sys.argv[3], "
-              "backend=sys.argv[4])",
-              wd, str(s), out, args.eval_backend])
+        for lat in [None] + parse_latencies(getattr(args, "eval_latencies", "")):
+            out = os.path.join(wd, f"eval_seed{s}" if lat is None else latency_dir(lat, s))
+            if os.path.exists(os.path.join(out, "eval.json")):
+                continue
+            _run([sys.executable, "-c",
+                  "import sys; from mcarl import evaluate as ev; "
+                  "lat = None if sys.argv[5] == 'none' else float(sys.argv[5]); "
+                  "ev.evaluate(sys.argv[1], seed=int(sys.argv[2]), out_dir=sys.argv[3], "
+                  "backend=sys.argv[4], latency=lat)",
+                  wd, str(s), out, args.eval_backend, "none" if lat is None else repr(lat)])
 
 
 def grid(variant: str, wd: str, args) -> None:
@@ -305,6 +347,9 @@ def main(argv: Optional[List[str]] = None) -> None:
     ap.add_argument("--eval_backend", default="mjx", choices=("mjx", "mujoco"),
                     help="the evaluation's simulator, one for every variant so the table "
                          "compares like with like (MJX: the runs/ablation2 table's)")
+    ap.add_argument("--eval_latencies", default="",
+                    help="also evaluate every seed at these action latencies (s, comma "
+                         "separated, e.g. 0.01,0.02) into <variant>/eval_latency_<ms>ms_seed<s>")
     ap.add_argument("--table_only", action="store_true")
     args = ap.parse_args(argv)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -313,6 +358,10 @@ def main(argv: Optional[List[str]] = None) -> None:
         ap.error(f"--variants: unknown {bad}; allowed {VARIANTS}")
     if args.num_seeds < 1:
         ap.error(f"--num_seeds={args.num_seeds}: must be >= 1")
+    try:
+        parse_latencies(args.eval_latencies)
+    except ValueError as err:
+        ap.error(str(err))
     # the steps run in the repository root (cwd=REPO): a relative root is the caller's
     args.root = os.path.abspath(args.root)
     os.makedirs(args.root, exist_ok=True)
@@ -321,6 +370,7 @@ def main(argv: Optional[List[str]] = None) -> None:
     in_table = variants + [v for v in TABLE_ORDER if v not in variants
                            and os.path.isdir(os.path.join(args.root, v))]
     if not args.table_only:
+        validate(variants, args)
         for v in variants:
             wd = os.path.join(args.root, v)
             train(v, wd, args)

@@ -5,10 +5,12 @@
         --config.ppo.num_envs=512 --workdir=runs/p3_go2
     python launch/train.py --config=configs/p3.py --workdir=runs/p3 --resume   # continue a run
     python launch/train.py --config=configs/p3.py --workdir=runs/p3 --overwrite  # start over
+    python launch/train.py --config=configs/p3.py:long --config.ppo.num_envs=7 --validate_only
 
 Writes ``<workdir>/config.json``, ``metrics.csv``, TensorBoard events under ``tb/`` and orbax
 checkpoints of the whole train state under ``checkpoints/``. Invalid configs fail before any
-compile with a message naming the field. See mcarl/run.py.
+compile with a message naming the field (``--validate_only``: only that check, nothing
+built or written). See mcarl/run.py.
 """
 import os
 import sys
@@ -24,6 +26,8 @@ _RESUME = flags.DEFINE_bool("resume", False, "continue from the newest checkpoin
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "move an earlier run in workdir to "
                                 "<workdir>/.replaced/<time>/ and start over")
 _MAX_IT = flags.DEFINE_integer("max_iterations", None, "stop after this many iterations")
+_VALIDATE = flags.DEFINE_bool("validate_only", False, "check the config (with its overrides) "
+                              "as a launch would and exit: nothing is built or written")
 
 
 def main(argv):
@@ -31,6 +35,12 @@ def main(argv):
     from absl import logging
 
     logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint step at INFO
+    if _VALIDATE.value:
+        from mcarl import config as mcfg
+
+        mcfg.validate(_CONFIG.value)  # raises ValueError naming the field
+        print(f"config valid: variant {_CONFIG.value.variant}, scale {_CONFIG.value.scale}")
+        return
     from mcarl import run
 
     out = run.train(_CONFIG.value, _WORKDIR.value, resume=_RESUME.value,

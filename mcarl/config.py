@@ -37,6 +37,7 @@ import math
 from typing import Any, Optional, Tuple
 
 import ml_collections
+from ml_collections.config_dict import placeholder
 
 VARIANTS = {
     "p0": ("state", "hacl"),
@@ -292,11 +293,13 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         # reached a failing command (mcarl/evaluate.py); 0 = all speeds in one call
         speeds_per_call=3,
         # gain (1/s) of an operator's heading loop on the yaw-rate command (None: the policy
-        # alone; 1.0: launch/evaluate.py --heading_hold=1, see mcarl/sim2sim.py)
-        heading_hold=None,
+        # alone; 1.0: launch/evaluate.py --heading_hold=1, see mcarl/sim2sim.py); a float
+        # placeholder, so --config.eval.heading_hold=1.0 can set it
+        heading_hold=placeholder(float),
         # action latency (s) of every evaluation env (mcarl/evaluate.py, "Action latency"):
-        # None = the env's own factor (0 ms, the training range's edge); 0.01: --latency=0.01
-        latency=None,
+        # None = the env's own factor (0 ms, the training range's edge); 0.01:
+        # launch/evaluate.py --latency=0.01 or --config.eval.latency=0.01
+        latency=placeholder(float),
         # the simulator of the evaluation rollouts (mcarl/evaluate.py, "Backends"): "mjx" (the
         # training env, one compiled program) or "mujoco" (MuJoCo C, same MJCF; the CPU scales)
         backend="mjx",

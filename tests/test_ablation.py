@@ -10,6 +10,7 @@ import os
 import sys
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 "launch"))
@@ -79,8 +80,9 @@ def test_relative_root_is_the_callers(tmp_path, monkeypatch):
     monkeypatch.setattr(ablation, "_run", fake_run)
     ablation.main(["--root", "rel/abl", "--variants", "p0", "--num_seeds", "1",
                    "--grid_cells", ""])
-    assert f"--workdir={want}" in cmds[0]          # train
-    assert want in cmds[1]                          # evaluate
+    assert "--validate_only" in cmds[0] and f"--workdir={want}" in cmds[0]  # the config check
+    assert f"--workdir={want}" in cmds[1] and "--validate_only" not in cmds[1]  # train
+    assert want in cmds[2]                          # evaluate
     assert os.path.isfile(os.path.join(str(tmp_path), "rel", "abl", "table.md"))
 
 
@@ -103,3 +105,48 @@ def test_grid_reruns_only_when_cells_are_missing(tmp_path, monkeypatch):
     assert len(cmds) == 2
     assert "--train_seed=1" in cmds[0] and "--cells=damping_0,nominal,latency_20ms" in cmds[0]
     assert "--train_seed=2" in cmds[1] and "--cells=nominal,latency_20ms" in cmds[1]
+
+
+def test_latency_evaluations_named_and_resumed(tmp_path, monkeypatch):
+    """--eval_latencies: every seed is evaluated at each latency into
+    eval_latency_<ms>ms_seed<s> (mcarl.evaluate.eval_dir_name's name), those already there
+    skipped; bad values are refused naming the flag."""
+    from mcarl import evaluate as ev
+
+    for lat in (0.0, 0.01, 0.0025, 0.02, 0.015):
+        for s in (0, 3):
+            assert ablation.latency_dir(lat, s) == ev.eval_dir_name("student", None, lat, s)
+    wd = str(tmp_path / "p3")
+    for d in ("eval_seed0", "eval_seed1", "eval_latency_10ms_seed1"):
+        os.makedirs(os.path.join(wd, d))
+        open(os.path.join(wd, d, "eval.json"), "w").close()
+    cmds = []
+    monkeypatch.setattr(ablation, "_run", cmds.append)
+    args = argparse.Namespace(num_seeds=2, eval_latencies="0.01, 0.02", eval_backend="mujoco")
+    ablation.evaluate("p3", wd, args)
+    got = [(c[-3].rsplit(os.sep, 1)[1], c[-1]) for c in cmds]
+    assert got == [("eval_latency_10ms_seed0", "0.01"), ("eval_latency_20ms_seed0", "0.02"),
+                   ("eval_latency_20ms_seed1", "0.02")]
+    assert all("latency=lat" in c[2] for c in cmds)
+    for bad in ("-0.01", "10ms", "inf"):
+        with pytest.raises(ValueError, match="--eval_latencies"):
+            ablation.parse_latencies(bad)
+    assert ablation.parse_latencies("") == []
+
+
+def test_validate_only_refuses_a_latency_longer_than_the_policy_step():
+    """launch/train.py --validate_only (what ablation.py runs before training): the config and
+    its overrides checked, nothing built; eval.latency over one policy step fails naming it."""
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    base = [sys.executable, os.path.join(root, "launch", "train.py"),
+            "--config=" + os.path.join(root, "configs", "p3.py") + ":quickstart",
+            "--validate_only"]
+    ok = subprocess.run(base + ["--config.eval.latency=0.01"], capture_output=True, text=True,
+                        cwd=root)
+    assert ok.returncode == 0 and "config valid" in ok.stdout, ok.stderr[-2000:]
+    bad = subprocess.run(base + ["--config.eval.latency=0.05"], capture_output=True, text=True,
+                         cwd=root)
+    assert bad.returncode != 0 and "eval.latency: 0.05 s is more than one policy step" in (
+        bad.stderr), bad.stderr[-2000:]
