@@ -320,6 +320,8 @@ def write_table(root: str, variants, args=None) -> str:
                    if getattr(args, "grid_cells", DEFAULT_GRID_CELLS) != DEFAULT_GRID_CELLS
                    else "")
                 + "".join(f" --override={o}" for o in args.override)
+                + (f" --eval_latencies={args.eval_latencies}"
+                   if getattr(args, "eval_latencies", "") else "")
                 + (f" --eval_backend={args.eval_backend}"
                    if getattr(args, "eval_backend", "mjx") != "mjx" else "") + "`")
     md = table_markdown(data, title=desc)

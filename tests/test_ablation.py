@@ -132,6 +132,12 @@ def test_latency_evaluations_named_and_resumed(tmp_path, monkeypatch):
         with pytest.raises(ValueError, match="--eval_latencies"):
             ablation.parse_latencies(bad)
     assert ablation.parse_latencies("") == []
+    # the table's command line names the flag
+    table_root = str(tmp_path / "table")
+    os.makedirs(table_root)
+    a = argparse.Namespace(root=table_root, scale="quickstart", num_seeds=2, seed=0,
+                           total_env_steps=0, override=[], eval_latencies="0.01,0.02")
+    assert " --eval_latencies=0.01,0.02`" in ablation.write_table(table_root, ["p3"], a)
 
 
 def test_validate_only_refuses_a_latency_longer_than_the_policy_step():
