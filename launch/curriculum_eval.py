@@ -11,7 +11,7 @@ weighted by the curriculum's sampling probabilities) against issue 11's < 10 % t
 wz maps of the fall rate, forward speed and yaw-rate error. MuJoCo C by default; ``--backend=mjx``
 runs the same commands in the training simulator (is a fall the curriculum's or the transfer's?).
 Writes ``<run>/curriculum_eval/curriculum_eval.{json,md}`` (``curriculum_eval_mjx/`` for mjx;
-``--out`` to change).
+``_seed<s>`` after it for seed s of a num_seeds > 1 run; ``--out`` to change).
 """
 import os
 import sys
@@ -31,7 +31,8 @@ _SETTLE = flags.DEFINE_float("settle_seconds", 2.0, "ignored at the start (s)")
 _THREADS = flags.DEFINE_integer("threads", None, "MuJoCo C worker threads (default: the CPUs)")
 _BACKEND = flags.DEFINE_enum("backend", "mujoco", ["mujoco", "mjx"],
                              "simulator: MuJoCo C (deployment check) or MJX (training env)")
-_OUT = flags.DEFINE_string("out", None, "output dir (default <run>/curriculum_eval)")
+_OUT = flags.DEFINE_string("out", None, "output dir (default <run>/curriculum_eval[_mjx], "
+                           "then _seed<s> for a num_seeds > 1 run)")
 
 
 def main(argv):

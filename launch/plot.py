@@ -172,6 +172,8 @@ def make_plots(run, out=None):
     if os.path.isfile(metrics):
         made.append(plot_training(metrics, os.path.join(out, "training.png")))
     sweep = os.path.join(run, "eval", "sweep.csv")
+    if not os.path.isfile(sweep):  # a num_seeds > 1 run: seed 0's evaluation
+        sweep = os.path.join(run, "eval_seed0", "sweep.csv")
     if os.path.isfile(sweep):
         made.append(plot_sweep(sweep, os.path.join(out, "eval_sweep.png")))
     made.append(plot_distance(os.path.join(out, "morph_distance.png")))

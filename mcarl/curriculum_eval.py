@@ -258,8 +258,11 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     res["markdown"] = markdown(res)
     if write:
         # (a checkpoints dir without config.json beside it: the dir that holds it)
+        # seed s of a num_seeds > 1 run: <dir>_seed<s> (launch/write_results.py's layout)
+        sp = ev.seed_part(policy.config, seed)
         out_dir = out_dir or os.path.join(run_dir or os.path.dirname(ck_dir),
-                                          OUT_DIRS[backend])
+                                          OUT_DIRS[backend] + ("" if sp is None
+                                                               else f"_seed{sp}"))
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, FILE), "w") as f:
             json.dump(res, f, indent=1)
