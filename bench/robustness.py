@@ -288,8 +288,9 @@ def grid_heatmap(grid: dict, robots, commands, path: str) -> None:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--run", required=True, help="run dir (or checkpoint step dir)")
-    ap.add_argument("--out", default=None, help="output dir (default <run>/robustness; "
-                    "<run>/robustness_seed<s> for --train_seed=s of a num_seeds > 1 run)")
+    ap.add_argument("--out", default=None, help="output dir (default <run>/robustness, "
+                    "robustness_heading_hold with --heading_hold, then _seed<s> for "
+                    "--train_seed=s of a num_seeds > 1 run)")
     ap.add_argument("--num_envs", type=int, default=4, help="envs per cell, robot and command")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--settle_seconds", type=float, default=2.0)
@@ -320,11 +321,13 @@ def main(argv=None):
         ap.error(f"unknown robots {bad}; available: {ROBOTS}")
     commands = [float(v) for v in args.commands.split(",")]
     policy = mcarl.load_policy(args.run, seed=args.train_seed)
-    if args.out is None:  # seed s of a num_seeds > 1 run: robustness_seed<s> (ablation.py's name)
+    if args.out is None:  # as eval_dir_name: _heading_hold, then _seed<s> of a num_seeds run
         from mcarl.evaluate import seed_of_run
 
         s = seed_of_run(args.run, args.train_seed)
-        out = os.path.join(args.run, "robustness" + ("" if s is None else f"_seed{s}"))
+        out = os.path.join(args.run, "robustness"
+                           + ("" if args.heading_hold is None else "_heading_hold")
+                           + ("" if s is None else f"_seed{s}"))
     else:
         out = args.out
     os.makedirs(out, exist_ok=True)

@@ -80,11 +80,13 @@ def train_cmd(variant: str, wd: str, args) -> List[str]:
 
 
 def validate(variants, args) -> None:
-    """Every variant's config with its overrides and each --eval_latencies value, checked by
-    launch/train.py --validate_only before anything trains (a latency longer than the policy
-    step fails here, naming eval.latency, not after hours of training)."""
+    """Every variant's config with its overrides, checked by launch/train.py --validate_only
+    before anything trains, with each --eval_latencies value (a latency longer than the
+    policy step or not a whole number of physics steps fails here, naming eval.latency, not
+    after hours of training). One launch per variant and latency, each a few seconds (an
+    import of jax); the resume check (run.check_resume_config) stays train.py's."""
     for v in variants:
-        for lat in [None] + parse_latencies(args.eval_latencies):
+        for lat in parse_latencies(args.eval_latencies) or [None]:
             extra = [] if lat is None else [f"--config.eval.latency={lat!r}"]
             _run(train_cmd(v, os.path.join(args.root, v), args) + extra + ["--validate_only"])
 
@@ -320,8 +322,9 @@ def write_table(root: str, variants, args=None) -> str:
                    if getattr(args, "grid_cells", DEFAULT_GRID_CELLS) != DEFAULT_GRID_CELLS
                    else "")
                 + "".join(f" --override={o}" for o in args.override)
-                + (f" --eval_latencies={args.eval_latencies}"
-                   if getattr(args, "eval_latencies", "") else "")
+                + (" --eval_latencies=" + ",".join(
+                    f"{x:g}" for x in parse_latencies(args.eval_latencies))
+                   if parse_latencies(getattr(args, "eval_latencies", "")) else "")
                 + (f" --eval_backend={args.eval_backend}"
                    if getattr(args, "eval_backend", "mjx") != "mjx" else "") + "`")
     md = table_markdown(data, title=desc)

@@ -21,7 +21,7 @@ Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}`` (
 for seed s of a num_seeds > 1 run; ``eval_heading_hold`` / ``eval_latency_<ms>ms`` with those
 flags: ``mcarl.evaluate.eval_dir_name``).
 
-Then (into ``--out``, default ``<run>/eval`` for one run, ``runs/eval_compare`` for several):
+Then (into ``--out``, default the run's eval dir for one run, ``runs/eval_compare`` for several):
 ``table.md`` (one Table 3 line per run, then each run's sweep table) / ``table.csv`` (one Table
 3 line per run), ``distance.md`` / ``distance.png`` (the
 D_weighted matrix of the four robots), ``transfer.csv`` and ``transfer_loss.png`` /
@@ -53,7 +53,8 @@ _MAX_FALL = flags.DEFINE_float("max_fall_rate", None, "Table 3 cell: the highest
 _COLLISIONS = flags.DEFINE_enum("collisions", "all", ["all", "feet"],
                                 "evaluation env collisions: all (trunk, hips, thighs, calves "
                                 "and feet touch the floor) or feet (as in training)")
-_REUSE = flags.DEFINE_bool("reuse", False, "reuse an existing <run>/eval/table.csv")
+_REUSE = flags.DEFINE_bool("reuse", False, "reuse the table.csv of the run's eval dir (<run>/eval "
+                           "or the name these flags give it) where it exists")
 _PATH = flags.DEFINE_enum("policy_path", "student", ["student", "teacher"],
                           "student: deployable (adaptation module); teacher: privileged "
                           "env factors (sim-only diagnostic, written to <run>/eval_teacher)")
@@ -75,29 +76,24 @@ _PER_ROBOT = flags.DEFINE_bool("per_robot", False, "compile one rollout per robo
                                "path) instead of all robots in one program")
 
 
-def _eval_dir(run):
-    from mcarl import evaluate as ev
-
-    return ev.eval_dir_name(_PATH.value, _HOLD.value, _LATENCY.value,
-                            ev.seed_of_run(run, _SEED.value))
-
-
 def _table_of(run):
-    """(Table 3 rows, sweep rows) of a run: evaluated now, or read back with --reuse."""
+    """(Table 3 rows, sweep rows, the run's eval dir) of a run: evaluated now, or read back
+    with --reuse from the dir an evaluation with these flags writes."""
     from mcarl import evaluate as ev
 
-    path = os.path.join(run, _eval_dir(run), "table.csv")
+    ev_dir = ev.default_eval_dir(run, _PATH.value, _SEED.value, _HOLD.value, _LATENCY.value)
+    path = os.path.join(ev_dir, "table.csv")
     if _REUSE.value and os.path.isfile(path):
         rows = ev.read_csv(path)
         for r in rows:
             for k in ("variant", "inputs", "curriculum", "train_robot", "robot"):
                 r[k] = "" if r.get(k) is None else str(r[k])
-        sweep_path = os.path.join(run, _eval_dir(run), "sweep.csv")
+        sweep_path = os.path.join(ev_dir, "sweep.csv")
         sweep = ev.read_csv(sweep_path) if os.path.isfile(sweep_path) else []
         for r in sweep:
             r["robot"] = str(r["robot"])
         print(f"{run}: reusing {path}")
-        return rows, sweep
+        return rows, sweep, ev_dir
     res = ev.evaluate(
         run, seed=_SEED.value, step=_STEP.value, robots=_ROBOTS.value,
         speeds=None if _SPEEDS.value is None else [float(v) for v in _SPEEDS.value],
@@ -107,7 +103,7 @@ def _table_of(run):
         speeds_per_call=_PER_CALL.value, heading_hold=_HOLD.value, latency=_LATENCY.value,
         backend=_BACKEND.value)
     print(f"{run}: wrote {res.out_dir}")
-    return res.table, res.sweep
+    return res.table, res.sweep, res.out_dir
 
 
 def main(argv):
@@ -130,14 +126,15 @@ def main(argv):
         weights = w[0] if len(w) == 1 else np.asarray(w)
 
     evaluated = [_table_of(r) for r in runs]
-    tables = [t for t, _ in evaluated]
+    tables = [t for t, _, _ in evaluated]
     robots = list(dict.fromkeys(row["robot"] for t in tables for row in t))
-    out = _OUT.value or (os.path.join(runs[0], _eval_dir(runs[0])) if len(runs) == 1
+    # one run: its own eval dir (the one just written or reused)
+    out = _OUT.value or (evaluated[0][2] if len(runs) == 1
                          else os.path.join("runs", "eval_compare"))
     os.makedirs(out, exist_ok=True)
 
     md = ev.table3_markdown(tables, robots)
-    sweeps = [(run, sweep) for run, (_, sweep) in zip(runs, evaluated)]
+    sweeps = [(run, sweep) for run, (_, sweep, _) in zip(runs, evaluated)]
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(ev.report_markdown(md, sweeps))
     with open(os.path.join(out, "table.csv"), "w", newline="") as f:

@@ -508,7 +508,7 @@ def _latency_dirs(wd: str) -> Dict[float, Dict[int, str]]:
 
     out: Dict[float, Dict[int, str]] = {}
     for d in sorted(os.listdir(wd)) if os.path.isdir(wd) else []:
-        m = re.fullmatch(r"eval_latency_([0-9.]+)ms_seed(\d+)", d)
+        m = re.fullmatch(r"eval_latency_([0-9.e+-]+)ms_seed(\d+)", d)
         if m and os.path.isfile(os.path.join(wd, d, "eval.json")):
             with open(os.path.join(wd, d, "eval.json")) as f:
                 lat = json.load(f)["settings"].get("latency")
@@ -532,7 +532,11 @@ def ablation_latency(root: str, variants) -> List[str]:
         seeds0 = {int(d[len("eval_seed"):]): os.path.join(wd, d) for d in os.listdir(wd)
                   if d.startswith("eval_seed") and d[len("eval_seed"):].isdigit()
                   and os.path.isfile(os.path.join(wd, d, "eval.json"))}
-        for lat, dirs in [(0.0, seeds0)] + sorted(lats.items()):
+        # the plain evaluation's latency as it recorded it (None: the env's nominal 0 ms)
+        lat0 = next((float(x) for x in (json.load(open(os.path.join(d, "eval.json")))
+                                        .get("settings", {}).get("latency")
+                                        for d in seeds0.values()) if x is not None), 0.0)
+        for lat, dirs in [(lat0, seeds0)] + sorted(lats.items()):
             cells = []
             for r in robots:
                 got, falls = [], []

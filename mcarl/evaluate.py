@@ -28,13 +28,15 @@ are off (nominal friction, payload, motor strength, ...) unless ``noisy=True``; 
 joint-angle noise of the config stays, so the envs differ.
 
 Action latency (config ``eval.latency``; ``launch/evaluate.py --latency``): None (default)
-leaves the env's own latency factor -- none without ``noisy``, the training range with it; a
-number of seconds (0 up to one policy step) runs every env of the sweep that late, by the
-env's rule (the previous PD target held for ``round(latency / sim_dt)`` physics steps of each
-policy step, ``envs.factors.latency_substeps``): in MJX the factor's range is pinned to
-``(latency, latency)``, in MuJoCo C it is ``sim2sim.evaluate(latency=...)``, the same rule
-(tests/test_sim2sim.py compares the two at 10 ms). The training range is 0-20 ms, so the
-default 0 ms is its edge; a robot's own loop delay (a few ms to ~20 ms) is read with this.
+leaves the env's own latency factor -- its nominal value (0 clipped into the factor's range:
+0 ms for the training range 0-20 ms) without ``noisy``, the training range with it; a whole
+number of physics steps (a multiple of ``sim_dt``, 0 up to one policy step) runs every env of
+the sweep that late, by the env's rule (the previous PD target held for ``latency / sim_dt``
+physics steps of each policy step, ``envs.factors.latency_substeps``): in MJX the factor's
+range is pinned to ``(latency, latency)``, in MuJoCo C it is ``sim2sim.evaluate(latency=...)``,
+the same rule (tests/test_sim2sim.py compares the two at 10 ms). The default 0 ms is the
+training range's edge; a robot's own loop delay (a few ms to ~20 ms) is read with this. The
+student path only: pinning the range would move the teacher's normalised privileged latency.
 The output goes to ``<run>/eval_latency_<ms>ms`` (``eval_dir_name``).
 
 Backends (config ``eval.backend``; ``launch/evaluate.py --backend``)
@@ -92,7 +94,7 @@ command whose fall rate is >= ``max_fall_rate``** (50 %); commands above that fi
 not count even if fewer envs fell there. A robot whose lowest command already fails gets
 0.0 +- 0.0 (the paper's A1 / Mini Cheetah zeros).
 
-Files (in ``<run>/eval/`` unless ``out_dir``): ``sweep.csv`` (one row per robot and speed),
+Files (in ``<run>/eval/`` unless ``out_dir``; ``eval_dir_name`` gives the other defaults): ``sweep.csv`` (one row per robot and speed),
 ``table.csv`` (one row per robot: the Table 3 entry), ``table.md`` (the Table 3 markdown, its
 definition, then the sweep table: vx, vy, yaw-rate error, heading change and fall rate per robot
 and command), ``eval.json`` (settings, definition, every number).
@@ -197,14 +199,20 @@ class Settings:
         return self
 
     def check_latency(self, env_config) -> "Settings":
-        """``latency`` against the policy step of ``env_config`` (decimation x sim_dt): the
-        env holds a stale target for at most one policy step."""
+        """``latency`` against ``env_config``: at most one policy step (decimation x sim_dt:
+        the env holds a stale target for at most that) and a whole number of physics steps
+        (the env holds whole steps: 2.5 ms at 5 ms steps would run as 0 ms)."""
         if self.latency is not None:
-            step = float(env_config.decimation * env_config.sim_dt)
+            dt, n = float(env_config.sim_dt), int(env_config.decimation)
+            step = n * dt
+            allowed = ", ".join(f"{k * dt:g}" for k in range(n + 1))
             if self.latency > step + 1e-9:
                 raise ValueError(f"eval.latency: {self.latency!r} s is more than one policy "
-                                 f"step ({step:g} s = decimation {env_config.decimation} x "
-                                 f"sim_dt {env_config.sim_dt:g}); allowed [0, {step:g}] s")
+                                 f"step ({step:g} s = decimation {n} x sim_dt {dt:g}); "
+                                 f"allowed {allowed} s")
+            if abs(self.latency / dt - round(self.latency / dt)) > 1e-6:
+                raise ValueError(f"eval.latency: {self.latency!r} s is not a whole number of "
+                                 f"physics steps (sim_dt {dt:g} s); allowed {allowed} s")
         return self
 
 
@@ -492,6 +500,13 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
     return sweep_in_calls(settings, run_call)
 
 
+def nominal_latency(env_config) -> float:
+    """The latency (s) the env applies with its factors nominal: 0 clipped into the factor's
+    range (the MuJoCo C backend's latency when ``settings.latency`` is None)."""
+    lo, hi = (float(v) for v in env_config.factors.latency)
+    return float(min(max(0.0, lo), hi))
+
+
 def mujoco_models(settings: Settings, env_config) -> list:
     """The MuJoCo C models of the ``mujoco`` backend, one per robot: the project's MJCF of the
     robot exactly as the MJX evaluation env builds it (``settings.collisions``, the env
@@ -542,7 +557,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
                                settle_seconds=settings.settle_seconds, seed=seed,
                                threads=threads or default_threads(),
                                heading_hold=settings.heading_hold,
-                               latency=settings.latency or 0.0, **fall)
+                               latency=(nominal_latency(base_env) if settings.latency is None
+                                        else settings.latency), **fall)
         out = {}
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
@@ -669,7 +685,7 @@ def eval_dir_name(policy_path: str, heading_hold=None, latency=None, seed=None) 
     """The default output dir name (in the run dir) of an evaluation: ``eval``, then
     ``_heading_hold`` with a heading loop, ``_latency_<ms>ms`` with a latency set and
     ``_seed<s>`` for one seed of a ``num_seeds > 1`` run (``seed``; None for a one-seed run), e.g.
-    ``eval_latency_10ms``, ``eval_heading_hold_latency_2.5ms``, ``eval_seed1`` (the name
+    ``eval_latency_10ms``, ``eval_heading_hold_latency_15ms``, ``eval_seed1`` (the name
     launch/ablation.py gives its per-seed evaluations)."""
     out = EVAL_DIRS[policy_path] + ("" if heading_hold is None else HOLD_SUFFIX)
     if latency is not None:
@@ -677,6 +693,32 @@ def eval_dir_name(policy_path: str, heading_hold=None, latency=None, seed=None) 
     if seed is not None:
         out += f"_seed{int(seed)}"
     return out
+
+
+def seed_part(config, seed: int) -> Optional[int]:
+    """``seed`` for a config that trains several seeds in one program (``num_seeds > 1``),
+    else None: the seed part of the default output dir names."""
+    return int(seed) if int(config.get("num_seeds", 1) or 1) > 1 else None
+
+
+def default_eval_dir(run: str, policy_path: str = "student", seed: int = 0,
+                     heading_hold=None, latency=None) -> str:
+    """The dir ``evaluate(run, ...)`` writes by default, without evaluating (e.g. to reuse its
+    files): ``heading_hold`` / ``latency`` None take the run's ``config.eval`` values, as
+    ``evaluate`` does."""
+    from mcarl import api
+
+    run_dir, _, _ = api.resolve_checkpoint(run)
+    base = run_dir if run_dir is not None else os.path.abspath(run)
+    path = os.path.join(base, "config.json")
+    cfg = {}
+    if os.path.isfile(path):
+        with open(path) as f:
+            cfg = json.load(f)
+    e = cfg.get("eval") or {}
+    hold = heading_hold if heading_hold is not None else e.get("heading_hold")
+    lat = latency if latency is not None else e.get("latency")
+    return os.path.join(base, eval_dir_name(policy_path, hold, lat, seed_part(cfg, seed)))
 
 
 def seed_of_run(run: str, seed: int) -> Optional[int]:
@@ -690,8 +732,7 @@ def seed_of_run(run: str, seed: int) -> Optional[int]:
     if not os.path.isfile(path):
         return None
     with open(path) as f:
-        n = int(json.load(f).get("num_seeds", 1) or 1)
-    return int(seed) if n > 1 else None
+        return seed_part(json.load(f), seed)
 
 
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
@@ -704,7 +745,9 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     speeds_per_call, heading_hold, latency, backend
     (None = the run's ``config.eval`` value; the teacher path, ``noisy=True`` and
     ``per_robot`` exist in MJX only, so without a ``backend`` they evaluate there). Both
-    backends write the same ``<run>/eval/`` (``eval.json`` names the backend).
+    backends write the same ``<run>/eval/`` (``eval.json`` names the backend; the name with
+    a heading loop, a latency or one seed of a ``num_seeds > 1`` run: ``eval_dir_name``; the
+    seed dirs are launch/ablation.py's, so evaluating an ablation's seed replaces its cell).
     ``collisions``: the evaluation env's collisions, "all" (full body, default) or "feet",
     whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a
@@ -719,6 +762,10 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
                                              or per_robot):
         overrides["backend"] = "mjx"  # what only the MJX path has, asked for without a backend
     settings = settings_from_config(config, collisions=collisions, **overrides)
+    if policy_path != "student" and settings.latency is not None:
+        raise ValueError("eval.latency: the student path only; the teacher reads the latency "
+                         "factor normalised by its range, which the pinned range would move "
+                         "(evaluate the teacher without a latency)")
     if policy_path != "student" and settings.backend != "mjx":
         raise ValueError(f"policy_path={policy_path!r} reads the env's privileged factors: "
                          "it needs backend='mjx' (launch/evaluate.py --backend=mjx)")
@@ -743,9 +790,9 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     if write:
         if out_dir is None:
             base = run_dir if run_dir is not None else os.path.abspath(run)
-            seed_part = seed if int(config.get("num_seeds", 1) or 1) > 1 else None
             out_dir = os.path.join(base, eval_dir_name(policy_path, settings.heading_hold,
-                                                       settings.latency, seed_part))
+                                                       settings.latency,
+                                                       seed_part(config, seed)))
         os.makedirs(out_dir, exist_ok=True)
         _write_csv(os.path.join(out_dir, "sweep.csv"), sweep, SWEEP_FIELDS)
         _write_csv(os.path.join(out_dir, "table.csv"), table, TABLE_FIELDS)

@@ -1078,6 +1078,8 @@ def _noise_sensors(sensors) -> tuple:
 def _noise_sensors_per_model(x, n_models: int) -> List[tuple]:
     """``noise_sensors`` of each model: one sequence of names (every model) or a list of
     ``n_models`` sequences (one per model)."""
+    if x is None:
+        return [NOISE_SENSORS] * n_models
     if isinstance(x, str):
         return [_noise_sensors(x)]  # raises: a string is not a sequence of names
     x = list(x)

@@ -127,7 +127,6 @@ def test_latency_evaluations_named_and_resumed(tmp_path, monkeypatch):
     got = [(c[-3].rsplit(os.sep, 1)[1], c[-1]) for c in cmds]
     assert got == [("eval_latency_10ms_seed0", "0.01"), ("eval_latency_20ms_seed0", "0.02"),
                    ("eval_latency_20ms_seed1", "0.02")]
-    assert all("latency=lat" in c[2] for c in cmds)
     for bad in ("-0.01", "10ms", "inf"):
         with pytest.raises(ValueError, match="--eval_latencies"):
             ablation.parse_latencies(bad)
@@ -136,7 +135,7 @@ def test_latency_evaluations_named_and_resumed(tmp_path, monkeypatch):
     table_root = str(tmp_path / "table")
     os.makedirs(table_root)
     a = argparse.Namespace(root=table_root, scale="quickstart", num_seeds=2, seed=0,
-                           total_env_steps=0, override=[], eval_latencies="0.01,0.02")
+                           total_env_steps=0, override=[], eval_latencies="0.01, 0.020")
     assert " --eval_latencies=0.01,0.02`" in ablation.write_table(table_root, ["p3"], a)
 
 

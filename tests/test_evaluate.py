@@ -419,7 +419,7 @@ def test_bad_eval_settings():
         with pytest.raises(ValueError, match="eval.latency"):
             ev.Settings(("go1",), (1.0,), 2, 1.0, 0.2, latency=bad).validate()
     assert ev.eval_dir_name("student", None, 0.01) == "eval_latency_10ms"
-    assert ev.eval_dir_name("teacher", 1.0, 0.0025) == "eval_teacher_heading_hold_latency_2.5ms"
+    assert ev.eval_dir_name("teacher", 1.0, 0.015) == "eval_teacher_heading_hold_latency_15ms"
 
 
 def test_default_dirs_name_the_seed_of_a_several_seed_run(tmp_path):
@@ -432,7 +432,17 @@ def test_default_dirs_name_the_seed_of_a_several_seed_run(tmp_path):
         assert ev.seed_of_run(str(run), 1) == want
         assert ev.seed_of_run(str(run / "checkpoints" / "7"), 1) == want  # a step dir
     assert ev.eval_dir_name("student", None, None, 1) == "eval_seed1"
+    # (curriculum_eval's dirs take the same seed part)
+    assert ev.seed_part({"num_seeds": 2}, 1) == 1 and ev.seed_part({"num_seeds": 1}, 1) is None
     assert ev.eval_dir_name("student", 1.0, 0.02, 0) == "eval_heading_hold_latency_20ms_seed0"
+    # the dir evaluate() writes without evaluating: config.eval's latency / heading loop unless
+    # given (what launch/evaluate.py --reuse reads)
+    run = tmp_path / "run2"
+    (run / "config.json").write_text(json.dumps({"num_seeds": 2, "eval": {"latency": 0.01,
+                                                                          "heading_hold": None}}))
+    assert ev.default_eval_dir(str(run), seed=1) == str(run / "eval_latency_10ms_seed1")
+    assert ev.default_eval_dir(str(run), "teacher", 0, heading_hold=1.0, latency=0.02) == str(
+        run / "eval_teacher_heading_hold_latency_20ms_seed0")
 
 
 def test_default_eval_speeds():
@@ -838,6 +848,17 @@ def test_latency_setting(evaluated, tmp_path):
     for backend in ("mjx", "mujoco"):
         with pytest.raises(ValueError, match="eval.latency: 0.05 s is more than one policy"):
             ev.evaluate_policy(policy, dataclasses.replace(s, backend=backend, latency=0.05))
+        # 2.5 ms at 5 ms physics steps would run as 0 ms: refused, the allowed values named
+        with pytest.raises(ValueError, match=r"0.0025 s is not a whole number of physics "
+                                             r"steps \(sim_dt 0.005 s\); allowed 0, 0.005, "):
+            ev.evaluate_policy(policy, dataclasses.replace(s, backend=backend, latency=0.0025))
+    with pytest.raises(ValueError, match="eval.latency: the student path only"):
+        ev.evaluate(run["workdir"], policy_path="teacher", latency=0.01, write=False, **tiny)
+    # None: MuJoCo C runs the env's nominal latency, 0 clipped into the factor's range
+    assert ev.nominal_latency(policy.config.env) == 0.0
+    shifted = copy.deepcopy(policy.config.env)
+    shifted.factors.latency = (0.005, 0.02)
+    assert ev.nominal_latency(shifted) == 0.005
     c = copy.deepcopy(policy.config)
     c.eval.latency = 0.05
     with pytest.raises(ValueError, match="eval.latency"):

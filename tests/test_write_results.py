@@ -318,3 +318,11 @@ def test_ablation_latency_table_beside_the_0ms_cells(tmp_path):
                     "| P3 | 10 ms | 2 | 1.10 ± 0.10 (25%) | - | - | - |",
                     "| P3 | 20 ms | 1 | 0.50 ± 0.00 (100%) | - | - | - |"]
     assert "--latency=<s>" in lines[2] and "MuJoCo C" in lines[2]
+    # the plain evaluation's row is labelled with the latency it recorded (a config's own)
+    for k in (0, 1):
+        p = tmp_path / "p3" / f"eval_seed{k}" / "eval.json"
+        d = json.loads(p.read_text())
+        d["settings"]["latency"] = 0.005
+        p.write_text(json.dumps(d))
+    rows = [ln for ln in wr.ablation_latency(str(tmp_path), ["p3"]) if ln.startswith("| P")]
+    assert rows[0].startswith("| P3 | 5 ms | 2 | 0.90 ± 0.10")
