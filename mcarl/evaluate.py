@@ -701,20 +701,25 @@ def seed_part(config, seed: int) -> Optional[int]:
     return int(seed) if int(config.get("num_seeds", 1) or 1) > 1 else None
 
 
-def default_eval_dir(run: str, policy_path: str = "student", seed: int = 0,
-                     heading_hold=None, latency=None) -> str:
-    """The dir ``evaluate(run, ...)`` writes by default, without evaluating (e.g. to reuse its
-    files): ``heading_hold`` / ``latency`` None take the run's ``config.eval`` values, as
-    ``evaluate`` does."""
+def _run_dir_and_config(run: str):
+    """(the dir a run's default outputs go to, its ``config.json`` as a dict or {})."""
     from mcarl import api
 
     run_dir, _, _ = api.resolve_checkpoint(run)
     base = run_dir if run_dir is not None else os.path.abspath(run)
     path = os.path.join(base, "config.json")
-    cfg = {}
-    if os.path.isfile(path):
-        with open(path) as f:
-            cfg = json.load(f)
+    if not os.path.isfile(path):
+        return base, {}
+    with open(path) as f:
+        return base, json.load(f)
+
+
+def default_eval_dir(run: str, policy_path: str = "student", seed: int = 0,
+                     heading_hold=None, latency=None) -> str:
+    """The dir ``evaluate(run, ...)`` writes by default, without evaluating (e.g. to reuse its
+    files): ``heading_hold`` / ``latency`` None take the run's ``config.eval`` values, as
+    ``evaluate`` does."""
+    base, cfg = _run_dir_and_config(run)
     e = cfg.get("eval") or {}
     hold = heading_hold if heading_hold is not None else e.get("heading_hold")
     lat = latency if latency is not None else e.get("latency")
@@ -725,14 +730,7 @@ def seed_of_run(run: str, seed: int) -> Optional[int]:
     """``seed`` where the run at ``run`` (a run dir or checkpoint path) trained several seeds in
     one program (its ``config.json`` has ``num_seeds > 1``), else None: the seed part of the
     default output dirs, so that evaluating seed 1 does not overwrite seed 0's files."""
-    from mcarl import api
-
-    run_dir, _, _ = api.resolve_checkpoint(run)
-    path = os.path.join(run_dir if run_dir is not None else os.path.abspath(run), "config.json")
-    if not os.path.isfile(path):
-        return None
-    with open(path) as f:
-        return seed_part(json.load(f), seed)
+    return seed_part(_run_dir_and_config(run)[1], seed)
 
 
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
