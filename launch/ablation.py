@@ -312,6 +312,7 @@ def write_table(root: str, variants, args=None) -> str:
         # as typed from the current directory where it is below it; args.root: the root the
         # table was made for (write_results re-makes it from an archived copy elsewhere)
         typed = getattr(args, "root", None) or root
+        lats = parse_latencies(getattr(args, "eval_latencies", ""))
         rel = os.path.relpath(typed)
         shown = typed if rel.startswith("..") else rel
         desc = (f"`python launch/ablation.py --root={shown} --variants={','.join(variants)} "
@@ -322,9 +323,7 @@ def write_table(root: str, variants, args=None) -> str:
                    if getattr(args, "grid_cells", DEFAULT_GRID_CELLS) != DEFAULT_GRID_CELLS
                    else "")
                 + "".join(f" --override={o}" for o in args.override)
-                + (" --eval_latencies=" + ",".join(
-                    f"{x:g}" for x in parse_latencies(args.eval_latencies))
-                   if parse_latencies(getattr(args, "eval_latencies", "")) else "")
+                + (" --eval_latencies=" + ",".join(f"{x:g}" for x in lats) if lats else "")
                 + (f" --eval_backend={args.eval_backend}"
                    if getattr(args, "eval_backend", "mjx") != "mjx" else "") + "`")
     md = table_markdown(data, title=desc)

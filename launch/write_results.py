@@ -532,18 +532,24 @@ def ablation_latency(root: str, variants) -> List[str]:
         seeds0 = {int(d[len("eval_seed"):]): os.path.join(wd, d) for d in os.listdir(wd)
                   if d.startswith("eval_seed") and d[len("eval_seed"):].isdigit()
                   and os.path.isfile(os.path.join(wd, d, "eval.json"))}
+
+        def read(dirs):  # {seed: eval.json}
+            out = {}
+            for k in sorted(dirs):
+                with open(os.path.join(dirs[k], "eval.json")) as f:
+                    out[k] = json.load(f)
+            return out
+
+        plain = read(seeds0)
         # the plain evaluation's latency as it recorded it (None: the env's nominal 0 ms)
-        lat0 = next((float(x) for x in (json.load(open(os.path.join(d, "eval.json")))
-                                        .get("settings", {}).get("latency")
-                                        for d in seeds0.values()) if x is not None), 0.0)
-        for lat, dirs in [(lat0, seeds0)] + sorted(lats.items()):
+        lat0 = next((float(e["settings"]["latency"]) for e in plain.values()
+                     if e.get("settings", {}).get("latency") is not None), 0.0)
+        for lat, evals in [(lat0, plain)] + [(x, read(d)) for x, d in sorted(lats.items())]:
+            backends.update(e.get("backend", "mjx") for e in evals.values())
             cells = []
             for r in robots:
                 got, falls = [], []
-                for k in sorted(dirs):
-                    with open(os.path.join(dirs[k], "eval.json")) as f:
-                        ev = json.load(f)
-                    backends.add(ev.get("backend", "mjx"))
+                for ev in evals.values():
                     t = {row["robot"]: row for row in ev["table"]}
                     if r in t:
                         got.append(float(t[r]["speed_mean"]))
@@ -556,7 +562,7 @@ def ablation_latency(root: str, variants) -> List[str]:
                     cells.append(f"{m:.2f} ± {sd:.2f} ({ablation._mean_std(falls)[0]:.0%})")
                 else:
                     cells.append("-")
-            rows.append(f"| {v.upper()} | {lat * 1000:g} ms | {len(dirs)} | "
+            rows.append(f"| {v.upper()} | {lat * 1000:g} ms | {len(evals)} | "
                         + " | ".join(cells) + " |")
     if not rows:
         return []
