@@ -8,7 +8,8 @@
     python launch/evaluate.py --run=runs/p3 --per_robot    # the former path: a compile per robot
     python launch/evaluate.py --run=runs/quickstart --latency=0.01   # every env 10 ms late
     python launch/evaluate.py --run=runs/quickstart --backend=mjx   # in MJX (MuJoCo C is the
-                                                                    # CPU scales' default)
+                                              # CPU scales' default), in runs/quickstart/eval_mjx
+    python launch/evaluate.py --run=runs/p3 --robots=go1 --speeds=1 --out=/tmp/go1   # a quick look
 
 Each run is evaluated with mcarl/evaluate.py (the deterministic student policy on every robot
 of ``config.eval.robots`` with its true morphology / control vector, a forward-speed sweep from
@@ -19,9 +20,11 @@ batch with ``--backend=mujoco``, the quickstart and long scales' default); the f
 yaw-rate error, heading change and fall rate.
 Per run this writes ``<run>/eval/{sweep.csv, table.csv, table.md, eval.json}`` (``eval_seed<s>``
 for seed s of a num_seeds > 1 run; ``eval_heading_hold`` / ``eval_latency_<ms>ms`` with those
-flags: ``mcarl.evaluate.eval_dir_name``).
+flags, ``eval_mjx`` with the backend that is not the run's own: ``mcarl.evaluate.eval_dir_name``;
+``--out`` for one run). An eval dir holding an evaluation with other settings (robots, speeds,
+envs, ...) is not replaced without ``--overwrite``: the run fails first, naming them.
 
-Then (into ``--out``, default the run's eval dir for one run, ``runs/eval_compare`` for several):
+Then (into the one run's eval dir, or ``--out`` for several, default ``runs/eval_compare``):
 ``table.md`` (one Table 3 line per run, then each run's sweep table) / ``table.csv`` (one Table
 3 line per run), ``distance.md`` / ``distance.png`` (the
 D_weighted matrix of the four robots), ``transfer.csv`` and ``transfer_loss.png`` /
@@ -58,7 +61,12 @@ _REUSE = flags.DEFINE_bool("reuse", False, "reuse the table.csv of the run's eva
 _PATH = flags.DEFINE_enum("policy_path", "student", ["student", "teacher"],
                           "student: deployable (adaptation module); teacher: privileged "
                           "env factors (sim-only diagnostic, written to <run>/eval_teacher)")
-_OUT = flags.DEFINE_string("out", None, "output dir of the comparison files")
+_OUT = flags.DEFINE_string("out", None, "output dir: of the eval files with one --run (default "
+                           "the run's eval dir), of the comparison files with several runs "
+                           "(default runs/eval_compare)")
+_OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace a run's eval dir that holds an "
+                               "evaluation with other settings (without it that fails, naming "
+                               "them, before anything is rolled out)")
 _WEIGHTS = flags.DEFINE_list("weights", None, "D_weighted w_k: one value or 14 (default 1)")
 _HOLD = flags.DEFINE_float("heading_hold", None, "gain (1/s) of an operator's heading loop on "
                            "the yaw-rate command (default config.eval.heading_hold: none)")
@@ -76,12 +84,16 @@ _PER_ROBOT = flags.DEFINE_bool("per_robot", False, "compile one rollout per robo
                                "path) instead of all robots in one program")
 
 
-def _table_of(run):
+def _table_of(run, one_run: bool):
     """(Table 3 rows, sweep rows, the run's eval dir) of a run: evaluated now, or read back
     with --reuse from the dir an evaluation with these flags writes."""
     from mcarl import evaluate as ev
 
-    ev_dir = ev.default_eval_dir(run, _PATH.value, _SEED.value, _HOLD.value, _LATENCY.value)
+    # one run with --out: its eval files go there; else the run's default eval dir
+    out_dir = _OUT.value if one_run else None
+    ev_dir = out_dir or ev.default_eval_dir(run, _PATH.value, _SEED.value, _HOLD.value,
+                                            _LATENCY.value, _BACKEND.value, _NOISY.value,
+                                            _PER_ROBOT.value)
     path = os.path.join(ev_dir, "table.csv")
     if _REUSE.value and os.path.isfile(path):
         rows = ev.read_csv(path)
@@ -101,7 +113,7 @@ def _table_of(run):
         noisy=_NOISY.value, max_fall_rate=_MAX_FALL.value, policy_path=_PATH.value,
         collisions=_COLLISIONS.value, per_robot=_PER_ROBOT.value,
         speeds_per_call=_PER_CALL.value, heading_hold=_HOLD.value, latency=_LATENCY.value,
-        backend=_BACKEND.value)
+        backend=_BACKEND.value, out_dir=out_dir, overwrite=_OVERWRITE.value)
     print(f"{run}: wrote {res.out_dir}")
     return res.table, res.sweep, res.out_dir
 
@@ -125,7 +137,7 @@ def main(argv):
         w = [float(v) for v in _WEIGHTS.value]
         weights = w[0] if len(w) == 1 else np.asarray(w)
 
-    evaluated = [_table_of(r) for r in runs]
+    evaluated = [_table_of(r, len(runs) == 1) for r in runs]
     tables = [t for t, _, _ in evaluated]
     robots = list(dict.fromkeys(row["robot"] for t in tables for row in t))
     # one run: its own eval dir (the one just written or reused)

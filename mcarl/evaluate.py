@@ -94,16 +94,20 @@ command whose fall rate is >= ``max_fall_rate``** (50 %); commands above that fi
 not count even if fewer envs fell there. A robot whose lowest command already fails gets
 0.0 +- 0.0 (the paper's A1 / Mini Cheetah zeros).
 
-Files (in ``<run>/eval/`` unless ``out_dir``; ``eval_dir_name`` gives the other defaults): ``sweep.csv`` (one row per robot and speed),
-``table.csv`` (one row per robot: the Table 3 entry), ``table.md`` (the Table 3 markdown, its
-definition, then the sweep table: vx, vy, yaw-rate error, heading change and fall rate per robot
-and command), ``eval.json`` (settings, definition, every number).
+Files (in ``<run>/eval/`` unless ``out_dir``; ``eval_dir_name`` gives the other defaults, e.g.
+``eval_mjx`` for the backend that is not the run's ``config.eval.backend``): ``sweep.csv`` (one
+row per robot and speed), ``table.csv`` (one row per robot: the Table 3 entry), ``table.md``
+(the Table 3 markdown, its definition, then the sweep table: vx, vy, yaw-rate error, heading
+change and fall rate per robot and command), ``eval.json`` (settings, definition, every
+number; written last, each file atomically). A default dir holding an evaluation made with
+other settings is not replaced unless asked (``evaluate(overwrite=True)``).
 """
 from __future__ import annotations
 
 import copy
 import csv
 import dataclasses
+import io
 import json
 import os
 from typing import Any, Dict, List, Optional, Sequence, Tuple
@@ -650,12 +654,22 @@ def report_markdown(table3_md: str, sweeps: Sequence[Tuple[str, Sequence[Dict[st
     return "".join(parts)
 
 
+def _write_text(path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file renamed over it): a fault leaves
+    the old file or the new one, never half of one."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
 def _write_csv(path, rows, fields):
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fields, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fields, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
+    _write_text(path, buf.getvalue())
 
 
 def read_csv(path) -> List[Dict[str, Any]]:
@@ -681,18 +695,42 @@ EVAL_DIRS = {"student": "eval", "teacher": "eval_teacher"}
 HOLD_SUFFIX = "_heading_hold"  # <run>/eval_heading_hold: the evaluation with a heading loop
 
 
-def eval_dir_name(policy_path: str, heading_hold=None, latency=None, seed=None) -> str:
+def eval_dir_name(policy_path: str, heading_hold=None, latency=None, seed=None,
+                  backend=None) -> str:
     """The default output dir name (in the run dir) of an evaluation: ``eval``, then
-    ``_heading_hold`` with a heading loop, ``_latency_<ms>ms`` with a latency set and
-    ``_seed<s>`` for one seed of a ``num_seeds > 1`` run (``seed``; None for a one-seed run), e.g.
-    ``eval_latency_10ms``, ``eval_heading_hold_latency_15ms``, ``eval_seed1`` (the name
-    launch/ablation.py gives its per-seed evaluations)."""
+    ``_heading_hold`` with a heading loop, ``_latency_<ms>ms`` with a latency set, ``_<backend>``
+    when the simulator is not the run's own ``config.eval.backend`` (``backend``; None = the
+    run's own: ``backend_part``) and ``_seed<s>`` for one seed of a ``num_seeds > 1`` run
+    (``seed``; None for a one-seed run), e.g. ``eval_latency_10ms``,
+    ``eval_heading_hold_latency_15ms``, ``eval_mjx`` (MJX on a CPU-scale run, whose default is
+    MuJoCo C), ``eval_seed1`` (the name launch/ablation.py gives its per-seed evaluations)."""
     out = EVAL_DIRS[policy_path] + ("" if heading_hold is None else HOLD_SUFFIX)
     if latency is not None:
         out += f"_latency_{round(float(latency) * 1000.0, 6):g}ms"
+    if backend is not None:
+        if backend not in BACKENDS:
+            raise ValueError(f"eval.backend: {backend!r}; allowed {BACKENDS}")
+        out += f"_{backend}"
     if seed is not None:
         out += f"_seed{int(seed)}"
     return out
+
+
+def run_backend(config) -> str:
+    """The simulator a run evaluates in by default: its ``config.eval.backend`` (runs trained
+    before the field existed: MJX, as ``settings_from_config``)."""
+    e = config.get("eval") or {}
+    return str(e.get("backend") or "mjx")
+
+
+def backend_part(config, backend: str, policy_path: str = "student") -> Optional[str]:
+    """``backend`` where it is not the run's own (``run_backend``), else None: the backend part
+    of the default dir names, so an MJX evaluation of a run that evaluates in MuJoCo C (README:
+    ``--backend=mjx``) does not replace its ``eval/``. None on the teacher path, which exists in
+    MJX only."""
+    if policy_path != "student" or backend == run_backend(config):
+        return None
+    return backend
 
 
 def seed_part(config, seed: int) -> Optional[int]:
@@ -715,15 +753,27 @@ def _run_dir_and_config(run: str):
 
 
 def default_eval_dir(run: str, policy_path: str = "student", seed: int = 0,
-                     heading_hold=None, latency=None) -> str:
+                     heading_hold=None, latency=None, backend=None, noisy: bool = False,
+                     per_robot: bool = False) -> str:
     """The dir ``evaluate(run, ...)`` writes by default, without evaluating (e.g. to reuse its
-    files): ``heading_hold`` / ``latency`` None take the run's ``config.eval`` values, as
-    ``evaluate`` does."""
+    files): ``heading_hold`` / ``latency`` / ``backend`` None take the run's ``config.eval``
+    values, and ``noisy`` / ``per_robot`` / the teacher path mean MJX, as ``evaluate`` does."""
     base, cfg = _run_dir_and_config(run)
     e = cfg.get("eval") or {}
     hold = heading_hold if heading_hold is not None else e.get("heading_hold")
     lat = latency if latency is not None else e.get("latency")
-    return os.path.join(base, eval_dir_name(policy_path, hold, lat, seed_part(cfg, seed)))
+    be = _backend_asked(backend, policy_path, noisy, per_robot) or run_backend(cfg)
+    return os.path.join(base, eval_dir_name(policy_path, hold, lat, seed_part(cfg, seed),
+                                            backend_part(cfg, be, policy_path)))
+
+
+def _backend_asked(backend, policy_path: str, noisy, per_robot) -> Optional[str]:
+    """The backend an evaluation was asked for: ``backend``, or MJX where what only the MJX
+    path has (the teacher path, ``noisy``, ``per_robot``) is asked for without one; None =
+    the run's ``config.eval.backend``."""
+    if backend is None and (policy_path != "student" or noisy or per_robot):
+        return "mjx"
+    return backend
 
 
 def seed_of_run(run: str, seed: int) -> Optional[int]:
@@ -736,16 +786,20 @@ def seed_of_run(run: str, seed: int) -> Optional[int]:
 def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
              out_dir: Optional[str] = None, key=None, write: bool = True,
              policy_path: str = "student", collisions: str = "all", per_robot: bool = False,
-             **overrides) -> EvalResult:
+             overwrite: bool = False, **overrides) -> EvalResult:
     """Evaluate a run dir (or checkpoint step dir) and write its eval files.
 
     ``overrides``: robots, speeds, num_envs, seconds, settle_seconds, noisy, max_fall_rate,
     speeds_per_call, heading_hold, latency, backend
     (None = the run's ``config.eval`` value; the teacher path, ``noisy=True`` and
-    ``per_robot`` exist in MJX only, so without a ``backend`` they evaluate there). Both
-    backends write the same ``<run>/eval/`` (``eval.json`` names the backend; the name with
-    a heading loop, a latency or one seed of a ``num_seeds > 1`` run: ``eval_dir_name``; the
-    seed dirs are launch/ablation.py's, so evaluating an ablation's seed replaces its cell).
+    ``per_robot`` exist in MJX only, so without a ``backend`` they evaluate there).
+    Files go to ``out_dir``, by default ``<run>/eval/`` or the name ``eval_dir_name`` gives a
+    heading loop, a latency, the other backend than the run's ``config.eval.backend``
+    (``eval_mjx``) or one seed of a ``num_seeds > 1`` run (launch/ablation.py's seed dirs).
+    A default dir already holding an evaluation with other settings (``replaced_settings``:
+    robots, speeds, envs, seconds, noise, ...) is not replaced: that fails before anything is
+    rolled out, naming the fields, unless ``overwrite`` (an evaluation with the same settings,
+    e.g. of a newer checkpoint, replaces the old one).
     ``collisions``: the evaluation env's collisions, "all" (full body, default) or "feet",
     whatever the run trained with.
     ``policy_path="teacher"``: the training-time actor on privileged env factors (a
@@ -756,9 +810,8 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
 
     policy = api.load_policy(run, seed=seed, step=step, policy_path=policy_path)
     config = policy.config
-    if overrides.get("backend") is None and (policy_path != "student" or overrides.get("noisy")
-                                             or per_robot):
-        overrides["backend"] = "mjx"  # what only the MJX path has, asked for without a backend
+    overrides["backend"] = _backend_asked(overrides.get("backend"), policy_path,
+                                          overrides.get("noisy"), per_robot)
     settings = settings_from_config(config, collisions=collisions, **overrides)
     if policy_path != "student" and settings.latency is not None:
         raise ValueError("eval.latency: the student path only; the teacher reads the latency "
@@ -767,14 +820,6 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     if policy_path != "student" and settings.backend != "mjx":
         raise ValueError(f"policy_path={policy_path!r} reads the env's privileged factors: "
                          "it needs backend='mjx' (launch/evaluate.py --backend=mjx)")
-    sweep = evaluate_policy(policy, settings, key=key, per_robot=per_robot)
-    table = table_rows(sweep, settings, variant=str(config.variant),
-                       inputs=INPUT_NAMES.get(config.network.input_set,
-                                              config.network.input_set),
-                       curriculum=CURRICULUM_NAMES.get(config.curriculum.kind,
-                                                       config.curriculum.kind),
-                       train_robot=str(config.env.robot))
-    md = report_markdown(table3_markdown([table], settings.robots), [("", sweep)])
     run_dir, _, _ = api.resolve_checkpoint(run)
     meta = dict(run=os.path.abspath(run), checkpoint_step=policy.step, seed=seed,
                 policy_path=policy_path,
@@ -784,19 +829,60 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
                 variant=config.variant, train_robot=config.env.robot,
                 train_collisions=str(config.env.get("collisions", "feet")),
                 settings=dataclasses.asdict(settings), definition=DEFINITION)
+    if write and out_dir is None:
+        base = run_dir if run_dir is not None else os.path.abspath(run)
+        out_dir = os.path.join(base, eval_dir_name(
+            policy_path, settings.heading_hold, settings.latency, seed_part(config, seed),
+            backend_part(config, settings.backend, policy_path)))
+        diffs = {} if overwrite else replaced_settings(out_dir, meta)
+        if diffs:
+            said = "; ".join(f"{k}: {old!r} there, {new!r} now" for k, (old, new) in
+                             diffs.items())
+            raise ValueError(
+                f"{out_dir} holds an evaluation with other settings ({said}); it is not "
+                "replaced: write elsewhere (launch/evaluate.py --out=DIR, evaluate(out_dir=)) "
+                "or replace it (--overwrite, evaluate(overwrite=True))")
+    sweep = evaluate_policy(policy, settings, key=key, per_robot=per_robot)
+    table = table_rows(sweep, settings, variant=str(config.variant),
+                       inputs=INPUT_NAMES.get(config.network.input_set,
+                                              config.network.input_set),
+                       curriculum=CURRICULUM_NAMES.get(config.curriculum.kind,
+                                                       config.curriculum.kind),
+                       train_robot=str(config.env.robot))
+    md = report_markdown(table3_markdown([table], settings.robots), [("", sweep)])
     res = EvalResult(sweep=sweep, table=table, settings=settings, markdown=md, meta=meta)
     if write:
-        if out_dir is None:
-            base = run_dir if run_dir is not None else os.path.abspath(run)
-            out_dir = os.path.join(base, eval_dir_name(policy_path, settings.heading_hold,
-                                                       settings.latency,
-                                                       seed_part(config, seed)))
         os.makedirs(out_dir, exist_ok=True)
+        # eval.json last: a dir whose eval.json is there holds a whole evaluation
         _write_csv(os.path.join(out_dir, "sweep.csv"), sweep, SWEEP_FIELDS)
         _write_csv(os.path.join(out_dir, "table.csv"), table, TABLE_FIELDS)
-        with open(os.path.join(out_dir, "table.md"), "w") as f:
-            f.write(md)
-        with open(os.path.join(out_dir, "eval.json"), "w") as f:
-            json.dump(dict(meta, sweep=sweep, table=table), f, indent=1)
+        _write_text(os.path.join(out_dir, "table.md"), md)
+        _write_text(os.path.join(out_dir, "eval.json"),
+                    json.dumps(dict(meta, sweep=sweep, table=table), indent=1))
         res.out_dir = out_dir
     return res
+
+
+# what replaced_settings compares besides ``settings``; not the checkpoint step: evaluating a
+# newer checkpoint of a run that trained on is what the default dir is for
+_SAME_FIELDS = ("policy_path", "seed", "backend")
+
+
+def replaced_settings(out_dir: str, meta: Dict[str, Any]) -> Dict[str, Tuple[Any, Any]]:
+    """Where the evaluation in ``out_dir/eval.json`` was made with other settings than
+    ``meta`` (``evaluate``'s record): {field: (there, now)}; {} without one (or with a file cut
+    off mid-write, which holds nothing to keep). Fields an older eval.json lacks count as the
+    same."""
+    path = os.path.join(out_dir, "eval.json")
+    try:
+        with open(path) as f:
+            old = json.load(f)
+    except (OSError, ValueError):
+        return {}
+    new = json.loads(json.dumps(meta))  # tuples as the lists eval.json holds
+    diffs = {k: (old[k], new[k]) for k in _SAME_FIELDS if k in old and old[k] != new.get(k)}
+    old_s = old.get("settings") or {}
+    for k, v in new["settings"].items():
+        if k in old_s and old_s[k] != v:
+            diffs[f"settings.{k}"] = (old_s[k], v)
+    return diffs

@@ -445,6 +445,66 @@ def test_default_dirs_name_the_seed_of_a_several_seed_run(tmp_path):
         run / "eval_teacher_heading_hold_latency_20ms_seed0")
 
 
+def test_default_dirs_name_the_backend_that_is_not_the_runs_own(tmp_path):
+    """The backend a run's config.eval names writes eval/, the other one eval_<backend> (the
+    README's --backend=mjx on a CPU-scale run no longer replaces its MuJoCo C eval/); noisy /
+    per_robot mean MJX; the teacher path (MJX only) keeps eval_teacher; a run older than the
+    field evaluates in MJX."""
+    assert ev.eval_dir_name("student", None, 0.01, 1, "mjx") == "eval_latency_10ms_mjx_seed1"
+    with pytest.raises(ValueError, match="eval.backend: 'bullet'"):
+        ev.eval_dir_name("student", backend="bullet")
+    cpu, old = tmp_path / "cpu", tmp_path / "old"
+    for run, cfg in ((cpu, {"eval": {"backend": "mujoco"}}), (old, {"eval": {}})):
+        (run / "checkpoints" / "7" / "state").mkdir(parents=True)
+        (run / "config.json").write_text(json.dumps(cfg))
+    d = lambda run, **kw: os.path.basename(ev.default_eval_dir(str(run), **kw))  # noqa: E731
+    assert d(cpu) == "eval" and d(cpu, backend="mujoco") == "eval"
+    assert d(cpu, backend="mjx") == d(cpu, noisy=True) == d(cpu, per_robot=True) == "eval_mjx"
+    assert d(cpu, policy_path="teacher") == "eval_teacher"
+    assert d(old) == d(old, backend="mjx") == "eval" and d(old, backend="mujoco") == \
+        "eval_mujoco"
+
+
+def test_an_eval_dir_with_other_settings_is_not_replaced(evaluated, tmp_path, monkeypatch):
+    """Evaluating into a default eval dir that holds an evaluation made with other settings
+    fails before anything is rolled out, naming each field with its old and new value, and
+    leaves the files as they were; overwrite=True replaces them, and so does an evaluation
+    with the same settings (a newer checkpoint's); a cut-off eval.json holds nothing to keep."""
+    run, res = evaluated
+    wd = str(tmp_path / "run")
+    shutil.copytree(run["workdir"], wd)  # this test's own copy of the fixture's eval/
+    eval_json = os.path.join(wd, "eval", "eval.json")
+    with open(eval_json) as f:
+        before = f.read()
+    rolled = []
+
+    def fake_rollout(policy, settings, **kw):
+        rolled.append(settings)
+        return [dict(r, num_envs=settings.num_envs) for r in res.sweep]
+
+    monkeypatch.setattr(ev, "evaluate_policy", fake_rollout)
+    with pytest.raises(ValueError, match=r"eval holds an evaluation with other settings "
+                                         r"\(settings.num_envs: 2 there, 3 now; "
+                                         r"settings.seconds: 1.0 there, 2.0 now\).*--overwrite"):
+        ev.evaluate(wd, **dict(TINY, num_envs=3, seconds=2.0))
+    assert not rolled
+    with open(eval_json) as f:
+        assert f.read() == before
+    assert ev.replaced_settings(os.path.join(wd, "eval"), dict(
+        json.loads(before), backend="mujoco")) == {"backend": ("mjx", "mujoco")}
+    out = ev.evaluate(wd, overwrite=True, **dict(TINY, num_envs=3, seconds=2.0))
+    assert out.out_dir == os.path.join(wd, "eval") and len(rolled) == 1
+    with open(eval_json) as f:
+        assert json.load(f)["settings"]["num_envs"] == 3
+    ev.evaluate(wd, **dict(TINY, num_envs=3, seconds=2.0))  # the same settings: replaced
+    assert len(rolled) == 2
+    with open(eval_json, "w") as f:
+        f.write(before[:100])  # cut off mid-write
+    ev.evaluate(wd, **TINY)
+    assert len(rolled) == 3 and not any(n.endswith(".tmp") or ".tmp" in n
+                                        for n in os.listdir(os.path.join(wd, "eval")))
+
+
 def test_default_eval_speeds():
     from mcarl import config as mcfg
 
@@ -817,7 +877,8 @@ def test_latency_setting(evaluated, tmp_path):
     run, _ = evaluated
     tiny = dict(TINY, robots=("go1", "a1"), speeds_per_call=0)  # one call: the direct batch
     res = ev.evaluate(run["workdir"], backend="mujoco", latency=0.01, **tiny)
-    assert res.out_dir == os.path.join(run["workdir"], "eval_latency_10ms")
+    # the run's own backend is MJX (test scale): MuJoCo C's files get the backend's name
+    assert res.out_dir == os.path.join(run["workdir"], "eval_latency_10ms_mujoco")
     with open(os.path.join(res.out_dir, "eval.json")) as f:
         assert json.load(f)["settings"]["latency"] == 0.01
     res0 = ev.evaluate(run["workdir"], backend="mujoco", write=False, **tiny)
