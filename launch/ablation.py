@@ -83,12 +83,17 @@ def validate(variants, args) -> None:
     """Every variant's config with its overrides, checked by launch/train.py --validate_only
     before anything trains, with each --eval_latencies value (a latency longer than the
     policy step or not a whole number of physics steps fails here, naming eval.latency, not
-    after hours of training). One launch per variant and latency, each a few seconds (an
-    import of jax); the resume check (run.check_resume_config) stays train.py's."""
+    after hours of training), and each variant's workdir as ``train`` will launch it: a
+    variant with checkpoints resumes, so its config (the overrides) must be the one it was
+    started with (run.check_resume_config; the eval section is free) -- also for a variant
+    already trained, whose cells would otherwise be tabled under a command that did not train
+    it. One launch per variant and latency, each a few seconds (an import of jax)."""
     for v in variants:
+        wd = os.path.join(args.root, v)
+        resume = ["--resume"] if os.path.isdir(os.path.join(wd, "checkpoints")) else []
         for lat in parse_latencies(args.eval_latencies) or [None]:
             extra = [] if lat is None else [f"--config.eval.latency={lat!r}"]
-            _run(train_cmd(v, os.path.join(args.root, v), args) + extra + ["--validate_only"])
+            _run(train_cmd(v, wd, args) + resume + extra + ["--validate_only"])
 
 
 def train(variant: str, wd: str, args) -> None:

@@ -9,8 +9,9 @@
 
 Writes ``<workdir>/config.json``, ``metrics.csv``, TensorBoard events under ``tb/`` and orbax
 checkpoints of the whole train state under ``checkpoints/``. Invalid configs fail before any
-compile with a message naming the field (``--validate_only``: only that check, nothing
-built or written). See mcarl/run.py.
+compile with a message naming the field (``--validate_only``: only that check and the
+workdir's -- a fresh start over an earlier run's checkpoints, or a ``--resume`` with another
+config, is refused as the launch would refuse it -- nothing built or written). See mcarl/run.py.
 """
 import os
 import sys
@@ -27,7 +28,8 @@ _OVERWRITE = flags.DEFINE_bool("overwrite", False, "move an earlier run in workd
                                 "<workdir>/.replaced/<time>/ and start over")
 _MAX_IT = flags.DEFINE_integer("max_iterations", None, "stop after this many iterations")
 _VALIDATE = flags.DEFINE_bool("validate_only", False, "check the config (with its overrides) "
-                              "as a launch would and exit: nothing is built or written")
+                              "and the workdir (with --resume / --overwrite) as a launch "
+                              "would and exit: nothing is built or written")
 
 
 def main(argv):
@@ -35,13 +37,21 @@ def main(argv):
     from absl import logging
 
     logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint step at INFO
+    from mcarl import run
+
     if _VALIDATE.value:
         from mcarl import config as mcfg
 
-        mcfg.validate(_CONFIG.value)  # raises ValueError naming the field
-        print(f"config valid: variant {_CONFIG.value.variant}, scale {_CONFIG.value.scale}")
+        config = _CONFIG.value
+        mcfg.validate(config)  # raises ValueError naming the field
+        workdir = os.path.abspath(_WORKDIR.value or config.run.workdir)
+        # the workdir as this launch would find it (a resume's config against the saved one)
+        what = run.check_workdir(config, workdir, resume=_RESUME.value,
+                                 overwrite=_OVERWRITE.value)
+        said = {"fresh": "a fresh start", "resume": "resumes with this config",
+                "overwrite": "the earlier run would be moved aside"}[what]
+        print(f"config valid: variant {config.variant}, scale {config.scale}; {workdir}: {said}")
         return
-    from mcarl import run
 
     out = run.train(_CONFIG.value, _WORKDIR.value, resume=_RESUME.value,
                     overwrite=_OVERWRITE.value, max_iterations=_MAX_IT.value)

@@ -396,6 +396,30 @@ def check_resume_config(config, workdir: str) -> None:
             "continue the run as it was started, or train into a new workdir.")
 
 
+def check_workdir(config, workdir: str, *, resume: bool = False,
+                  overwrite: bool = False) -> str:
+    """``prepare_workdir``'s checks, touching nothing (launch/train.py --validate_only runs
+    them): raises ValueError where the launch would be refused, else returns what it would do:
+    "resume" (the config checked by :func:`check_resume_config`), "fresh" or "overwrite"."""
+    if resume and overwrite:
+        raise ValueError("resume and overwrite: choose one (continue the run in the workdir, or "
+                         "move it aside and start over)")
+    if resume:
+        check_resume_config(config, workdir)
+        return "resume"
+    if overwrite:
+        return "overwrite"
+    steps = _checkpoint_steps(workdir)
+    if steps:
+        raise ValueError(
+            f"workdir {workdir} already holds checkpoints of an earlier run (steps "
+            f"{steps[0]}..{steps[-1]}): a fresh run there would keep that run's newest "
+            "checkpoint as its own. Pass --resume to continue it, --overwrite to move it "
+            f"aside (to {os.path.join(workdir, '.replaced')}/) and start over, or another "
+            "--workdir.")
+    return "fresh"
+
+
 def prepare_workdir(config, workdir: str, *, resume: bool = False,
                     overwrite: bool = False) -> Optional[str]:
     """Check (and with ``overwrite`` clear) ``workdir`` before a run starts; nothing compiles.
@@ -408,22 +432,8 @@ def prepare_workdir(config, workdir: str, *, resume: bool = False,
       ``<workdir>/.replaced/<time>/`` first (nothing is deleted) and returns that path
       (None if the workdir was empty).
     """
-    if resume and overwrite:
-        raise ValueError("resume and overwrite: choose one (continue the run in the workdir, or "
-                         "move it aside and start over)")
-    if resume:
-        check_resume_config(config, workdir)
+    if check_workdir(config, workdir, resume=resume, overwrite=overwrite) != "overwrite":
         return None
-    steps = _checkpoint_steps(workdir)
-    if not steps and not overwrite:
-        return None
-    if not overwrite:
-        raise ValueError(
-            f"workdir {workdir} already holds checkpoints of an earlier run (steps "
-            f"{steps[0]}..{steps[-1]}): a fresh run there would keep that run's newest "
-            "checkpoint as its own. Pass --resume to continue it, --overwrite to move it "
-            f"aside (to {os.path.join(workdir, '.replaced')}/) and start over, or another "
-            "--workdir.")
     names = [n for n in os.listdir(workdir) if n != ".replaced"] if os.path.isdir(workdir) else []
     if not names:
         return None

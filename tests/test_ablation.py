@@ -139,19 +139,44 @@ def test_latency_evaluations_named_and_resumed(tmp_path, monkeypatch):
     assert " --eval_latencies=0.01,0.02`" in ablation.write_table(table_root, ["p3"], a)
 
 
-def test_validate_only_refuses_a_latency_longer_than_the_policy_step():
+def test_validate_only_refuses_a_latency_longer_than_the_policy_step(tmp_path):
     """launch/train.py --validate_only (what ablation.py runs before training): the config and
-    its overrides checked, nothing built; eval.latency over one policy step fails naming it."""
+    its overrides checked, nothing built; eval.latency over one policy step fails naming it;
+    the workdir is checked as the launch would find it: a fresh start over an earlier run's
+    checkpoints is refused, a --resume with another training field fails naming it, with
+    the started config (an eval field changed) it passes; nothing is written."""
     import subprocess
 
+    from mcarl import checkpoint as ckpt
+    from mcarl import config as mcfg
+
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    wd = tmp_path / "run"
     base = [sys.executable, os.path.join(root, "launch", "train.py"),
             "--config=" + os.path.join(root, "configs", "p3.py") + ":quickstart",
-            "--validate_only"]
-    ok = subprocess.run(base + ["--config.eval.latency=0.01"], capture_output=True, text=True,
-                        cwd=root)
-    assert ok.returncode == 0 and "config valid" in ok.stdout, ok.stderr[-2000:]
-    bad = subprocess.run(base + ["--config.eval.latency=0.05"], capture_output=True, text=True,
-                         cwd=root)
+            f"--workdir={wd}", "--validate_only"]
+
+    def launch(*extra):
+        return subprocess.run(base + list(extra), capture_output=True, text=True, cwd=root)
+
+    ok = launch("--config.eval.latency=0.01")
+    assert ok.returncode == 0 and "config valid" in ok.stdout and "a fresh start" in ok.stdout, \
+        ok.stderr[-2000:]
+    bad = launch("--config.eval.latency=0.05")
     assert bad.returncode != 0 and "eval.latency: 0.05 s is more than one policy step" in (
         bad.stderr), bad.stderr[-2000:]
+    # an earlier run's checkpoints and config.json in the workdir
+    (wd / "checkpoints" / "25").mkdir(parents=True)
+    (wd / "config.json").write_text(json.dumps(ckpt.to_jsonable(
+        mcfg.make("p3", "quickstart").to_dict())))
+    before = sorted(str(p) for p in wd.rglob("*"))
+    fresh = launch()
+    assert fresh.returncode != 0 and "already holds checkpoints" in fresh.stderr, \
+        fresh.stderr[-2000:]
+    other = launch("--resume", "--config.ppo.num_envs=128")
+    assert other.returncode != 0 and "ppo.num_envs: started with 256, now 128" in \
+        other.stderr, other.stderr[-2000:]
+    same = launch("--resume", "--config.eval.latency=0.01")
+    assert same.returncode == 0 and "resumes with this config" in same.stdout, \
+        same.stderr[-2000:]
+    assert sorted(str(p) for p in wd.rglob("*")) == before
