@@ -22,7 +22,7 @@ if [ -f runs/long_p3/eval/eval.json ]; then long=(--long=runs/long_p3)
 elif [ -f docs/results/runs/long/config.json ]; then long=(--long=docs/results/runs/long); fi
 python launch/write_results.py --quickstart="$(pick qs14 quickstart)" "${long[@]}" \
   --quickstart_title="Quickstart recipe with pushes (the README main command's recipe since pushes became the CPU scales' default), seed 2 (run qs14: --config.seed=2 --config.env.push.interval_s=10 --config.env.push.max_vel_xy=1.0)" \
-  --also "qs_s0=Quickstart without pushes (the README main command before that), seed 0: the command and seed of the archived qs7=$(pick quickstart qs_s0)" \
+  --also "qs_s0=Quickstart without pushes (the README main command before that), seed 0: the command and seed of the archived qs7=$(pick qs_s0 qs_s0)" \
   --also "qs13=Quickstart without pushes, seed 1 (--config.seed=1)=$(pick qs13 qs13)" \
   --also "qs15=Quickstart recipe with the linear tracking weight doubled (run qs15: qs14's seed 2 and pushes, --config.env.rewards.scales.tracking_lin_vel=6.0; one seed, not adopted)=$(pick qs15 qs15)" \
   --also "qs17=Quickstart recipe with the joints' dry friction as implicit damping in training (run qs17: qs14's seed 2 and pushes, --config.env.frictionloss_model=damping; evaluated in MuJoCo C, whose model has the friction-loss rows; one seed, not adopted)=$(pick qs17 qs17)" \

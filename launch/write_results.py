@@ -28,7 +28,7 @@ import os
 import shutil
 import subprocess
 import sys
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 TARGET_SPEEDS = (0.5, 1.0, 1.5)
 MIN_SPEED_RATIO = 0.85
@@ -342,6 +342,7 @@ def run_section(title: str, run: str, tag: str, docs_dir: str) -> List[str]:
     if not os.path.isdir(rob) and os.path.isdir(os.path.join(run, "robustness_seed0")):
         rob = os.path.join(run, "robustness_seed0")
     out += _eval_block(ev, run, cfg, metrics, tag, docs_dir, "")
+    out += run_latency(run, cfg["variant"])
     out += _curriculum_block(run)
     out += _grid_block(rob, run, tag, docs_dir, "")
     # the same with an operator's heading loop (launch/evaluate.py / bench/robustness.py
@@ -501,53 +502,74 @@ def ablation_section(title: str, root: str) -> List[str]:
             + ablation_curriculum(root, meta["variants"]))
 
 
-def _latency_dirs(wd: str) -> Dict[float, Dict[int, str]]:
-    """{latency (s): {seed: dir}} of a variant's evaluations at a latency
-    (``eval_latency_<ms>ms_seed<k>/eval.json``, launch/evaluate.py --latency --seed)."""
+_EVAL_DIR = r"eval(?:_latency_([0-9.e+-]+)ms)?(?:_(mjx|mujoco))?"
+
+
+def _seed_eval_dirs(wd: str, seeded: bool = True
+                    ) -> Dict[Tuple[str, Optional[float]], Dict[int, str]]:
+    """{(simulator, latency): {seed: dir}} of a run's evaluations with a plain student path:
+    ``eval`` (the run's own simulator), ``eval_<backend>`` (the other one) and
+    ``eval_latency_<ms>ms[_<backend>]`` (launch/evaluate.py [--backend] [--latency]), each with
+    ``_seed<k>`` where ``seeded`` (a launch/ablation.py variant: --seed; else seed 0); the
+    simulator is the one its eval.json names, the latency the one it recorded (None where the
+    dir name sets none: the config's own)."""
     import re
 
-    out: Dict[float, Dict[int, str]] = {}
+    out: Dict[Tuple[str, Optional[float]], Dict[int, str]] = {}
     for d in sorted(os.listdir(wd)) if os.path.isdir(wd) else []:
-        m = re.fullmatch(r"eval_latency_([0-9.e+-]+)ms_seed(\d+)", d)
-        if m and os.path.isfile(os.path.join(wd, d, "eval.json")):
-            with open(os.path.join(wd, d, "eval.json")) as f:
-                lat = json.load(f)["settings"].get("latency")
-            if lat is not None:
-                out.setdefault(float(lat), {})[int(m.group(2))] = os.path.join(wd, d)
+        m = re.fullmatch(_EVAL_DIR + (r"_seed(\d+)" if seeded else ""), d)
+        path = os.path.join(wd, d, "eval.json")
+        if not m or not os.path.isfile(path):
+            continue
+        with open(path) as f:
+            ev = json.load(f)
+        lat = None
+        if m.group(1) is not None:
+            lat = ev.get("settings", {}).get("latency")
+            if lat is None:
+                continue
+            lat = float(lat)
+        seed = int(m.group(3)) if seeded else 0
+        out.setdefault((ev.get("backend", "mjx"), lat), {})[seed] = os.path.join(wd, d)
     return out
 
 
-def ablation_latency(root: str, variants) -> List[str]:
-    """Table 3 at an action latency, beside the 0 ms evaluation (``eval_seed<k>``), for each
-    variant of an ablation root whose seeds were evaluated with ``launch/evaluate.py
-    --latency`` (``<variant>/eval_latency_<ms>ms_seed<k>/``); [] where none was."""
+def _latency_rows(label: str, wd: str, seeded: bool) -> Tuple[List[str], set]:
+    """The latency table's rows of one run (``label`` in the first column) and the simulators
+    they are in: per simulator, the run's own first (its 0 ms row: the plain evaluation), then
+    each other one a latency was evaluated in (its 0 ms row where it was run), each 0 ms row
+    followed by the latencies in increasing order; ([], set()) where no latency was evaluated."""
     ablation = _ablation()
-    robots, titles = ablation.ROBOT_ORDER, ablation.ROBOT_TITLES
-    rows, backends = [], set()
-    for v in variants:
-        wd = os.path.join(root, v)
-        lats = _latency_dirs(wd)
-        if not lats:
-            continue
-        seeds0 = {int(d[len("eval_seed"):]): os.path.join(wd, d) for d in os.listdir(wd)
-                  if d.startswith("eval_seed") and d[len("eval_seed"):].isdigit()
-                  and os.path.isfile(os.path.join(wd, d, "eval.json"))}
+    groups = _seed_eval_dirs(wd, seeded)
+    with_lat = {b for b, lat in groups if lat is not None}
+    if not with_lat:
+        return [], set()
 
-        def read(dirs):  # {seed: eval.json}
-            out = {}
-            for k in sorted(dirs):
-                with open(os.path.join(dirs[k], "eval.json")) as f:
-                    out[k] = json.load(f)
-            return out
+    def read(dirs):  # {seed: eval.json}
+        out = {}
+        for k in sorted(dirs):
+            with open(os.path.join(dirs[k], "eval.json")) as f:
+                out[k] = json.load(f)
+        return out
 
-        plain = read(seeds0)
+    def plain_name(k):
+        return f"eval_seed{k}" if seeded else "eval"
+
+    # the run's own simulator: the one its plain evaluation ran in
+    own = next((b for (b, lat), dirs in sorted(groups.items(), key=str)
+                if lat is None and any(os.path.basename(d) == plain_name(k)
+                                       for k, d in dirs.items())), None)
+    rows, used = [], set()
+    for b in ([own] if own else []) + sorted(with_lat - {own}):
+        plain = read(groups.get((b, None), {}))
         # the plain evaluation's latency as it recorded it (None: the env's nominal 0 ms)
         lat0 = next((float(e["settings"]["latency"]) for e in plain.values()
                      if e.get("settings", {}).get("latency") is not None), 0.0)
-        for lat, evals in [(lat0, plain)] + [(x, read(d)) for x, d in sorted(lats.items())]:
-            backends.update(e.get("backend", "mjx") for e in evals.values())
+        lats = sorted((lat, d) for (bb, lat), d in groups.items() if bb == b and lat is not None)
+        for lat, evals in ([(lat0, plain)] if plain else []) + [(x, read(d)) for x, d in lats]:
+            used.add(b)
             cells = []
-            for r in robots:
+            for r in ablation.ROBOT_ORDER:
                 got, falls = [], []
                 for ev in evals.values():
                     t = {row["robot"]: row for row in ev["table"]}
@@ -562,21 +584,56 @@ def ablation_latency(root: str, variants) -> List[str]:
                     cells.append(f"{m:.2f} ± {sd:.2f} ({ablation._mean_std(falls)[0]:.0%})")
                 else:
                     cells.append("-")
-            rows.append(f"| {v.upper()} | {lat * 1000:g} ms | {len(evals)} | "
-                        + " | ".join(cells) + " |")
+            rows.append(f"| {label} | {ablation.BACKEND_NAMES.get(b, b)} | {lat * 1000:g} ms | "
+                        f"{len(evals)} | " + " | ".join(cells) + " |")
+    return rows, used
+
+
+def _latency_table(command: str, dirs: str, rows: List[str], backends: set) -> List[str]:
+    ablation = _ablation()
+    robots, titles = ablation.ROBOT_ORDER, ablation.ROBOT_TITLES
+    where = " and ".join(ablation.BACKEND_NAMES.get(b, b) for b in sorted(backends))
+    return ["### Table 3 at an action latency", "",
+            f"`{command}` (every env's PD targets that late, the env's latency rule; "
+            f"mcarl/evaluate.py \"Action latency\"), {where}, written to {dirs}; 0 ms in the "
+            "run's own simulator is the evaluation above (the training range is 0-20 ms). Per "
+            "robot: the Table 3 cell, mean ± std over seeds, and in brackets the worst fall "
+            "rate at 0.5 / 1.0 / 1.5 m/s (mean over seeds); - where a robot was not "
+            "evaluated.", "",
+            "| Variant | simulator | latency | seeds | " + " | ".join(titles[r] for r in robots)
+            + " |", "|---|---|---|---|" + "---|" * len(robots)] + rows + [""]
+
+
+def ablation_latency(root: str, variants) -> List[str]:
+    """Table 3 at an action latency, beside the 0 ms evaluation, for each variant of an
+    ablation root whose seeds were evaluated with ``launch/evaluate.py --latency``
+    (``<variant>/eval_latency_<ms>ms[_<backend>]_seed<k>/``), per simulator: the run's own
+    (its 0 ms row ``eval_seed<k>``) and, where a latency was evaluated in it, the other one
+    (its 0 ms row ``eval_<backend>_seed<k>`` where that was run); [] where none was."""
+    rows, backends = [], set()
+    for v in variants:
+        r, b = _latency_rows(v.upper(), os.path.join(root, v), seeded=True)
+        rows += r
+        backends |= b
     if not rows:
         return []
-    where = " and ".join(ablation.BACKEND_NAMES.get(b, b) for b in sorted(backends))
-    shown = shown_path(root)
-    return ["### Table 3 at an action latency", "",
-            f"`python launch/evaluate.py --run={shown}/<variant> --seed=<k> --latency=<s>` "
-            "(every env's PD targets that late, the env's latency rule; mcarl/evaluate.py "
-            f"\"Action latency\"), {where}, written to `<variant>/eval_latency_<ms>ms_seed<k>`; "
-            "0 ms is the variant's evaluation above (the training range is 0-20 ms). Per "
-            "robot: the Table 3 cell, mean ± std over seeds, and in brackets the worst fall "
-            "rate at 0.5 / 1.0 / 1.5 m/s (mean over seeds).", "",
-            "| Variant | latency | seeds | " + " | ".join(titles[r] for r in robots) + " |",
-            "|---|---|---|" + "---|" * len(robots)] + rows + [""]
+    return _latency_table(
+        f"python launch/evaluate.py --run={shown_path(root)}/<variant> --seed=<k> --latency=<s>",
+        "`<variant>/eval_latency_<ms>ms_seed<k>` (with `--backend=<the other simulator>`: "
+        "`eval_latency_<ms>ms_<backend>_seed<k>`, its 0 ms row `eval_<backend>_seed<k>`)",
+        rows, backends)
+
+
+def run_latency(run: str, variant: str) -> List[str]:
+    """The same table for one run's ``eval_latency_<ms>ms[_<backend>]/`` (launch/evaluate.py
+    --run --latency [--backend]); [] where none was evaluated."""
+    rows, backends = _latency_rows(variant.upper(), run, seeded=False)
+    if not rows:
+        return []
+    return _latency_table(
+        f"python launch/evaluate.py --run={shown_path(run)} --latency=<s>",
+        "`eval_latency_<ms>ms` (with `--backend=<the other simulator>`: "
+        "`eval_latency_<ms>ms_<backend>`, its 0 ms row `eval_<backend>`)", rows, backends)
 
 
 def _seed_evals(root: str, variant: str, sub: str = "curriculum_eval") -> List[dict]:

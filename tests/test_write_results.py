@@ -293,31 +293,42 @@ def test_ablation_latency_table_beside_the_0ms_cells(tmp_path):
     """eval_latency_<ms>ms_seed<k>/ of a variant: one row per latency, the variant's 0 ms row
     (eval_seed<k>) first, each robot's Table 3 cell mean +- std over seeds and the worst fall
     rate at 0.5-1.5 m/s (mean over seeds); variants without such evaluations are left out, and
-    a root without any gives no section."""
+    a root without any gives no section. Latencies evaluated in the other simulator
+    (eval_latency_<ms>ms_<backend>_seed<k>) get their own rows after the run's own, with that
+    simulator's 0 ms row (eval_<backend>_seed<k>) where it was run."""
 
-    def put(variant, sub, seed, go1_cell, go1_falls, latency=None):
+    def put(variant, sub, seed, go1_cell, go1_falls, latency=None, backend="mujoco"):
         d = tmp_path / variant / (f"{sub}_seed{seed}")
         d.mkdir(parents=True)
         sweep = [dict(robot="go1", cmd_vx=v, fall_rate=f) for v, f in
                  zip((0.0, 0.5, 1.0, 1.5, 2.0), (0.0,) + go1_falls + (1.0,))]
         (d / "eval.json").write_text(json.dumps(dict(
-            backend="mujoco", settings=dict(latency=latency), sweep=sweep,
+            backend=backend, settings=dict(latency=latency), sweep=sweep,
             table=[dict(robot="go1", speed_mean=go1_cell)])))
 
     assert wr.ablation_latency(str(tmp_path), ["p3"]) == []
     put("p3", "eval", 0, 1.0, (0.0, 0.0, 0.25))
     put("p3", "eval", 1, 0.8, (0.0, 0.0, 0.0))
     assert wr.ablation_latency(str(tmp_path), ["p3"]) == []  # no latency evaluation yet
+    put("p3", "eval_mjx", 0, 0.7, (0.0, 0.0, 0.0), backend="mjx")
+    assert wr.ablation_latency(str(tmp_path), ["p3"]) == []  # still none
     put("p3", "eval_latency_10ms", 0, 1.2, (0.0, 0.5, 0.0), latency=0.01)
     put("p3", "eval_latency_10ms", 1, 1.0, (0.0, 0.0, 0.0), latency=0.01)
     put("p3", "eval_latency_20ms", 0, 0.5, (1.0, 1.0, 1.0), latency=0.02)
     put("p0", "eval", 0, 0.1, (0.0, 0.0, 0.0))  # no latency evaluations: no row
     lines = wr.ablation_latency(str(tmp_path), ["p0", "p3"])
     rows = [ln for ln in lines if ln.startswith("| P")]
-    assert rows == ["| P3 | 0 ms | 2 | 0.90 ± 0.10 (12%) | - | - | - |",
-                    "| P3 | 10 ms | 2 | 1.10 ± 0.10 (25%) | - | - | - |",
-                    "| P3 | 20 ms | 1 | 0.50 ± 0.00 (100%) | - | - | - |"]
-    assert "--latency=<s>" in lines[2] and "MuJoCo C" in lines[2]
+    assert rows == ["| P3 | MuJoCo C | 0 ms | 2 | 0.90 ± 0.10 (12%) | - | - | - |",
+                    "| P3 | MuJoCo C | 10 ms | 2 | 1.10 ± 0.10 (25%) | - | - | - |",
+                    "| P3 | MuJoCo C | 20 ms | 1 | 0.50 ± 0.00 (100%) | - | - | - |"]
+    assert "--latency=<s>" in lines[2] and "MuJoCo C" in lines[2] and "MJX" not in lines[2]
+    # a latency in the other simulator: its rows after the run's own, its 0 ms row first
+    put("p3", "eval_latency_20ms_mjx", 1, 0.3, (0.5, 1.0, 1.0), latency=0.02, backend="mjx")
+    lines = wr.ablation_latency(str(tmp_path), ["p3"])
+    rows = [ln for ln in lines if ln.startswith("| P")]
+    assert rows[3:] == ["| P3 | MJX | 0 ms | 1 | 0.70 ± 0.00 (0%) | - | - | - |",
+                        "| P3 | MJX | 20 ms | 1 | 0.30 ± 0.00 (100%) | - | - | - |"], rows
+    assert "MJX and MuJoCo C" in lines[2]
     # the plain evaluation's row is labelled with the latency it recorded (a config's own)
     for k in (0, 1):
         p = tmp_path / "p3" / f"eval_seed{k}" / "eval.json"
@@ -325,4 +336,32 @@ def test_ablation_latency_table_beside_the_0ms_cells(tmp_path):
         d["settings"]["latency"] = 0.005
         p.write_text(json.dumps(d))
     rows = [ln for ln in wr.ablation_latency(str(tmp_path), ["p3"]) if ln.startswith("| P")]
-    assert rows[0].startswith("| P3 | 5 ms | 2 | 0.90 ± 0.10")
+    assert rows[0].startswith("| P3 | MuJoCo C | 5 ms | 2 | 0.90 ± 0.10")
+
+
+def test_run_latency_table_of_a_single_run(tmp_path):
+    """A one-seed run's eval_latency_<ms>ms[_<backend>]/ (launch/evaluate.py --run --latency
+    [--backend]): the same table, seeds 1, the run's own simulator first; none without them."""
+
+    def put(sub, cell, falls, latency=None, backend="mujoco"):
+        d = tmp_path / sub
+        d.mkdir(parents=True)
+        sweep = [dict(robot="mini_cheetah", cmd_vx=v, fall_rate=f)
+                 for v, f in zip((0.5, 1.0, 1.5), falls)]
+        (d / "eval.json").write_text(json.dumps(dict(
+            backend=backend, settings=dict(latency=latency), sweep=sweep,
+            table=[dict(robot="mini_cheetah", speed_mean=cell)])))
+
+    put("eval", 1.4, (0.0, 0.0, 0.0))
+    assert wr.run_latency(str(tmp_path), "p3") == []
+    put("eval_mjx", 1.3, (0.0, 0.0, 0.25), backend="mjx")
+    put("eval_latency_20ms_mjx", 0.0, (0.75, 1.0, 1.0), latency=0.02, backend="mjx")
+    put("eval_latency_20ms", 0.2, (0.5, 1.0, 1.0), latency=0.02)
+    put("eval_latency_10ms_seed1", 9.0, (0.0, 0.0, 0.0), latency=0.01)  # a seed dir: not this
+    lines = wr.run_latency(str(tmp_path), "p3")
+    rows = [ln for ln in lines if ln.startswith("| P")]
+    assert rows == ["| P3 | MuJoCo C | 0 ms | 1 | - | - | 1.40 ± 0.00 (0%) | - |",
+                    "| P3 | MuJoCo C | 20 ms | 1 | - | - | 0.20 ± 0.00 (100%) | - |",
+                    "| P3 | MJX | 0 ms | 1 | - | - | 1.30 ± 0.00 (25%) | - |",
+                    "| P3 | MJX | 20 ms | 1 | - | - | 0.00 ± 0.00 (100%) | - |"], rows
+    assert f"--run={tmp_path} --latency=<s>" in lines[2] and "MJX and MuJoCo C" in lines[2]
