@@ -364,15 +364,6 @@ def validate(c: ml_collections.ConfigDict) -> None:
         _int_at_least(c, f"ppo.{name}")
     env_validate(c.env)
     make_curriculum(c.curriculum)  # resolves + checks the grid; builds no XLA program
-    # Mid-episode resampling draws from the env's own uniform sampler, whose bin ids (all 0)
-    # would reach the curriculum as the episode's bin: only a curriculum that ignores its
-    # events may be combined with it.
-    _require(not (c.env.command.resample_s > 0 and c.curriculum.kind != "uniform"),
-             "env.command.resample_s",
-             f"{c.env.command.resample_s!r} > 0 (mid-episode resampling from the env's own "
-             f"uniform sampler) cannot be combined with curriculum.kind="
-             f"{c.curriculum.kind!r}: the curriculum would be fed the sampler's bin ids; set "
-             f"env.command.resample_s=0 or curriculum.kind='uniform'")
     # NetworkConfig.validate checks the structure; its float/bool fields are checked here
     for name in ("init_log_std", "actor_out_scale"):
         v = c.network[name]

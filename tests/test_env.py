@@ -17,6 +17,7 @@ from mcarl.systems import morphology
 
 N = 4
 EP_STEPS = 5
+SEG_STEPS = 2  # command.resample_s: segments of 2, 2 and 1 steps in an episode
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +26,7 @@ def rand():
     cfg.episode_length_s = EP_STEPS * 0.02
     cfg.history_len = 4
     cfg.obs.add_noise = False
+    cfg.command.resample_s = SEG_STEPS * 0.02
     env = JoystickEnv(cfg)
     reset = jax.jit(jax.vmap(env.reset))
     step = jax.jit(jax.vmap(env.step))
@@ -165,20 +167,43 @@ def test_step_matches_mujoco_c(rand):
 
 
 def test_episode_end_resamples_and_reports(rand):
+    """Episode ends (new vectors, System, counters) and, with command.resample_s, command
+    segments: at each segment's end info['resample'] = 1, a new command from the env's
+    sampler, r_lin / r_ang = the segment's tracking sums over the full length it was to have
+    (2, 2, then the 1 step the 5-step episode has left: fall-aware, an early fall scores low),
+    episode_bin_id = the ended segment's bin; the sums restart with the next segment."""
     env, _, _, traj, _ = rand
     steps_done = np.zeros(N, int)
-    lin_sum = np.zeros(N)
+    seg_sum = np.zeros(N)
+    seg_ends = 0
     for t in range(1, len(traj)):
         s, sp = traj[t], traj[t - 1]
-        lin_sum += np.asarray(s.metrics["tracking_lin_vel"]) / (3.0 * 0.02)
+        seg_sum += np.asarray(s.metrics["tracking_lin_vel"]) / (3.0 * 0.02)
         steps_done += 1
         for i in range(N):
+            seg_start = (steps_done[i] - 1) // SEG_STEPS * SEG_STEPS
+            planned = min(SEG_STEPS, EP_STEPS - seg_start)
             if not float(s.done[i]):
                 assert float(s.info["first"][i]) == 0.0
                 np.testing.assert_array_equal(s.info["morph"][i], sp.info["morph"][i])
+                boundary = steps_done[i] % SEG_STEPS == 0
+                assert float(s.info["resample"][i]) == float(boundary)
+                if boundary:  # a segment ended mid-episode
+                    seg_ends += 1
+                    assert int(s.info["episode_bin_id"][i]) == int(sp.info["bin_id"][i])
+                    assert not np.allclose(s.info["command"][i], sp.info["command"][i])
+                    np.testing.assert_allclose(float(s.metrics["r_lin"][i]),
+                                               seg_sum[i] / planned, rtol=1e-4)
+                    assert 0.0 <= float(s.metrics["r_ang"][i]) <= 1.0
+                    assert float(s.info["ep_sums"]["raw_lin"][i]) == 0.0
+                    seg_sum[i] = 0.0
+                else:
+                    np.testing.assert_array_equal(s.info["command"][i], sp.info["command"][i])
+                    assert float(s.metrics["r_lin"][i]) == 0.0
                 continue
             # a new episode: first flag, fresh counters, new vectors and System
             assert float(s.info["first"][i]) == 1.0 and int(s.info["step"][i]) == 0
+            assert float(s.info["resample"][i]) == 0.0
             assert not np.allclose(s.info["morph"][i], sp.info["morph"][i])
             assert not np.allclose(s.info["sys"]["body_pos"][i], sp.info["sys"]["body_pos"][i])
             assert int(s.info["episode_bin_id"][i]) == int(sp.info["bin_id"][i])
@@ -188,19 +213,15 @@ def test_episode_end_resamples_and_reports(rand):
             assert trunc + term == 1.0  # a failure on the last step is a termination
             if n < EP_STEPS:
                 assert term == 1.0
-            # fall-aware: divided by the full episode length, so an early fall scores low
-            np.testing.assert_allclose(float(s.metrics["r_lin"][i]), lin_sum[i] / EP_STEPS,
+            # fall-aware: divided by the segment's full length, so an early fall scores low
+            np.testing.assert_allclose(float(s.metrics["r_lin"][i]), seg_sum[i] / planned,
                                        rtol=1e-4)
-            if n < EP_STEPS:
-                assert float(s.metrics["r_lin"][i]) <= n / EP_STEPS + 1e-6
             assert 0.0 <= float(s.metrics["r_ang"][i]) <= 1.0
             np.testing.assert_array_equal(np.asarray(s.obs["history"][i]),
                                           np.tile(np.asarray(s.obs["state"][i]), (4, 1)))
             steps_done[i] = 0
-            lin_sum[i] = 0.0
-        # non-final steps report no episode metrics
-        np.testing.assert_array_equal(np.asarray(s.metrics["r_lin"])[np.asarray(s.done) == 0], 0)
-    assert np.asarray(traj[EP_STEPS].done).sum() >= 1  # at least one time-out happened
+            seg_sum[i] = 0.0
+    assert seg_ends > 0
 
 
 def test_heading_and_drift_errors_integrate_the_physics_velocities(rand):

@@ -173,11 +173,12 @@ def test_invalid_config_fails_before_compile():
     with pytest.raises(ValueError, match="num_seeds"):
         mcfg.validate(c)
     c = _config()
-    c.env.command.resample_s = 2.0  # the env's own sampler's bin ids would reach HACL
-    with pytest.raises(ValueError, match=r"env\.command\.resample_s.*curriculum\.kind='hacl'"):
-        mcfg.validate(c)
-    c.curriculum.kind = "uniform"  # a curriculum that ignores its events: allowed
+    c.env.command.resample_s = 2.0  # command segments: the curriculum's events (allowed)
     mcfg.validate(c)
+    c.env.command.resample_s = 0.01  # shorter than a policy step (0.02 s)
+    with pytest.raises(ValueError, match=r"command\.resample_s: 0 \(off\) or at least one "
+                                         r"policy step \(0\.02 s\), got 0\.01"):
+        mcfg.validate(c)
 
 
 def test_resumed_csv_drops_rows_after_the_checkpoint(tmp_path):

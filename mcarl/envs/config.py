@@ -105,7 +105,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.command.low = (-1.0, -1.0, -1.0)
     c.command.high = (1.0, 1.0, 1.0)
     c.command.bins = (1, 1, 1)       # uniform sampler's bin grid (bin_id = ravelled cell index)
-    c.command.resample_s = 0.0       # mid-episode resampling period; 0 = off (paper: per episode)
+    # mid-episode resampling period (s); 0 = off (the paper: one command per episode). With a
+    # curriculum each segment is a curriculum event and gets the curriculum's next command
+    # (walk-these-ways' resampling_time, 10 s in its go1_config; joystick.py "Done and reset")
+    c.command.resample_s = 0.0
     # probability that an episode's command is (0, 0, 0): stand still (mujoco_playground's Go1
     # joystick draws a zero command with probability 0.1). Such an episode has bin id -1: the
     # curriculum neither sets its command nor scores it. 0 = off (the paper's sampling).
@@ -291,6 +294,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
     _number("gait.swing_height", g.swing_height, low=0)
     _number("gait.sigma", g.sigma, low=0, low_open=True)
     _number("command.resample_s", c.command.resample_s, low=0)  # 0 = off
+    if 0 < c.command.resample_s < c.decimation * c.sim_dt:
+        raise ValueError(f"command.resample_s: 0 (off) or at least one policy step "
+                         f"({c.decimation * c.sim_dt:g} s), got {c.command.resample_s}")
     _number("command.zero_prob", c.command.get("zero_prob", 0.0), low=0, high=1)
     _flag("factors.randomize", c.factors.randomize)
     from mcarl.envs import factors as faclib

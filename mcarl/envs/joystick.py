@@ -33,6 +33,12 @@ episode that falls after 2 s of perfect tracking scores 0.1 of a 20 s one, so a 
 failure (walk-these-ways divides by the fixed ``max_episode_length_s``, legged_gym by
 ``max_episode_length``; dividing by the actual length made falls count as success) and ``info['episode_bin_id']`` the bin of that episode's
 command; ``metrics['ep_<term>']`` are the episode sums of each scaled term (0 elsewhere).
+With ``command.resample_s`` > 0 an episode is cut into command segments of that length (the
+last one shorter where it does not divide the episode), as walk-these-ways' resampling_time:
+at each segment's end ``info['resample'] = 1`` (a learner's curriculum then sets the next
+command, ``set_commands``; without one the env's own sampler's draw stands), and ``r_lin`` /
+``r_ang`` are given for the segment that ended -- its tracking sums over the full length it was
+to have -- with ``info['episode_bin_id']`` its bin, so a curriculum scores each command it gave.
 
 State layout (``State.info``, all per env): sys (the per-env System leaves, sysbatch.py), morph
 (14), ctrl (8), factors (dict), command (3), bin_id, episode_bin_id, step, first, truncation,
@@ -397,6 +403,8 @@ class JoystickEnv(Env):
             "ep_sums": {k: jnp.float32(0.0) for k in rw.TERMS + ("raw_lin", "raw_ang")},
             "rng": k_rng,
         }
+        if self.resample_steps > 0:  # only then: older runs' checkpoints resume as they are
+            info["resample"] = jnp.float32(0.0)
         return dfields, obs, info
 
     def _reset_parts(self, key, rng, prev_bin, timeout):
@@ -575,11 +583,15 @@ class JoystickEnv(Env):
 
         # continuing branch: command resampling, obs, carries
         command, bin_id = info["command"], info["bin_id"]
+        # a command segment ends here (command.resample_s; never in a stand-still episode):
+        # the env draws the next command from its own sampler, a learner with a curriculum
+        # replaces it by the curriculum's (info['resample'], set_commands)
+        boundary = jnp.bool_(False)
         if self.resample_steps > 0:
             new_cmd, new_bin = self.command_sampler(k_cmd)
-            do = ((step_i % self.resample_steps) == 0) & (bin_id != STAND_BIN)
-            command = jnp.where(do, jnp.asarray(new_cmd, jnp.float32), command)
-            bin_id = jnp.where(do, jnp.asarray(new_bin, jnp.int32), bin_id)
+            boundary = ((step_i % self.resample_steps) == 0) & (bin_id != STAND_BIN)
+            command = jnp.where(boundary, jnp.asarray(new_cmd, jnp.float32), command)
+            bin_id = jnp.where(boundary, jnp.asarray(new_bin, jnp.int32), bin_id)
         s, priv = self._obs(qpos_s, qvel_s, (v_base, w_base, gravity), command, a,
                             info["factors"], k_obs)
         obs = dict(state.obs)
@@ -588,21 +600,40 @@ class JoystickEnv(Env):
         obs["privileged"] = priv
         if self.gait_on:
             obs["clock"] = self._clock(next_phase)
+        # the tracking sums are the command segment's: they restart with the next command
+        cont_sums = dict(ep_sums)
+        if self.resample_steps > 0:
+            for k in ("raw_lin", "raw_ang"):
+                cont_sums[k] = jnp.where(boundary, 0.0, ep_sums[k])
         cont_info = dict(info)
         cont_info.update(
             command=command, bin_id=bin_id, step=step_i, first=jnp.float32(0.0),
             truncation=jnp.float32(0.0), last_action=a, last_qvel=qd,
-            feet_air_time=air_time * ~contact_filt, last_contact=contact, ep_sums=ep_sums,
-            gait_phase=next_phase, heading_error=heading_err, drift_error=drift_err, rng=rng)
+            feet_air_time=air_time * ~contact_filt, last_contact=contact, ep_sums=cont_sums,
+            gait_phase=next_phase, heading_error=heading_err, drift_error=drift_err, rng=rng,
+            # the bin of the command segment this step ended (read where one ended)
+            episode_bin_id=info["bin_id"])
+        if self.resample_steps > 0:
+            cont_info["resample"] = boundary.astype(jnp.float32)
 
         n = step_i.astype(jnp.float32)
         dn = done.astype(jnp.float32)
+        # fall-aware normaliser: the full length the ending segment was to have (the episode's
+        # without resampling; with it, resample_steps, or what the episode had left)
         ep_len = jnp.float32(self.episode_steps)
+        if self.resample_steps > 0:
+            seg_start = ((step_i - 1) // self.resample_steps) * self.resample_steps
+            seg_len = jnp.minimum(self.resample_steps, self.episode_steps - seg_start)
+            ep_len = jnp.where(info["bin_id"] == STAND_BIN, ep_len, seg_len.astype(jnp.float32))
+            dn_seg = jnp.maximum(dn, boundary.astype(jnp.float32))
+        else:
+            dn_seg = dn
         metrics = {k: v for k, v in scaled.items()}
         metrics.update({f"ep_{k}": dn * ep_sums[k] for k in rw.TERMS})
         metrics.update(
-            # fall-aware: normalised by the full episode length, not the episode's own
-            r_lin=dn * ep_sums["raw_lin"] / ep_len, r_ang=dn * ep_sums["raw_ang"] / ep_len,
+            # fall-aware: normalised by the full episode (segment) length, not its own; given
+            # where an episode or, with command.resample_s, a command segment ended
+            r_lin=dn_seg * ep_sums["raw_lin"] / ep_len, r_ang=dn_seg * ep_sums["raw_ang"] / ep_len,
             nan_resets=bad.astype(jnp.float32), terminated=terminated.astype(jnp.float32),
             episode_length=dn * n,
             # per-step kinematics for logging (body-frame base velocity vs the command)

@@ -16,9 +16,11 @@ One iteration
 -------------
 1. Rollout: ``lax.scan`` over T steps of the vmapped env. Per step the teacher actor samples
    a ~ N(mu, sigma^2) on the normalised observation; ``env.step`` auto-resets. With a
-   curriculum, envs whose ``info['first']`` is set get a command drawn by ``curriculum.sample``
-   written with ``env.set_commands``. Each step records the episode-end event
-   (bin id of the episode that ended, ``metrics['r_lin']``, ``metrics['r_ang']``, mask = done).
+   curriculum, envs whose ``info['first']`` (or ``info['resample']``: a new command segment,
+   env ``command.resample_s``) is set get a command drawn by ``curriculum.sample`` written
+   with ``env.set_commands``. Each step records the episode-end event (bin id of the episode
+   that ended, ``metrics['r_lin']``, ``metrics['r_ang']``, mask = done; seg_mask = done or a
+   segment's end: the curriculum's events).
 2. Time-out bootstrapping (``losses.timeout_bootstrap``), GAE, batch advantage normalisation.
 3. ``num_epochs`` x ``num_minibatches`` scan. A minibatch holds every env with
    T / num_minibatches of its time steps (a fresh random permutation of each env's T steps per
@@ -38,7 +40,8 @@ One iteration
 4. The observation normaliser absorbs the rollout's observations *after* the update, so the
    rollout and the update use identical statistics (ratios start at exactly 1); ``init`` seeds
    it with the reset observations.
-5. ``curriculum.update(cstate, bin_ids, r_lin, r_ang, mask)`` with the flattened T*N buffer.
+5. ``curriculum.update(cstate, bin_ids, r_lin, r_ang, seg_mask)`` with the flattened T*N
+   buffer.
 
 Data parallelism
 ----------------
@@ -117,7 +120,9 @@ class Transition(NamedTuple):
 
 
 class Events(NamedTuple):
-    """Episode-end events of one step (mask = an episode ended in this env)."""
+    """Episode-end events of one step (mask = an episode ended in this env; seg_mask = a
+    command segment ended: the episode, or its command where the env resamples it mid-episode,
+    info['resample']). bin_id / r_lin / r_ang are the ended segment's, the curriculum's events."""
 
     bin_id: jax.Array
     r_lin: jax.Array
@@ -125,6 +130,7 @@ class Events(NamedTuple):
     mask: jax.Array
     ep_return: jax.Array
     ep_length: jax.Array
+    seg_mask: jax.Array
 
 
 class Trainer(NamedTuple):
@@ -236,7 +242,10 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         if curriculum is None:
             return env_state
         cmds, bins = curriculum.sample(cstate, key, N)
+        # a new episode, or a new command segment of one (env command.resample_s)
         mask = env_state.info["first"] > 0
+        if "resample" in env_state.info:
+            mask = mask | (env_state.info["resample"] > 0)
         return v_set(env_state, cmds, bins, mask)
 
     # ------------------------------------------------------------------------------- init
@@ -291,12 +300,16 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             ep_ret = ep_ret + nxt.reward
             ep_len = ep_len + 1.0
             zeros = jnp.zeros_like(done)
-            # Bin of the episode that ended: the env's own record if it keeps one, else the
-            # pre-step bin (the same thing unless the env resampled the command mid-episode).
+            # Bin of the episode (command segment) that ended: the env's own record if it
+            # keeps one, else the pre-step bin (the same thing: the segment's command was in
+            # force during the step).
             pre_bin = env_state.info.get("bin_id", jnp.zeros((N,), jnp.int32))
+            seg_end = done > 0
+            if "resample" in nxt.info:
+                seg_end = seg_end | (nxt.info["resample"] > 0)
             ev = Events(bin_id=nxt.info.get("episode_bin_id", pre_bin),
                         r_lin=nxt.metrics.get("r_lin", zeros), r_ang=nxt.metrics.get("r_ang", zeros),
-                        mask=done > 0, ep_return=ep_ret, ep_length=ep_len)
+                        mask=done > 0, ep_return=ep_ret, ep_length=ep_len, seg_mask=seg_end)
             tr = Transition(obs=obs, action=action, logp=logp, mu=mu, value=value,
                             reward=nxt.reward.astype(jnp.float32), done=done, truncation=trunc)
             ep_ret = ep_ret * (1.0 - done)
@@ -448,7 +461,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         if curriculum is not None:
             # a negative bin id (the joystick env's stand-still episodes) is no curriculum event
             cstate = curriculum.update(cstate, flat.bin_id, flat.r_lin, flat.r_ang,
-                                       flat.mask & (flat.bin_id >= 0))
+                                       flat.seg_mask & (flat.bin_id >= 0))
         if curriculum is not None and hasattr(curriculum, "command_range"):
             cr = curriculum.command_range(cstate)  # [3, 2] box commands are drawn from
             metrics.update({"curriculum/vx_min": cr[0, 0], "curriculum/vx_max": cr[0, 1],
@@ -456,11 +469,14 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         mask = flat.mask.astype(jnp.float32)
         n_ep = jnp.sum(mask)
         denom = jnp.maximum(n_ep, 1.0)
+        seg = flat.seg_mask.astype(jnp.float32)
+        seg_n = jnp.maximum(jnp.sum(seg), 1.0)
         metrics.update(
-            reward_per_step=jnp.mean(trs.reward), episodes=n_ep,
+            reward_per_step=jnp.mean(trs.reward), episodes=n_ep, segments=jnp.sum(seg),
             episode_return=jnp.sum(flat.ep_return * mask) / denom,
             episode_length=jnp.sum(flat.ep_length * mask) / denom,
-            r_lin=jnp.sum(flat.r_lin * mask) / denom, r_ang=jnp.sum(flat.r_ang * mask) / denom,
+            # per curriculum event (a command segment; the episode without resampling)
+            r_lin=jnp.sum(flat.r_lin * seg) / seg_n, r_ang=jnp.sum(flat.r_ang * seg) / seg_n,
             timeouts=jnp.sum(trs.truncation), action_std=jnp.mean(jnp.exp(exploration_log_std(
                 params["policy"]["log_std"], log_std_cap(ts.iteration + 1)))))
         new = ts.replace(
