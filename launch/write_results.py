@@ -505,17 +505,19 @@ def ablation_section(title: str, root: str) -> List[str]:
 _EVAL_DIR = r"eval(?:_latency_([0-9.e+-]+)ms)?(?:_(mjx|mujoco))?"
 
 
-def _seed_eval_dirs(wd: str, seeded: bool = True
-                    ) -> Dict[Tuple[str, Optional[float]], Dict[int, str]]:
-    """{(simulator, latency): {seed: dir}} of a run's evaluations with a plain student path:
-    ``eval`` (the run's own simulator), ``eval_<backend>`` (the other one) and
-    ``eval_latency_<ms>ms[_<backend>]`` (launch/evaluate.py [--backend] [--latency]), each with
-    ``_seed<k>`` where ``seeded`` (a launch/ablation.py variant: --seed; else seed 0); the
-    simulator is the one its eval.json names, the latency the one it recorded (None where the
-    dir name sets none: the config's own)."""
+def _eval_dirs(wd: str, seeded: bool = True
+               ) -> Tuple[Dict[Tuple[str, Optional[float]], Dict[int, str]], Optional[str]]:
+    """({(simulator, latency): {seed: dir}}, the run's own simulator) of a run's evaluations
+    with a plain student path: ``eval`` (the run's own simulator: the one its eval.json names),
+    ``eval_<backend>`` (the other one) and ``eval_latency_<ms>ms[_<backend>]``
+    (launch/evaluate.py [--backend] [--latency]), each with ``_seed<k>`` where ``seeded`` (a
+    launch/ablation.py variant: --seed; else seed 0); the latency is the one the evaluation
+    recorded (None where the dir name sets none: the config's own); the own simulator None
+    where the plain evaluation is missing."""
     import re
 
     out: Dict[Tuple[str, Optional[float]], Dict[int, str]] = {}
+    own = None
     for d in sorted(os.listdir(wd)) if os.path.isdir(wd) else []:
         m = re.fullmatch(_EVAL_DIR + (r"_seed(\d+)" if seeded else ""), d)
         path = os.path.join(wd, d, "eval.json")
@@ -523,15 +525,18 @@ def _seed_eval_dirs(wd: str, seeded: bool = True
             continue
         with open(path) as f:
             ev = json.load(f)
+        backend = ev.get("backend", "mjx")
         lat = None
         if m.group(1) is not None:
             lat = ev.get("settings", {}).get("latency")
             if lat is None:
                 continue
             lat = float(lat)
+        elif m.group(2) is None and own is None:  # the plain eval[_seed<k>]
+            own = backend
         seed = int(m.group(3)) if seeded else 0
-        out.setdefault((ev.get("backend", "mjx"), lat), {})[seed] = os.path.join(wd, d)
-    return out
+        out.setdefault((backend, lat), {})[seed] = os.path.join(wd, d)
+    return out, own
 
 
 def _latency_rows(label: str, wd: str, seeded: bool) -> Tuple[List[str], set]:
@@ -540,7 +545,7 @@ def _latency_rows(label: str, wd: str, seeded: bool) -> Tuple[List[str], set]:
     each other one a latency was evaluated in (its 0 ms row where it was run), each 0 ms row
     followed by the latencies in increasing order; ([], set()) where no latency was evaluated."""
     ablation = _ablation()
-    groups = _seed_eval_dirs(wd, seeded)
+    groups, own = _eval_dirs(wd, seeded)
     with_lat = {b for b, lat in groups if lat is not None}
     if not with_lat:
         return [], set()
@@ -552,13 +557,6 @@ def _latency_rows(label: str, wd: str, seeded: bool) -> Tuple[List[str], set]:
                 out[k] = json.load(f)
         return out
 
-    def plain_name(k):
-        return f"eval_seed{k}" if seeded else "eval"
-
-    # the run's own simulator: the one its plain evaluation ran in
-    own = next((b for (b, lat), dirs in sorted(groups.items(), key=str)
-                if lat is None and any(os.path.basename(d) == plain_name(k)
-                                       for k, d in dirs.items())), None)
     rows, used = [], set()
     for b in ([own] if own else []) + sorted(with_lat - {own}):
         plain = read(groups.get((b, None), {}))
