@@ -66,7 +66,10 @@ All (cell, robot, command, env) rollouts run in one batch (``sim2sim.evaluate``:
 applied once per step to the whole batch; physics on ``--threads`` threads). Writes
 ``<out>/grid.json`` (settings and every sim2sim result), ``<out>/grid.md`` (rows = cells;
 per robot and command: forward speed / fall rate, and at command 0 the mean |vy| and
-|heading change| over envs) and ``<out>/grid.png`` (speed / command and fall rate heat maps).
+|heading change| over envs; then the cells where a trunk or hip geom went below the floor, the
+share of envs per robot and command: the grid's fall rule is the issue's height and tilt test,
+so a robot dragging a hip is not a fall here, while the env and launch/evaluate.py end the
+episode there) and ``<out>/grid.png`` (speed / command and fall rate heat maps).
 
     python bench/robustness.py --run=runs/quickstart                    # all cells, 4 robots
     python bench/robustness.py --run=runs/quickstart --robots=go1 --cells=nominal,damping_0
@@ -250,7 +253,28 @@ def grid_markdown(grid: dict, robots, commands) -> str:
             else:
                 row.append("-")
         lines.append("| " + " | ".join(row) + " |")
+    lines += contact_markdown(grid, robots, commands)
     return "\n".join(lines) + "\n"
+
+
+def contact_markdown(grid: dict, robots, commands) -> list:
+    """Lines of the body-contact table: per cell with any, the share of envs whose trunk or a
+    hip was below the floor before a fall or the end (sim2sim ``touch_rate``; the grid's fall
+    rule, height and tilt, does not end an episode there, the env's termination and
+    launch/evaluate.py do); [] for grids without it or without any contact."""
+    rows = []
+    for name, cell in grid["cells"].items():
+        rates = [c.get("touch_rate") for rb in robots for c in cell["robots"][rb]["commands"]]
+        if any(r for r in rates if r is not None):
+            rows.append("| " + " | ".join([name] + ["-" if r is None else f"{r:.0%}"
+                                                    for r in rates]) + " |")
+    if not rows:
+        return []
+    heads = ["cell"] + [f"{rb} {v:g}" for rb in robots for v in commands]
+    return ["", "Trunk or a hip below the floor (share of envs, at some policy step before a fall "
+            "or the end; not a fall by the grid's rule, one by the env's termination and "
+            "launch/evaluate.py), the cells with any:", "",
+            "| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"] + rows
 
 
 def grid_heatmap(grid: dict, robots, commands, path: str) -> None:

@@ -131,7 +131,7 @@ BACKENDS = ("mjx", "mujoco")
 BACKEND_NAMES = {"mjx": "MJX", "mujoco": "MuJoCo C"}
 SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", "vy_mean",
                 "vy_std", "yaw_rate_error", "heading_change_deg", "heading_change_std_deg",
-                "fall_rate", "num_envs")
+                "fall_rate", "time_to_fall_s", "fall_causes", "num_envs")
 TABLE_FIELDS = ("variant", "inputs", "curriculum", "train_robot", "robot", "speed_mean",
                 "speed_std", "at_cmd_vx", "fall_rate", "first_fail_cmd_vx", "max_speed_mean")
 
@@ -276,7 +276,8 @@ def per_env_stats(vx, dones, terminated, cmd_vx, dt: float, settle_seconds: floa
 
     vx, dones, terminated: [T, N]; cmd_vx: [N]; optional vy, wz (body frame): [T, N]; cmd_wz:
     [N] (default 0); quat: [T, N, 4] base orientation (w, x, y, z). Returns a dict of [N]
-    arrays: ``speed``, ``error``, ``fell`` (bool), ``valid_steps`` and, for the inputs given,
+    arrays: ``speed``, ``error``, ``fell`` (bool), ``fall_time`` (s: (the first terminated
+    step + 1) x dt, NaN if the env did not fall), ``valid_steps`` and, for the inputs given,
     ``vy``, ``yaw_rate_error``, ``heading_change_deg``.
     """
     vx = np.asarray(vx, np.float64)
@@ -291,9 +292,11 @@ def per_env_stats(vx, dones, terminated, cmd_vx, dt: float, settle_seconds: floa
     def mean_valid(x):
         return (np.where(valid, x, 0.0)).sum(0) / safe
 
+    fell = terminated.any(0)
     out = dict(speed=np.where(has, mean_valid(vx), 0.0),
                error=np.where(has, mean_valid(np.abs(vx - cmd_vx[None])), np.abs(cmd_vx)),
-               fell=terminated.any(0), valid_steps=n)
+               fell=fell, fall_time=np.where(fell, (np.argmax(terminated, 0) + 1) * dt, np.nan),
+               valid_steps=n)
     if vy is not None:
         out["vy"] = np.where(has, mean_valid(np.asarray(vy, np.float64)), 0.0)
     if wz is not None:
@@ -318,7 +321,10 @@ def sweep_rows(robot: str, speeds: Sequence[float], stats: Dict[str, np.ndarray]
                ) -> List[Dict[str, Any]]:
     """One row per commanded speed from ``per_env_stats`` arrays laid out speed-major ([S * n]).
 
-    Columns whose statistic is missing from ``stats`` are None.
+    Columns whose statistic is missing from ``stats`` are None. ``time_to_fall_s``: the mean
+    ``fall_time`` of the envs that fell (None if none fell); ``fall_causes``: with a
+    ``fall_cause`` entry (names or None per env; the MuJoCo C backend's, sim2sim's
+    FALL_CAUSES), e.g. "contact 12, tilt 4" ("" if none fell).
     """
     S = len(speeds)
     n = len(stats["speed"]) // S
@@ -336,8 +342,26 @@ def sweep_rows(robot: str, speeds: Sequence[float], stats: Dict[str, np.ndarray]
                          yaw_rate_error=agg("yaw_rate_error", np.mean),
                          heading_change_deg=agg("heading_change_deg", np.mean),
                          heading_change_std_deg=agg("heading_change_deg", np.std),
-                         fall_rate=agg("fell", np.mean), num_envs=n))
+                         fall_rate=agg("fell", np.mean),
+                         time_to_fall_s=_mean_fall_time(stats, sl),
+                         fall_causes=_causes(stats, sl), num_envs=n))
     return rows
+
+
+def _mean_fall_time(stats, sl) -> Optional[float]:
+    if "fall_time" not in stats:
+        return None
+    fell = np.asarray(stats["fell"][sl], bool)
+    return float(np.mean(np.asarray(stats["fall_time"][sl], float)[fell])) if fell.any() else None
+
+
+def _causes(stats, sl) -> Optional[str]:
+    if "fall_cause" not in stats:
+        return None
+    from mcarl.sim2sim import causes_text
+
+    names = [c for c in list(stats["fall_cause"])[sl] if c]
+    return causes_text({k: names.count(k) for k in names}) if names else ""
 
 
 def headline(rows: Sequence[Dict[str, Any]], max_fall_rate: float = 0.5) -> Dict[str, Any]:
@@ -567,6 +591,9 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
                      for k in keys}
+            stats["fall_time"] = np.array([np.nan if t is None else t for c in r.commands
+                                           for t in c.per_env["fall_time_s"]])
+            stats["fall_cause"] = [x for c in r.commands for x in c.per_env["fall_cause"]]
             out[robot] = sweep_rows(robot, speeds, stats)
         return out
 
@@ -624,10 +651,15 @@ def _pm(row, mean: str, std: str, fmt: str) -> str:
 def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[str]] = None
                    ) -> str:
     """The sweep as markdown: one line per robot and command (vx, vy, yaw-rate error, heading
-    change, fall rate). Cells of statistics a row lacks (older sweep.csv files) are "-"."""
+    change, fall rate; then time to fall and fall causes, where a row has them: sweeps
+    written before those columns keep their old table). Cells of statistics a row lacks
+    (older sweep.csv files) are "-"."""
     robots = list(dict.fromkeys(r["robot"] for r in sweep)) if robots is None else robots
     heads = ["Robot", "cmd vx (m/s)", "vx (m/s)", "vy (m/s)", "yaw-rate error (rad/s)",
              "heading change (deg)", "fall rate"]
+    with_ttf = any(r.get("time_to_fall_s") is not None for r in sweep)
+    with_causes = any(r.get("fall_causes") for r in sweep)
+    heads += ["time to fall (s)"] * with_ttf + ["fall causes"] * with_causes
     lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
     for rb in robots:
         for r in sorted((r for r in sweep if r["robot"] == rb), key=lambda r: r["cmd_vx"]):
@@ -637,6 +669,8 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
                      _num(r.get("yaw_rate_error"), ".2f"),
                      _pm(r, "heading_change_deg", "heading_change_std_deg", "+.1f"),
                      _num(r.get("fall_rate"), ".2f")]
+            cells += [_num(r.get("time_to_fall_s"), ".2f")] * with_ttf
+            cells += [r.get("fall_causes") or "-"] * with_causes
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -109,7 +109,14 @@ round(settle_seconds / dt) before the fall. Per env: forward speed = mean body-f
 the valid steps (0 if it fell before: it counts as standing), lateral drift = mean body-frame
 vy, yaw-rate error = mean |w_z - cmd_wz|, heading change = unwrapped world yaw at the last
 valid step minus at the first (deg, + = left). Per command: mean +- std (population) over envs,
-fall rate, mean time to fall (s, of the envs that fell; None if none fell).
+fall rate, mean time to fall (s, of the envs that fell; None if none fell), the fall causes
+(per env the first of "diverged", "height", "tilt", "contact" whose test fired at the fall
+step) and the body-contact rate: the fraction of envs in which a geom of ``watch_bodies``
+(default trunk and hips, the env's termination bodies) was below the floor at some policy step
+before the env's fall or the end, whether or not that ends the episode. With the default
+``contact_bodies=()`` a robot dragging a hip or its nose along the floor is not a fall by the
+height and tilt rule; the contact rate shows it (bench/robustness.py reports it beside the
+fall rate).
 
 Pushes (``push=Push(time_s, speed, angle_deg=None)``): at ``time_s`` the base's horizontal
 velocity jumps by ``speed`` m/s, the envs of a command pushed from spread directions (n = 4:
@@ -170,6 +177,8 @@ CLEARANCE = 1e-3       # m, lowest robot point above the floor at the start
 OPTION_FIELDS = ("timestep", "iterations", "ls_iterations", "impratio", "cone")
 NOISE_SENSORS = ("ang_vel", "gravity", "dof_pos", "dof_vel")  # ``evaluate(noise_sensors=...)``
 CONTACT_BODIES = ("trunk", "hip", "thigh", "calf")  # ``evaluate(contact_bodies=...)``
+WATCH_BODIES = ("trunk", "hip")  # ``evaluate(watch_bodies=...)`` default: the env's termination
+FALL_CAUSES = ("diverged", "height", "tilt", "contact")  # the order the fall tests are read in
 PD_PREFIX = "mcarl_pd_"
 _HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
 _BAD_WARNINGS = tuple(int(w) for w in (
@@ -922,7 +931,12 @@ class CommandStats:
     num_envs: int
     per_env: Dict[str, List[Any]]    # speed, error (|vx - cmd vx|), vy, yaw_rate_error,
     #                                  heading_change_deg, fell,
-    #                                  fall_time_s (None: did not fall), diverged
+    #                                  fall_time_s (None: did not fall), diverged,
+    #                                  fall_cause (None or one of FALL_CAUSES), touched
+    #                                  (a watch_bodies geom below the floor before the fall
+    #                                  or the end), touch_time_s (None: never)
+    touch_rate: Optional[float] = None  # fraction of envs with ``touched`` (None: not watched)
+    fall_causes: Dict[str, int] = dataclasses.field(default_factory=dict)  # cause -> envs
 
 
 @dataclasses.dataclass
@@ -944,7 +958,8 @@ class Sim2SimResult:
 
     def markdown(self, title: bool = True) -> str:
         heads = ["cmd (vx, vy, wz)", "vx (m/s)", "vy (m/s)", "yaw-rate err (rad/s)",
-                 "heading change (deg)", "fall rate", "time to fall (s)"]
+                 "heading change (deg)", "fall rate", "time to fall (s)", "fall causes",
+                 "trunk / hip on floor"]
         lines = []
         if title:
             s = self.settings
@@ -961,10 +976,12 @@ class Sim2SimResult:
         for c in self.commands:
             cmd = ", ".join(f"{v:g}" for v in c.command)
             ttf = "-" if c.time_to_fall_s is None else f"{c.time_to_fall_s:.2f}"
+            touch = "-" if c.touch_rate is None else f"{c.touch_rate:.2f}"
             lines.append(
                 f"| ({cmd}) | {c.speed_mean:.2f} ± {c.speed_std:.2f} | {c.vy_mean:+.2f} ± "
                 f"{c.vy_std:.2f} | {c.yaw_rate_error:.2f} | {c.heading_change_deg:+.1f} ± "
-                f"{c.heading_change_std_deg:.1f} | {c.fall_rate:.2f} | {ttf} |")
+                f"{c.heading_change_std_deg:.1f} | {c.fall_rate:.2f} | {ttf} | "
+                f"{causes_text(c.fall_causes)} | {touch} |")
         return "\n".join(lines) + "\n"
 
     __str__ = markdown
@@ -989,9 +1006,22 @@ def _clean(x):
     return x
 
 
-def _command_stats(cmd, stats, fall_time, diverged) -> CommandStats:
+def causes_text(causes: Mapping[str, int]) -> str:
+    """``{"contact": 3, "tilt": 1}`` -> ``"contact 3, tilt 1"`` (FALL_CAUSES order); "-" if none."""
+    parts = [f"{k} {causes[k]}" for k in FALL_CAUSES if causes.get(k)]
+    return ", ".join(parts) or "-"
+
+
+def _command_stats(cmd, stats, fall_time, diverged, cause=None, touch_time=None
+                   ) -> CommandStats:
+    """``cause``: [n] index into FALL_CAUSES at the fall (-1: none); ``touch_time``: [n] s of
+    the first watched-body floor contact (NaN: none), None where no body was watched."""
     fell = np.asarray(stats["fell"], bool)
     ft = [float(t) if f else None for f, t in zip(fell, fall_time)]
+    n = len(fell)
+    cause = np.full(n, -1) if cause is None else np.asarray(cause)
+    names = [FALL_CAUSES[c] if f and c >= 0 else None for f, c in zip(fell, cause)]
+    touched = None if touch_time is None else np.isfinite(np.asarray(touch_time, float))
     return CommandStats(
         command=tuple(float(v) for v in cmd),
         speed_mean=float(np.mean(stats["speed"])), speed_std=float(np.std(stats["speed"])),
@@ -1006,7 +1036,13 @@ def _command_stats(cmd, stats, fall_time, diverged) -> CommandStats:
                      vy=stats["vy"].tolist(),
                      yaw_rate_error=stats["yaw_rate_error"].tolist(),
                      heading_change_deg=stats["heading_change_deg"].tolist(),
-                     fell=fell.tolist(), fall_time_s=ft, diverged=list(map(bool, diverged))))
+                     fell=fell.tolist(), fall_time_s=ft, diverged=list(map(bool, diverged)),
+                     fall_cause=names,
+                     touched=None if touched is None else touched.tolist(),
+                     touch_time_s=None if touched is None else [
+                         float(t) if h else None for h, t in zip(touched, touch_time)]),
+        touch_rate=None if touched is None else float(np.mean(touched)),
+        fall_causes={k: names.count(k) for k in FALL_CAUSES if names.count(k)})
 
 
 # --------------------------------------------------------------------------------------------
@@ -1112,7 +1148,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
              heading_hold: Optional[float] = None,
              contact_bodies: Sequence[str] = (), latency=0.0,
              obs_noise=0.0,
-             noise_sensors: Sequence[str] = NOISE_SENSORS) -> List[Sim2SimResult]:
+             noise_sensors: Sequence[str] = NOISE_SENSORS,
+             watch_bodies: Sequence[str] = WATCH_BODIES) -> List[Sim2SimResult]:
     """Run ``policy`` on every model x command x env in one batch; one result per model.
 
     The policy is applied once per policy step to all ``len(models) * len(commands) *
@@ -1126,6 +1163,9 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     command given. None: the policy observes the command as given. ``contact_bodies``: body
     kinds of ``CONTACT_BODIES`` whose geoms below the floor count as a fall (the env's
     ``termination.contact_bodies``); () (default): the height and tilt tests only.
+    ``watch_bodies``: body kinds whose geoms below the floor are recorded per env (``touched``,
+    ``touch_time_s``, ``CommandStats.touch_rate``) without ending the episode; a model with no
+    primitive geom on them gets ``touch_rate`` None.
     ``latency`` (s) and ``obs_noise`` (x the training amplitudes): the deployment effects of
     the module docstring, a number or one per model; ``noise_sensors``: the sensors of
     ``NOISE_SENSORS`` that get the noise, one sequence of names (every model) or one per
@@ -1142,15 +1182,22 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             and 0 <= settle_seconds < seconds):
         raise ValueError(f"need 0 <= settle_seconds < seconds; got {settle_seconds}, {seconds}")
     pushes = _pushes(push, len(models), seconds)
-    if isinstance(contact_bodies, str):
-        raise ValueError(f"contact_bodies: {contact_bodies!r} is a string; allowed a sequence "
-                         f"of {CONTACT_BODIES}, e.g. ({contact_bodies!r},)")
-    bad_kinds = [b for b in contact_bodies if b not in CONTACT_BODIES]
-    if bad_kinds:
-        raise ValueError(f"contact_bodies: unknown {bad_kinds}; allowed a sequence of "
-                         f"{CONTACT_BODIES}")
-    touch_groups = [tuple(grp for kind in contact_bodies for grp in mm.body_geoms.get(kind, ()))
-                    for mm in models]
+    for field, kinds in (("contact_bodies", contact_bodies), ("watch_bodies", watch_bodies)):
+        if isinstance(kinds, str):
+            raise ValueError(f"{field}: {kinds!r} is a string; allowed a sequence of "
+                             f"{CONTACT_BODIES}, e.g. ({kinds!r},)")
+        bad_kinds = [b for b in kinds if b not in CONTACT_BODIES]
+        if bad_kinds:
+            raise ValueError(f"{field}: unknown {bad_kinds}; allowed a sequence of "
+                             f"{CONTACT_BODIES}")
+
+    def geom_groups(kinds):
+        return [tuple(grp for kind in kinds for grp in mm.body_geoms.get(kind, ()))
+                for mm in models]
+    touch_groups = geom_groups(contact_bodies)
+    watch_groups = geom_groups(watch_bodies)
+    same_watch = tuple(contact_bodies) == tuple(watch_bodies)
+    watched = np.array([bool(g) for g in watch_groups])
     for mm, groups in zip(models, touch_groups):
         if contact_bodies and not groups:
             raise ValueError(f"{mm.name}: no sphere / capsule / cylinder / box / ellipsoid geom "
@@ -1209,6 +1256,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     rec = {k: np.zeros((T, N)) for k in ("vx", "vy", "wz")}
     rec["quat"] = np.zeros((T, N, 4))
     fell_at = np.full(N, -1)
+    cause_at = np.full(N, -1)  # index into FALL_CAUSES
+    touch_at = np.full(N, -1)  # first policy step with a watched geom below the floor
     diverged = np.zeros(N, bool)
     alive = np.ones(N, bool)
     phase = np.zeros(N, np.float32)
@@ -1245,9 +1294,18 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             low = B.raw[:, _POS][:, 2] - floor_z < min_height
             tilted = gravity[:, 2] > -cos_tilt
             fall = alive & (bad | low | tilted)
+            touch = np.zeros(N, bool)
+            if watched.any():
+                touch = alive & ~bad & B.touching(watch_groups, floor_z)
+                touch_at[touch & (touch_at < 0)] = t
+            contact = np.zeros(N, bool)
             if contact_bodies:
-                fall |= alive & ~bad & B.touching(touch_groups, floor_z)
+                contact = touch if same_watch else alive & ~bad & B.touching(touch_groups,
+                                                                             floor_z)
+                fall |= contact
             diverged |= alive & bad
+            for i, test in reversed(list(enumerate((bad, low, tilted, contact)))):
+                cause_at[fall & test] = i  # the first test in FALL_CAUSES order wins
             fell_at[fall] = t
             alive &= ~fall
             rec["vx"][t], rec["vy"][t], rec["wz"][t] = v_base[:, 0], v_base[:, 1], w_base[:, 2]
@@ -1288,7 +1346,9 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                 rec["vx"][:, sl], dones[:, sl], dones[:, sl], np.full(B.n, cmds[c, 0]), dt,
                 settle_seconds, vy=rec["vy"][:, sl], wz=rec["wz"][:, sl],
                 cmd_wz=np.full(B.n, cmds[c, 2]), quat=rec["quat"][:, sl])
-            per_cmd.append(_command_stats(cmds[c], stats, fall_time[sl], diverged[sl]))
+            touch_time = np.where(touch_at[sl] >= 0, (touch_at[sl] + 1) * dt, np.nan)
+            per_cmd.append(_command_stats(cmds[c], stats, fall_time[sl], diverged[sl],
+                                          cause_at[sl], touch_time if watched[k] else None))
         settings = dict(mm.options(), substeps=B.substeps[k], policy_dt=dt, num_envs=num_envs,
                         seconds=float(seconds), settle_seconds=float(settle_seconds),
                         seed=int(seed), joint_noise=jn, min_height=float(min_height),
@@ -1297,6 +1357,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                         heading_hold=None if heading_hold is None else float(heading_hold),
                         latency=lat[k], latency_substeps=hold[k], obs_noise=noise_k[k],
                         noise_sensors=list(sensors[k]),
+                        contact_bodies=list(contact_bodies), watch_bodies=list(watch_bodies),
                         batch_envs=N, threads=int(threads), wall_s=round(wall, 2))
         qpos = None
         if record:

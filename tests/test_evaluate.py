@@ -218,6 +218,12 @@ def test_per_env_stats_hand_made():
     np.testing.assert_allclose(st["error"], [np.mean(np.abs(np.arange(3, 10) - 4)), 2 / 3, 2.0])
     np.testing.assert_array_equal(st["fell"], [False, True, True])
     np.testing.assert_array_equal(st["valid_steps"], [7, 3, 0])
+    np.testing.assert_allclose(st["fall_time"], [np.nan, 0.7, 0.2])  # (step + 1) x dt
+    rows = ev.sweep_rows("go1", (4.0,), dict(st, fall_cause=[None, "tilt", "contact"]))
+    assert rows[0]["time_to_fall_s"] == pytest.approx(0.45)  # of the envs that fell
+    assert rows[0]["fall_causes"] == "tilt 1, contact 1"  # sim2sim.FALL_CAUSES order
+    assert ev.sweep_rows("go1", (4.0,), {k: v[:1] for k, v in st.items()})[0][
+        "time_to_fall_s"] is None  # none fell
     assert "vy" not in st and "heading_change_deg" not in st  # only what was given
 
 
@@ -356,6 +362,11 @@ def test_sweep_markdown():
                      "heading change (deg) | fall rate |")
     assert md[2] == "| Go2 | 0.00 | 0.01 ± 0.00 | - | - | - | 0.00 |"  # an older sweep.csv row
     assert md[3] == "| Go2 | 0.50 | 0.45 ± 0.05 | -0.03 ± 0.01 | 0.12 | -12.3 ± 1.0 | 0.25 |"
+    # time to fall and fall causes: columns only where a row has them
+    rows[0].update(time_to_fall_s=3.456, fall_causes="contact 1")
+    md = ev.sweep_markdown(rows).splitlines()
+    assert md[0].endswith("| fall rate | time to fall (s) | fall causes |")
+    assert md[2].endswith("| 0.00 | - | - |") and md[3].endswith("| 0.25 | 3.46 | contact 1 |")
 
 
 def test_sweep_stops_after_every_robot_failed():
@@ -846,6 +857,9 @@ def test_mujoco_backend(evaluated, tmp_path):
             assert row["heading_change_deg"] == pytest.approx(c.heading_change_deg, abs=1e-9)
             assert row["tracking_error"] == pytest.approx(np.mean(c.per_env["error"]),
                                                           abs=1e-12)
+            assert row["time_to_fall_s"] == (None if c.time_to_fall_s is None else
+                                             pytest.approx(c.time_to_fall_s, abs=1e-12))
+            assert (row["fall_causes"] or "-") == sim2sim.causes_text(c.fall_causes)
     # the same policy in the two simulators (different initial joint-noise draws)
     for a, b in zip(res.sweep, mjx_res.sweep):
         assert a["fall_rate"] == b["fall_rate"], (a, b)

@@ -18,7 +18,9 @@
   same draws for every model of a batch, other draws for another seed; bad values fail before
   any rollout, naming the field.
 * ``contact_bodies`` (the env's trunk / hip termination in MuJoCo C): its geometric test equals
-  ``mj_geomDistance`` < 0 per env; a robot started upside down falls with it, not without.
+  ``mj_geomDistance`` < 0 per env; a robot started upside down falls with it, not without;
+  without it the default ``watch_bodies`` still record the touch (time, rate) and the tilt
+  test names itself as the fall's cause.
 
 One MJX rollout and batches of 4 envs (one jitted policy step) are shared by all tests.
 """
@@ -250,6 +252,8 @@ def test_divergence_is_a_fall(policy):
     res = mcarl.sim2sim(policy, "go1", model_edit=_explode, commands=COMMANDS, num_envs=1,
                         seconds=1.0, settle_seconds=0.5)
     assert all(c.fall_rate == 1.0 and all(c.per_env["diverged"]) for c in res.commands)
+    assert all(c.fall_causes == {"diverged": 1} and c.per_env["fall_cause"] == ["diverged"]
+               for c in res.commands)
     assert all(c.time_to_fall_s <= 0.2 for c in res.commands)
     nan_policy = policy.replace(params=jax.tree.map(lambda x: x * np.nan, policy.params))
     res = s2s.sim2sim(nan_policy, "go1", commands=COMMANDS, num_envs=1, seconds=1.0,
@@ -455,8 +459,27 @@ def test_trunk_contact_is_a_fall_only_when_asked(policy):
               min_height=0.0, max_tilt_deg=180.0)
     (off,) = s2s.evaluate(policy, [m], COMMANDS[:1], **kw)
     (on,) = s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=("trunk",), **kw)
+    (blind,) = s2s.evaluate(policy, [m], COMMANDS[:1], watch_bodies=(), **kw)
+    (tilt,) = s2s.evaluate(policy, [m], COMMANDS[:1], **dict(kw, max_tilt_deg=60.0))
     assert off.commands[0].fall_rate == 0.0
     assert on.commands[0].fall_rate == 1.0 and 0.05 < on.commands[0].time_to_fall_s < 0.6
-    for bad, msg in ((("foot",), r"unknown \['foot'\]"), ("trunk", "'trunk' is a string")):
-        with pytest.raises(ValueError, match=r"contact_bodies: " + msg + ".*allowed"):
-            s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=bad, **kw)
+    assert on.commands[0].fall_causes == {"contact": 1}
+    # not a fall without contact_bodies, but the default watch (trunk, hips) records the
+    # touch, at the step the contact test ends the episode with contact_bodies
+    c = off.commands[0]
+    assert c.fall_causes == {} and c.per_env["fall_cause"] == [None]
+    assert c.touch_rate == 1.0 and c.per_env["touched"] == [True]
+    (both,) = s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=s2s.WATCH_BODIES, **kw)
+    assert c.per_env["touch_time_s"][0] == pytest.approx(both.commands[0].time_to_fall_s)
+    assert c.per_env["touch_time_s"][0] <= on.commands[0].time_to_fall_s
+    assert on.commands[0].touch_rate == 1.0 and both.commands[0].fall_causes == {"contact": 1}
+    assert blind.commands[0].touch_rate is None and blind.commands[0].per_env["touched"] is None
+    # upside down from the start: the tilt test fires first (no contact yet)
+    assert tilt.commands[0].fall_causes == {"tilt": 1}
+    assert tilt.commands[0].time_to_fall_s == pytest.approx(DT)
+    assert tilt.markdown().rstrip().endswith("| tilt 1 | 0.00 |")  # fell before touching
+    assert off.markdown().rstrip().endswith("| - | - | 1.00 |")
+    for field in ("contact_bodies", "watch_bodies"):
+        for bad, msg in ((("foot",), r"unknown \['foot'\]"), ("trunk", "'trunk' is a string")):
+            with pytest.raises(ValueError, match=field + ": " + msg + ".*allowed"):
+                s2s.evaluate(policy, [m], COMMANDS[:1], **{field: bad}, **kw)
