@@ -1,0 +1,48 @@
+"""bench/robustness.py's markdown from a hand-made grid (no simulation): the speed / fall table
+and the trunk / hip floor-contact table, which lists only cells with contact and leaves out
+grids written before sim2sim recorded it."""
+import importlib.util
+import os
+
+_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bench",
+                     "robustness.py")
+_spec = importlib.util.spec_from_file_location("bench_robustness", _PATH)
+robustness = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(robustness)
+
+
+def _cmd(vx, speed, fall, touch="absent"):
+    c = {"command": [vx, 0.0, 0.0], "speed_mean": speed, "fall_rate": fall,
+         "per_env": {"vy": [0.01, -0.03], "heading_change_deg": [2.0, -4.0]}}
+    if touch != "absent":
+        c["touch_rate"] = touch
+    return c
+
+
+def _grid(touch_a, touch_b):
+    return {"cells": {
+        "nominal": {"robots": {"go1": {"commands": [_cmd(0.0, 0.0, 0.0, touch_a[0]),
+                                                    _cmd(1.5, 1.2, 0.0, touch_a[1])]}}},
+        "damping_2": {"robots": {"go1": {"commands": [_cmd(0.0, 0.0, 0.0, touch_b[0]),
+                                                      _cmd(1.5, 0.33, 0.5, touch_b[1])]}}}}}
+
+
+def test_contact_table_lists_only_cells_with_contact():
+    md = robustness.grid_markdown(_grid((0.0, 0.0), (0.0, 0.75)), ["go1"], (0.0, 1.5))
+    lines = md.splitlines()
+    assert "| nominal | 0.00 / 0% | 1.20 / 0% | 0.02, 3° |" in lines
+    assert "| damping_2 | 0.00 / 0% | 0.33 / 50% | 0.02, 3° |" in lines
+    start = next(i for i, l in enumerate(lines) if l.startswith("Trunk or a hip"))
+    table = lines[start + 2:]
+    assert table[0] == "| cell | go1 0 | go1 1.5 |"
+    assert table[2:] == ["| damping_2 | 0% | 75% |"]  # nominal had none: not listed
+
+
+def test_no_contact_table_without_contact_or_without_the_record():
+    for touch in (((0.0, 0.0), (0.0, 0.0)),          # watched, never touched
+                  (("absent",) * 2, ("absent",) * 2),  # a grid from before touch_rate
+                  ((None, None), (None, None))):     # a model with no trunk / hip geoms
+        md = robustness.grid_markdown(_grid(*touch), ["go1"], (0.0, 1.5))
+        assert "Trunk or a hip" not in md, touch
+    md = robustness.grid_markdown(_grid((None, 0.5), ("absent", "absent")), ["go1"], (0.0, 1.5))
+    assert md.splitlines()[-1] == "| nominal | - | 50% |"
