@@ -78,6 +78,11 @@ _NOISE_SENSORS = flags.DEFINE_list("noise_sensors", None, "the sensors --obs_noi
                                    "of ang_vel, gravity, dof_pos, dof_vel (default all)")
 _PUSH_ANGLE = flags.DEFINE_float("push_angle", None, "push direction (deg from the heading, 90 "
                                  "= left); default: the envs of a command spread over 360 deg")
+_CONTACT = flags.DEFINE_list("contact_bodies", [], "body kinds whose geoms below the floor "
+                             "end an episode as a fall, of trunk, hip, thigh, calf (the env's "
+                             "termination: trunk,hip); default none: the height and tilt tests")
+_WATCH = flags.DEFINE_list("watch_bodies", ["trunk", "hip"], "body kinds whose floor contact is "
+                           "reported (the 'trunk / hip on floor' column) without ending anything")
 
 
 def parse_command(text: str):
@@ -113,6 +118,8 @@ def main(argv):
     s2s._per_model(_OBS_NOISE.value, "--obs_noise", 1, "x the training amplitudes")
     sensors = s2s.NOISE_SENSORS if _NOISE_SENSORS.value is None else tuple(_NOISE_SENSORS.value)
     s2s.noise_mask(sensors)  # a bad name fails here, naming the allowed ones
+    s2s.check_body_kinds("--contact_bodies", _CONTACT.value)
+    s2s.check_body_kinds("--watch_bodies", _WATCH.value)
     # the model first: a bad MJCF / joint map fails before the policy is loaded
     model = s2s.prepare_model(_ROBOT.value, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
                               options=options or None, collisions=_COLLISIONS.value)
@@ -122,7 +129,8 @@ def main(argv):
                           threads=_THREADS.value, joint_noise=_JOINT_NOISE.value,
                           video=_VIDEO.value, video_command=_VIDEO_CMD.value, push=push,
                           heading_hold=_HOLD.value, latency=_LATENCY.value,
-                          obs_noise=_OBS_NOISE.value, noise_sensors=sensors)
+                          obs_noise=_OBS_NOISE.value, noise_sensors=sensors,
+                          contact_bodies=_CONTACT.value, watch_bodies=_WATCH.value)
     md = res.markdown()
     print(md)
     print(f"wall time {res.settings['wall_s']:.1f} s")

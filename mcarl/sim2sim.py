@@ -1006,6 +1006,17 @@ def _clean(x):
     return x
 
 
+def check_body_kinds(field: str, kinds) -> None:
+    """``kinds`` must be a sequence of ``CONTACT_BODIES`` names; the error names ``field``."""
+    if isinstance(kinds, str):
+        raise ValueError(f"{field}: {kinds!r} is a string; allowed a sequence of "
+                         f"{CONTACT_BODIES}, e.g. ({kinds!r},)")
+    bad_kinds = [b for b in kinds if b not in CONTACT_BODIES]
+    if bad_kinds:
+        raise ValueError(f"{field}: unknown {bad_kinds}; allowed a sequence of "
+                         f"{CONTACT_BODIES}")
+
+
 def causes_text(causes: Mapping[str, int]) -> str:
     """``{"contact": 3, "tilt": 1}`` -> ``"contact 3, tilt 1"`` (FALL_CAUSES order); "-" if none."""
     parts = [f"{k} {causes[k]}" for k in FALL_CAUSES if causes.get(k)]
@@ -1182,14 +1193,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             and 0 <= settle_seconds < seconds):
         raise ValueError(f"need 0 <= settle_seconds < seconds; got {settle_seconds}, {seconds}")
     pushes = _pushes(push, len(models), seconds)
-    for field, kinds in (("contact_bodies", contact_bodies), ("watch_bodies", watch_bodies)):
-        if isinstance(kinds, str):
-            raise ValueError(f"{field}: {kinds!r} is a string; allowed a sequence of "
-                             f"{CONTACT_BODIES}, e.g. ({kinds!r},)")
-        bad_kinds = [b for b in kinds if b not in CONTACT_BODIES]
-        if bad_kinds:
-            raise ValueError(f"{field}: unknown {bad_kinds}; allowed a sequence of "
-                             f"{CONTACT_BODIES}")
+    check_body_kinds("contact_bodies", contact_bodies)
+    check_body_kinds("watch_bodies", watch_bodies)
 
     def geom_groups(kinds):
         return [tuple(grp for kind in kinds for grp in mm.body_geoms.get(kind, ()))
@@ -1409,12 +1414,15 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
             record: bool = False, push: Optional[Push] = None,
             heading_hold: Optional[float] = None, latency: float = 0.0,
             obs_noise: float = 0.0,
-            noise_sensors: Sequence[str] = NOISE_SENSORS) -> Sim2SimResult:
+            noise_sensors: Sequence[str] = NOISE_SENSORS,
+            contact_bodies: Sequence[str] = (),
+            watch_bodies: Sequence[str] = WATCH_BODIES) -> Sim2SimResult:
     """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
 
     ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
     frictionloss, model_edit) build the model, ``evaluate`` arguments the rollout (latency,
-    obs_noise and noise_sensors included); see the module docstring.
+    obs_noise, noise_sensors, contact_bodies and watch_bodies included); see the module
+    docstring.
     """
     mm = prepare_model(robot, mjcf=mjcf, joint_map=joint_map, morph=morph, ctrl=ctrl,
                        options=options, collisions=collisions, frictionloss=frictionloss,
@@ -1425,7 +1433,8 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
                     min_height=min_height,
                     max_tilt_deg=max_tilt_deg, video=video, video_command=video_command,
                     record=record, push=push, heading_hold=heading_hold, latency=latency,
-                    obs_noise=obs_noise, noise_sensors=noise_sensors)[0]
+                    obs_noise=obs_noise, noise_sensors=noise_sensors,
+                    contact_bodies=contact_bodies, watch_bodies=watch_bodies)[0]
 
 
 class _CallableModule(types.ModuleType):

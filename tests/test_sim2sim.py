@@ -458,7 +458,7 @@ def test_trunk_contact_is_a_fall_only_when_asked(policy):
     kw = dict(num_envs=1, seconds=1.0, settle_seconds=0.5, joint_noise=0.0, init_qpos=q,
               min_height=0.0, max_tilt_deg=180.0)
     (off,) = s2s.evaluate(policy, [m], COMMANDS[:1], **kw)
-    (on,) = s2s.evaluate(policy, [m], COMMANDS[:1], contact_bodies=("trunk",), **kw)
+    on = s2s.sim2sim(policy, "go1", commands=COMMANDS[:1], contact_bodies=("trunk",), **kw)
     (blind,) = s2s.evaluate(policy, [m], COMMANDS[:1], watch_bodies=(), **kw)
     (tilt,) = s2s.evaluate(policy, [m], COMMANDS[:1], **dict(kw, max_tilt_deg=60.0))
     assert off.commands[0].fall_rate == 0.0
