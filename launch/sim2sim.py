@@ -82,7 +82,7 @@ _CONTACT = flags.DEFINE_list("contact_bodies", [], "body kinds whose geoms below
                              "end an episode as a fall, of trunk, hip, thigh, calf (the env's "
                              "termination: trunk,hip); default none: the height and tilt tests")
 _WATCH = flags.DEFINE_list("watch_bodies", ["trunk", "hip"], "body kinds whose floor contact is "
-                           "reported (the 'trunk / hip on floor' column) without ending anything")
+                           "reported (the '<kinds> on floor' column) without ending anything")
 
 
 def parse_command(text: str):

@@ -113,7 +113,7 @@ fall rate, mean time to fall (s, of the envs that fell; None if none fell), the 
 (per env the first of "diverged", "height", "tilt", "contact" whose test fired at the fall
 step) and the body-contact rate: the fraction of envs in which a geom of ``watch_bodies``
 (default trunk and hips, the env's termination bodies) was below the floor at some policy step
-before the env's fall or the end, whether or not that ends the episode. With the default
+up to and including the fall step (or to the end), whether or not that ends the episode. With the default
 ``contact_bodies=()`` a robot dragging a hip or its nose along the floor is not a fall by the
 height and tilt rule; the contact rate shows it (bench/robustness.py reports it beside the
 fall rate).
@@ -933,8 +933,8 @@ class CommandStats:
     #                                  heading_change_deg, fell,
     #                                  fall_time_s (None: did not fall), diverged,
     #                                  fall_cause (None or one of FALL_CAUSES), touched
-    #                                  (a watch_bodies geom below the floor before the fall
-    #                                  or the end), touch_time_s (None: never)
+    #                                  (a watch_bodies geom below the floor up to and
+    #                                  including the fall step), touch_time_s (None: never)
     touch_rate: Optional[float] = None  # fraction of envs with ``touched`` (None: not watched)
     fall_causes: Dict[str, int] = dataclasses.field(default_factory=dict)  # cause -> envs
 
@@ -957,9 +957,10 @@ class Sim2SimResult:
                        if f.name != "qpos"})
 
     def markdown(self, title: bool = True) -> str:
+        watch = self.settings.get("watch_bodies", WATCH_BODIES)  # older results: the default
         heads = ["cmd (vx, vy, wz)", "vx (m/s)", "vy (m/s)", "yaw-rate err (rad/s)",
                  "heading change (deg)", "fall rate", "time to fall (s)", "fall causes",
-                 "trunk / hip on floor"]
+                 (" / ".join(watch) if watch else "body") + " on floor"]
         lines = []
         if title:
             s = self.settings
