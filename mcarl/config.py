@@ -161,6 +161,9 @@ def _cpu_curriculum(c: ml_collections.ConfigDict) -> None:
       opened no bin in a 3M-step quickstart (vx_max 0.9 throughout, runs/qs5): commands
       above 0.9 m/s were never trained (before that change the frontier reached 1.2 m/s at
       the end of runs/qs4, whose Go1 and Go2 fell in 69-100 % of episodes at 1.0-1.5 m/s).
+      With an initial [0, 2.1] (1.5 m/s inside the box, runs/vxinit21, fric_rows' two seeds)
+      both policies learned one command-blind gait: 0.3-0.5 m/s at every command from 0 to
+      2 m/s on the four robots.
       With the paper's symmetric [-1, 1] start, HACL's rich-get-richer weights
       (w += 0.2 (r_lin + r_ang) / 2) amplified whichever direction was learned first: two
       1.8M-step runs learned to walk backward only (mean commanded vx -0.27 and -0.45 m/s at
