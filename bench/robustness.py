@@ -259,9 +259,10 @@ def grid_markdown(grid: dict, robots, commands) -> str:
 
 def contact_markdown(grid: dict, robots, commands) -> list:
     """Lines of the body-contact table: per cell with any, the share of envs whose trunk or a
-    hip was below the floor up to and including a fall's step (sim2sim ``touch_rate``; the grid's fall
-    rule, height and tilt, does not end an episode there, the env's termination and
-    launch/evaluate.py do); [] for grids without it or without any contact."""
+    hip was below the floor at some step up to and including a fall's step, or to the end
+    (sim2sim ``touch_rate``; the grid's fall rule, height and tilt, does not end an episode
+    there, the env's termination and launch/evaluate.py do); [] for grids without it or
+    without any contact."""
     rows = []
     for name, cell in grid["cells"].items():
         rates = [c.get("touch_rate") for rb in robots for c in cell["robots"][rb]["commands"]]
@@ -271,9 +272,9 @@ def contact_markdown(grid: dict, robots, commands) -> list:
     if not rows:
         return []
     heads = ["cell"] + [f"{rb} {v:g}" for rb in robots for v in commands]
-    return ["", "Trunk or a hip below the floor (share of envs, at some policy step before a fall "
-            "up to and including a fall's step; not a fall by the grid's rule, one by the env's termination and "
-            "launch/evaluate.py), the cells with any:", "",
+    return ["", "Trunk or a hip below the floor (share of envs, at some policy step up to and "
+            "including a fall's step, or to the end; not a fall by the grid's rule, one by the "
+            "env's termination and launch/evaluate.py), the cells with any:", "",
             "| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"] + rows
 
 
