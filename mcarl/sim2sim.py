@@ -114,9 +114,9 @@ fall rate, mean time to fall (s, of the envs that fell; None if none fell), the 
 step) and the body-contact rate: the fraction of envs in which a geom of ``watch_bodies``
 (default trunk and hips, the env's termination bodies) was below the floor at some policy step
 up to and including the fall step (or to the end), whether or not that ends the episode. With
-the default ``contact_bodies=()`` a robot dragging a hip or its nose along the floor is not a fall by the
-height and tilt rule; the contact rate shows it (bench/robustness.py reports it beside the
-fall rate).
+the default ``contact_bodies=()`` a robot dragging a hip or its nose along the floor is not a
+fall by the height and tilt rule; the contact rate shows it (bench/robustness.py reports it
+beside the fall rate).
 
 Pushes (``push=Push(time_s, speed, angle_deg=None)``): at ``time_s`` the base's horizontal
 velocity jumps by ``speed`` m/s, the envs of a command pushed from spread directions (n = 4:

@@ -68,7 +68,8 @@ def default_config(kind: str = "hacl") -> ml_collections.ConfigDict:
         hidden=128,           # paper: RNN hidden size 128, 1 layer
         lr=1e-3,              # paper: Adam, lr 0.001
         alpha=0.2,            # paper: weight update 0.2 * (r_lin_hat + r_ang_hat) / 2
-        lin_threshold=0.8,    # frontier: predicted r_lin needed to open neighbours
+        lin_threshold=0.8,    # frontier: predicted r_lin needed to open neighbours (0.7 at
+        #                       the quickstart: more turning bins, no faster ones; results_notes)
         ang_threshold=0.7,    # frontier: predicted r_ang needed to open neighbours
         min_visits=1,         # observations a bin needs before it can open others
         radius=1,             # frontier neighbourhood, in cells along each axis
