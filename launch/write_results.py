@@ -719,6 +719,11 @@ def _compare_entry(run: str, seed: Optional[int]) -> dict:
     return dict(ev=ev, met=met, falls=falls, n=len(model), sweep=sweep)
 
 
+def _mean_text(xs) -> str:
+    """'0.12' (the mean of ``xs``), '-' for none."""
+    return f"{sum(xs) / len(xs):.2f}" if xs else "-"
+
+
 def compare_section(title: str, entries: List[str]) -> List[str]:
     """Recipes compared over their seeds: per trained policy, the MuJoCo C grid's entries
     meeting issue 10's targets, the evaluation's speed at 0.5 / 1.0 / 1.5 m/s per robot, its
@@ -755,23 +760,35 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
         rows.append(f"| {recipe} | `{shown}`{'' if not seed else f' seed {seed}'} | "
                     f"{backends[e['ev'].get('backend', 'mjx')]} | "
                     f"{e['met']} | {e['falls']} | " + " | ".join(speeds) + f" | {zero} |")
-        g = groups.setdefault(recipe, dict(met=[], falls=[], error={rb: [] for rb in robots}))
+        g = groups.setdefault(recipe, dict(met=[], falls=[], error={rb: [] for rb in robots},
+                                           slope={rb: [] for rb in robots}))
         g["met"].append(e["met"])
         g["falls"].append(e["falls"])
         for rb in robots:
-            er = [abs(float(e["sweep"][(rb, s)]["speed_mean"]) - s) / s for s in TARGET_SPEEDS
+            cv = [(s, float(e["sweep"][(rb, s)]["speed_mean"])) for s in TARGET_SPEEDS
                   if (rb, s) in e["sweep"]]
-            g["error"][rb].append(float(np.mean(er)) if er else float("nan"))
+            g["error"][rb].append(float(np.mean([abs(v - s) / s for s, v in cv]))
+                                  if cv else float("nan"))
+            # least-squares slope of vx over the commands walked (<= MAX_FALL falls): 0 = the
+            # command is ignored; None with fewer than two such commands
+            walked = [(s, v) for s, v in cv
+                      if float(e["sweep"][(rb, s)]["fall_rate"]) <= MAX_FALL]
+            g["slope"][rb].append(float(np.polyfit(*zip(*walked), 1)[0]) if len(walked) > 1
+                                  else None)
     head = (["recipe", "policy", "evaluation", f"grid entries met (of {first['n']})",
              f"grid entries > {MAX_FALL:.0%} falls"]
             + [f"{names[rb]} vx at 0.5 / 1 / 1.5" for rb in robots]
             + ["heading change at 0 m/s (deg, Go1 / Go2 / MC / A1)"])
     ms = lambda xs: f"{np.mean(xs):.1f} ± {np.std(xs):.1f}"
     ghead = (["recipe", "policies", "grid entries met", f"grid entries > {MAX_FALL:.0%} falls"]
-             + [f"{names[rb]} tracking error" for rb in robots])
+             + [f"{names[rb]} tracking error" for rb in robots]
+             + ["speed response (Go1 / Go2 / MC / A1)"])
     grows = [f"| {k} | {len(g['met'])} | {ms(g['met'])} | {ms(g['falls'])} | "
              + " | ".join(f"{np.mean(g['error'][rb]):.2f} ± {np.std(g['error'][rb]):.2f}"
-                          for rb in robots) + " |" for k, g in groups.items()]
+                          for rb in robots)
+             + " | " + " / ".join(_mean_text([x for x in g["slope"][rb] if x is not None])
+                                  for rb in robots)
+             + " |" for k, g in groups.items()]
     return ([f"## {title}", "",
              "Per trained policy: the MuJoCo C robustness grid's (model cell, robot, speed) "
              f"entries at {' / '.join(f'{s:g}' for s in TARGET_SPEEDS)} m/s meeting issue 10's "
@@ -782,7 +799,11 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
              "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
             + rows + ["", "Per recipe, mean ± std over its policies (tracking error: the mean "
                           "over 0.5 / 1 / 1.5 m/s of the evaluation's |vx - command| / command, "
-                          "overshoot counted as undershoot):", "",
+                          "overshoot counted as undershoot; speed response: the least-squares "
+                          "slope of vx over those of the commands with <= "
+                          f"{MAX_FALL:.0%} falls, mean over the policies with two or more such "
+                          "commands (- if none), 1 = the speed follows the command, 0 = a gait "
+                          "that ignores it):", "",
                       "| " + " | ".join(ghead) + " |", "|" + "|".join("---" for _ in ghead) + "|"]
             + grows + [""])
 

@@ -279,12 +279,19 @@ def test_compare_section_per_policy_and_per_recipe(tmp_path):
     # (0 + 0 + 0.33) / 3 = 0.11 -> 0.25 +- 0.14
     assert rows[4].startswith("| y | 2 | 1.5 ± 0.5 | 0.0 ± 0.0 | 0.25 ± 0.14 |"), rows[4]
     assert rows[3].startswith("| x | 1 | 3.0 ± 0.0 | 0.0 ± 0.0 | 0.00 ± 0.00 |"), rows[3]
+    # speed response: x tracks (slope 1); y's seeds ignore the command (0.5 at every speed:
+    # slope 0) and follow it half (0.5, 1, 1: slope 0.25 / 0.5 by hand) -> 0.25
+    assert rows[3].endswith("| 1.00 / 1.00 / 1.00 / 1.00 |"), rows[3]
+    assert rows[4].endswith("| 0.25 / 0.25 / 0.25 / 0.25 |"), rows[4]
     falls = tmp_path / "c"
     _policy(falls / "eval", (0.0, 0.5, 1.0, 1.5), fall=0.5)  # tracks, but half the envs fall
     (falls / "robustness").mkdir()
     (falls / "eval" / "grid.json").rename(falls / "robustness" / "grid.json")
-    row = [ln for ln in wr.compare_section("T", [f"z:{falls}"]) if ln.startswith("| z |")][0]
+    lines = wr.compare_section("T", [f"z:{falls}"])
+    row = [ln for ln in lines if ln.startswith("| z |")][0]
     assert "| MuJoCo C | 0 | 3 | 0.50* / 1.00* / 1.50* |" in row
+    # no command walked without falls: no speed response
+    assert [ln for ln in lines if ln.startswith("| z | 1 |")][0].endswith("| - / - / - / - |")
     with pytest.raises(FileNotFoundError, match="robustness_seed2"):
         wr.compare_section("T", [f"y:{multi}#2"])
 
