@@ -162,6 +162,7 @@ def main(argv):
             print(f"Sweep of {run} (vx, vy: mean ± std over envs; yaw-rate error; heading "
                   "change: mean ± std)\n")
             print(ev.sweep_markdown(sweep))
+            print(ev.response_markdown(sweep))
 
     d_robots = list(dict.fromkeys(list(analysis.DEFAULT_ROBOTS) + robots))
     d = analysis.robot_distances(d_robots, weights=weights, reference_robots=d_robots)

@@ -38,6 +38,7 @@ MAX_FALL = 0.05
 def meets_target(speed: float, command: float, fall_rate: float) -> bool:
     """The issue-10 speed and fall targets at one commanded speed."""
     return speed >= MIN_SPEED_RATIO * command and fall_rate <= MAX_FALL
+
 # mcarl.evaluate.ROBOT_NAMES, not imported: that module imports JAX
 ROBOT_NAMES = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
 MAX_VY0 = 0.05       # m/s at zero command
@@ -721,7 +722,7 @@ def _compare_entry(run: str, seed: Optional[int]) -> dict:
 
 def _mean_text(xs) -> str:
     """'0.12' (the mean of ``xs``), '-' for none."""
-    return f"{sum(xs) / len(xs):.2f}" if xs else "-"
+    return f"{round(sum(xs) / len(xs), 2) + 0.0:.2f}" if xs else "-"  # + 0.0: no "-0.00"
 
 
 def compare_section(title: str, entries: List[str]) -> List[str]:
@@ -731,6 +732,9 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
 
     ``entries``: ``RECIPE:RUN`` or ``RECIPE:RUN#SEED`` (a num_seeds run's seed)."""
     import numpy as np
+
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from mcarl.analysis import speed_response  # NumPy only
 
     names, robots = ROBOT_NAMES, _ablation().ROBOT_ORDER
     backends = _ablation().BACKEND_NAMES
@@ -765,16 +769,10 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
         g["met"].append(e["met"])
         g["falls"].append(e["falls"])
         for rb in robots:
-            cv = [(s, float(e["sweep"][(rb, s)]["speed_mean"])) for s in TARGET_SPEEDS
+            er = [abs(float(e["sweep"][(rb, s)]["speed_mean"]) - s) / s for s in TARGET_SPEEDS
                   if (rb, s) in e["sweep"]]
-            g["error"][rb].append(float(np.mean([abs(v - s) / s for s, v in cv]))
-                                  if cv else float("nan"))
-            # least-squares slope of vx over the commands walked (<= MAX_FALL falls): 0 = the
-            # command is ignored; None with fewer than two such commands
-            walked = [(s, v) for s, v in cv
-                      if float(e["sweep"][(rb, s)]["fall_rate"]) <= MAX_FALL]
-            g["slope"][rb].append(float(np.polyfit(*zip(*walked), 1)[0]) if len(walked) > 1
-                                  else None)
+            g["error"][rb].append(float(np.mean(er)) if er else float("nan"))
+            g["slope"][rb].append(speed_response(e["ev"]["sweep"], rb, TARGET_SPEEDS, MAX_FALL))
     head = (["recipe", "policy", "evaluation", f"grid entries met (of {first['n']})",
              f"grid entries > {MAX_FALL:.0%} falls"]
             + [f"{names[rb]} vx at 0.5 / 1 / 1.5" for rb in robots]

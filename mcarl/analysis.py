@@ -14,6 +14,11 @@ reference set (all robots equal) carries no information and contributes 0.
 Transfer loss (the paper's Fig. "Transfer loss and the distance correlation"): for a policy
 trained on robot i and tested on robot j, ``loss = speed(i) - speed(j)`` (m/s) or the ratio
 ``speed(j) / speed(i)`` (``transfer_points``), plotted against D(i, j).
+
+Speed response (``speed_response``): the least-squares slope of a robot's forward speed over
+the commanded speeds it walks (fall rate <= 5 %) in an evaluation sweep: 1 = the speed follows
+the command, 0 = one gait whatever the command (such a gait at ~0.5 m/s meets every 0.5 m/s
+target of a grid). NumPy only, no JAX: launch/write_results.py uses it too.
 """
 from __future__ import annotations
 
@@ -22,6 +27,22 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 DEFAULT_ROBOTS = ("go1", "go2", "mini_cheetah", "a1")
+RESPONSE_COMMANDS = (0.5, 1.0, 1.5)  # m/s: the evaluation targets' commands (issues 10, 11)
+RESPONSE_MAX_FALL = 0.05
+
+
+def speed_response(sweep: Sequence[Dict[str, Any]], robot: str,
+                   commands: Sequence[float] = RESPONSE_COMMANDS,
+                   max_fall: float = RESPONSE_MAX_FALL) -> Optional[float]:
+    """Slope of ``speed_mean`` over ``cmd_vx`` (least squares) of ``robot``'s sweep rows at
+    ``commands`` with ``fall_rate <= max_fall``; None with fewer than two such rows."""
+    pts = [(float(r["cmd_vx"]), float(r["speed_mean"])) for r in sweep
+           if r["robot"] == robot and float(r["cmd_vx"]) in commands
+           and float(r["fall_rate"]) <= max_fall]
+    if len(pts) < 2:
+        return None
+    x, y = np.array(pts).T
+    return float(np.polyfit(x, y, 1)[0])
 
 
 def robot_matrix(robots: Sequence[str] = DEFAULT_ROBOTS) -> np.ndarray:

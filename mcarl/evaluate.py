@@ -115,6 +115,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import jax
 import numpy as np
 
+from mcarl.analysis import RESPONSE_COMMANDS, RESPONSE_MAX_FALL, speed_response
 from mcarl.envs.config import COLLISIONS  # one list: the env config's
 
 ROBOT_NAMES = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
@@ -675,16 +676,29 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
     return "\n".join(lines) + "\n"
 
 
+def response_markdown(sweep: Sequence[Dict[str, Any]]) -> str:
+    """One line: each robot's speed response (``mcarl.analysis.speed_response``) in a sweep."""
+    robots = list(dict.fromkeys(r["robot"] for r in sweep))
+    vals = [(ROBOT_NAMES.get(rb, rb), speed_response(sweep, rb)) for rb in robots]
+    return ("Speed response (least-squares slope of vx over the "
+            + " / ".join(f"{v:g}" for v in RESPONSE_COMMANDS) + " m/s commands walked with <= "
+            f"{RESPONSE_MAX_FALL:.0%} falls; 1 = the speed follows the command, 0 = one gait "
+            "whatever the command): "
+            + ", ".join(f"{n} {'-' if v is None else f'{round(v, 2) + 0.0:.2f}'}"
+                        for n, v in vals) + ".\n")  # + 0.0: no "-0.00"
+
+
 def report_markdown(table3_md: str, sweeps: Sequence[Tuple[str, Sequence[Dict[str, Any]]]]
                     ) -> str:
     """table.md: the Table 3 markdown, its definition, then one sweep table per (title, rows)
-    (the title is left out when there is one sweep)."""
+    (the title is left out when there is one sweep), each followed by its speed response."""
     parts = [table3_md, f"\n{DEFINITION}.\n"]
     for title, rows in sweeps:
         if not rows:
             continue
         head = "Sweep" if len(sweeps) == 1 else f"Sweep: {title}"
-        parts.append(f"\n### {head}\n\n" + sweep_markdown(rows))
+        parts.append(f"\n### {head}\n\n" + sweep_markdown(rows) + "\n"
+                     + response_markdown(rows))
     return "".join(parts)
 
 

@@ -69,8 +69,10 @@ def test_evaluate_writes_table3(evaluated):
     # the sweep table: one line per robot and command
     i = lines.index("### Sweep")
     assert lines[i + 2].startswith("| Robot | cmd vx (m/s) | vx (m/s) | vy (m/s) | yaw-rate")
-    body = lines[i + 4:]
-    assert len(body) == len(ROBOTS) * len(SPEEDS)
+    body = lines[i + 4:-2]  # then a blank line and the speed response of every robot
+    assert len(body) == len(ROBOTS) * len(SPEEDS) and lines[-2] == ""
+    assert lines[-1].startswith("Speed response (")
+    assert lines[-1].split("): ", 1)[1].count(", ") == len(ROBOTS) - 1  # one value per robot
     assert body[0].startswith("| Go1 | 0.00 | ") and body[-1].startswith("| A1 | 1.00 | ")
     sweep = ev.read_csv(os.path.join(out, "sweep.csv"))
     assert [(r["robot"], r["cmd_vx"]) for r in sweep] == [
@@ -555,6 +557,29 @@ def test_table3_markdown_several_runs():
     rep = ev.report_markdown(ev.table3_markdown([a, b], s.robots), [("runs/a", sweep),
                                                                     ("runs/b", sweep)])
     assert "### Sweep: runs/a" in rep and "### Sweep: runs/b" in rep and ev.DEFINITION in rep
+    assert rep.count("Speed response (") == 2 and "): Go1 -, Go2 -.\n" in rep  # one command
+
+
+def test_speed_response():
+    """Slope of vx over the walked 0.5 / 1 / 1.5 m/s commands, against hand-computed values:
+    a tracking gait 1, a command-blind one 0, (0.5, 1, 1) 0.5; a command with > 5 % falls
+    leaves the fit (two points left: their slope); fewer than two: None."""
+    from mcarl import analysis
+
+    def rows(speeds, falls=(0.0, 0.0, 0.0, 0.0)):
+        return [dict(robot="go1", cmd_vx=v, speed_mean=s, fall_rate=f)
+                for v, s, f in zip((0.0, 0.5, 1.0, 1.5), speeds, falls)]
+
+    assert analysis.speed_response(rows((0.2, 0.5, 1.0, 1.5)), "go1") == pytest.approx(1.0)
+    assert analysis.speed_response(rows((0.5, 0.5, 0.5, 0.5)), "go1") == pytest.approx(0.0)
+    assert analysis.speed_response(rows((0.0, 0.5, 1.0, 1.0)), "go1") == pytest.approx(0.5)
+    fell = rows((0.0, 0.4, 1.0, 0.0), falls=(0, 0, 0, 1.0))  # the 1.5 m/s fall is left out
+    assert analysis.speed_response(fell, "go1") == pytest.approx(1.2)
+    assert analysis.speed_response(rows((0, 0.5, 0, 0), (0, 0, 1, 1)), "go1") is None
+    assert analysis.speed_response(rows((0.2, 0.5, 1.0, 1.5)), "a1") is None
+    md = ev.response_markdown(rows((0.2, 0.5, 1.0, 1.5)) + [
+        dict(r, robot="a1") for r in rows((0.5, 0.5, 0.5, 0.5))])
+    assert md.endswith("): Go1 1.00, A1 0.00.\n")
 
 
 # ------------------------------------------------------------------------ morphology distance
