@@ -39,6 +39,7 @@ def meets_target(speed: float, command: float, fall_rate: float) -> bool:
     """The issue-10 speed and fall targets at one commanded speed."""
     return speed >= MIN_SPEED_RATIO * command and fall_rate <= MAX_FALL
 
+
 # mcarl.evaluate.ROBOT_NAMES, not imported: that module imports JAX
 ROBOT_NAMES = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
 MAX_VY0 = 0.05       # m/s at zero command
