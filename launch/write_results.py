@@ -721,11 +721,6 @@ def _compare_entry(run: str, seed: Optional[int]) -> dict:
     return dict(ev=ev, met=met, falls=falls, n=len(model), sweep=sweep)
 
 
-def _mean_text(xs) -> str:
-    """'0.12' (the mean of ``xs``), '-' for none."""
-    return f"{round(sum(xs) / len(xs), 2) + 0.0:.2f}" if xs else "-"  # + 0.0: no "-0.00"
-
-
 def compare_section(title: str, entries: List[str]) -> List[str]:
     """Recipes compared over their seeds: per trained policy, the MuJoCo C grid's entries
     meeting issue 10's targets, the evaluation's speed at 0.5 / 1.0 / 1.5 m/s per robot, its
@@ -735,7 +730,7 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
     import numpy as np
 
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from mcarl.analysis import speed_response  # NumPy only
+    from mcarl.analysis import response_text, speed_response  # NumPy only
 
     names, robots = ROBOT_NAMES, _ablation().ROBOT_ORDER
     backends = _ablation().BACKEND_NAMES
@@ -779,14 +774,15 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
             + [f"{names[rb]} vx at 0.5 / 1 / 1.5" for rb in robots]
             + ["heading change at 0 m/s (deg, Go1 / Go2 / MC / A1)"])
     ms = lambda xs: f"{np.mean(xs):.1f} ± {np.std(xs):.1f}"
+    mean_or_none = lambda xs: float(np.mean(xs)) if xs else None
     ghead = (["recipe", "policies", "grid entries met", f"grid entries > {MAX_FALL:.0%} falls"]
              + [f"{names[rb]} tracking error" for rb in robots]
              + ["speed response (Go1 / Go2 / MC / A1)"])
     grows = [f"| {k} | {len(g['met'])} | {ms(g['met'])} | {ms(g['falls'])} | "
              + " | ".join(f"{np.mean(g['error'][rb]):.2f} ± {np.std(g['error'][rb]):.2f}"
                           for rb in robots)
-             + " | " + " / ".join(_mean_text([x for x in g["slope"][rb] if x is not None])
-                                  for rb in robots)
+             + " | " + " / ".join(response_text(mean_or_none([x for x in g["slope"][rb]
+                                                       if x is not None])) for rb in robots)
              + " |" for k, g in groups.items()]
     return ([f"## {title}", "",
              "Per trained policy: the MuJoCo C robustness grid's (model cell, robot, speed) "

@@ -45,6 +45,11 @@ def speed_response(sweep: Sequence[Dict[str, Any]], robot: str,
     return float(np.polyfit(x, y, 1)[0])
 
 
+def response_text(v: Optional[float]) -> str:
+    """A speed response as printed: '0.57', '-' for None (round first: no '-0.00')."""
+    return "-" if v is None else f"{round(v, 2) + 0.0:.2f}"
+
+
 def robot_matrix(robots: Sequence[str] = DEFAULT_ROBOTS) -> np.ndarray:
     """[R, 14] true morphology vectors of ``robots``."""
     from mcarl.systems import morphology

@@ -115,7 +115,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import jax
 import numpy as np
 
-from mcarl.analysis import RESPONSE_COMMANDS, RESPONSE_MAX_FALL, speed_response
+from mcarl.analysis import (RESPONSE_COMMANDS, RESPONSE_MAX_FALL, response_text,
+                            speed_response)
 from mcarl.envs.config import COLLISIONS  # one list: the env config's
 
 ROBOT_NAMES = {"go1": "Go1", "go2": "Go2", "a1": "A1", "mini_cheetah": "Mini Cheetah"}
@@ -684,8 +685,7 @@ def response_markdown(sweep: Sequence[Dict[str, Any]]) -> str:
             + " / ".join(f"{v:g}" for v in RESPONSE_COMMANDS) + " m/s commands walked with <= "
             f"{RESPONSE_MAX_FALL:.0%} falls; 1 = the speed follows the command, 0 = one gait "
             "whatever the command): "
-            + ", ".join(f"{n} {'-' if v is None else f'{round(v, 2) + 0.0:.2f}'}"
-                        for n, v in vals) + ".\n")  # + 0.0: no "-0.00"
+            + ", ".join(f"{n} {response_text(v)}" for n, v in vals) + ".\n")
 
 
 def report_markdown(table3_md: str, sweeps: Sequence[Tuple[str, Sequence[Dict[str, Any]]]]
