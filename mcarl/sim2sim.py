@@ -167,7 +167,7 @@ from mcarl.systems.specs import JOINTS, LEGS
 
 __all__ = ["sim2sim", "evaluate", "prepare_model", "Sim2SimModel", "Sim2SimResult",
            "CommandStats", "JointRef", "Push", "parse_joint_map", "load_joint_map", "initial_obs",
-           "parse_commands", "LEG_JOINTS", "DEFAULT_COMMANDS", "OPTION_FIELDS"]
+           "parse_commands", "trace", "LEG_JOINTS", "DEFAULT_COMMANDS", "OPTION_FIELDS"]
 
 LEG_JOINTS: Tuple[str, ...] = tuple(f"{leg}_{j}_joint" for leg in LEGS for j in JOINTS)
 DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.5, 0.0, 0.0))
@@ -1403,6 +1403,57 @@ def initial_obs(policy, model: Sim2SimModel, qpos=None, qvel=None,
                    np.zeros((1, io.history_len, io.state_size), np.float32), True,
                    np.zeros(1, np.float32), B.fixed, np.zeros((1, io.state_size), np.float32))
     return {k: np.asarray(v)[0] for k, v in obs.items()}
+
+
+TRACE_KEYS = ("gyro", "gravity", "q", "qd", "command", "action", "q_target", "height")
+
+
+def trace(policy, model: Sim2SimModel, commands=DEFAULT_COMMANDS, *, seconds: float = 2.0,
+          seed: int = 0, joint_noise: Optional[float] = None) -> Dict[str, np.ndarray]:
+    """What the deployed policy read and did, step by step: one env per command on ``model``
+    (the rollout of ``evaluate``: no latency, pushes or noise), as arrays [commands, T, ...]:
+    ``gyro`` (base-frame angular velocity), ``gravity`` (unit, base frame), ``q`` / ``qd``
+    (the policy's joints, its order and signs), ``command`` -- the sensor readings the policy
+    observed before step t -- and ``action`` (clipped), ``q_target`` (the PD target) it chose
+    from them, and the base ``height`` above the floor after step t. An env that falls keeps
+    stepping (this is a record, not an evaluation); ValueError if its state stops being
+    finite. ``mcarl.export`` stores one as a deploy bundle's check.npz."""
+    io = _PolicyIO(policy)
+    cmds = parse_commands(commands)
+    jn = float(io.cfg.init.joint_noise) if joint_noise is None else float(joint_noise)
+    B = _Batch(io, [model], cmds, 1, seed, jn)
+    T = int(round(seconds / io.dt))
+    if T < 1:
+        raise ValueError(f"trace: seconds={seconds} is less than one policy step ({io.dt} s)")
+    rec = {k: [] for k in TRACE_KEYS}
+    history = np.zeros((B.N, io.history_len, io.state_size), np.float32)
+    phase = np.zeros(B.N, np.float32)
+    dphase = np.float32(io.gait_frequency * io.dt)
+    last_a = np.zeros((B.N, 12), np.float32)
+    zero_noise = np.zeros((B.N, io.state_size), np.float32)
+    everyone = np.arange(B.N)
+    for t in range(T):
+        _, w_base, gravity, _ = _kinematics(B.raw)
+        obs, act = io.fn(policy, B.raw_obs(last_a), history, t == 0, phase, B.fixed,
+                         zero_noise)
+        a = np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions)
+        target = B.q_default + B.scale * a
+        rec["gyro"].append(w_base.copy())
+        rec["gravity"].append(gravity.copy())
+        rec["q"].append(B.raw[:, _Q].copy())
+        rec["qd"].append(B.raw[:, _QD].copy())
+        rec["command"].append(B.commands.copy())
+        rec["action"].append(a)
+        rec["q_target"].append(target.astype(np.float32))
+        bad = np.zeros(B.N, bool)
+        B.step_envs(everyone, B.signs * target.astype(np.float64) + B.offsets, bad)
+        if bad.any() or not np.all(np.isfinite(a)):
+            raise ValueError(f"trace: {model.name}: the state diverged at policy step {t} "
+                             f"(commands {cmds[bad].tolist()})")
+        rec["height"].append(B.raw[:, _POS][:, 2] - model.floor_z)
+        history, last_a = np.asarray(obs["history"]), a
+        phase = np.mod(phase + dphase, np.float32(1.0)).astype(np.float32)
+    return {k: np.swapaxes(np.stack(v), 0, 1) for k, v in rec.items()}
 
 
 def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, ctrl=None,
