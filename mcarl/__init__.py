@@ -8,10 +8,12 @@ The public API is exported lazily (``import mcarl`` imports nothing heavy)::
     mcarl.make_env("go2")                # JoystickEnv (fixed robot) / from a config
     mcarl.make_train(ppo_config, env, curriculum)   # mcarl.ppo.make_train
     mcarl.sim2sim(policy, robot="go2", mjcf=None)   # MuJoCo C sim-to-sim (mcarl/sim2sim.py)
+    mcarl.export_policy(policy, "go2", "deploy/go2")  # NumPy deploy bundle (mcarl/export.py)
 
 See mcarl/api.py.
 """
-_API = ("load_policy", "load_curriculum", "rollout", "make_env", "make_train", "Policy", "Trajectory", "sim2sim")
+_API = ("load_policy", "load_curriculum", "rollout", "make_env", "make_train", "Policy",
+        "Trajectory", "sim2sim", "export_policy")
 
 __all__ = list(_API)
 
@@ -21,6 +23,10 @@ def __getattr__(name):
         import mcarl.sim2sim as module
 
         return module
+    if name == "export_policy":
+        from mcarl.export import export_policy
+
+        return export_policy
     if name in _API:
         from mcarl import api
 

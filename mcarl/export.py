@@ -1,0 +1,218 @@
+"""Export a trained policy for a robot: a deploy bundle the NumPy controller (mcarl/deploy.py) runs.
+
+    import mcarl
+    from mcarl import export
+    policy = mcarl.load_policy("runs/quickstart")
+    export.export_policy(policy, "go2", "deploy/go2")      # or: python launch/export.py
+
+A bundle is one robot's deployed (student) policy, everything its controller needs and nothing
+that needs JAX, MuJoCo or this package (mcarl/deploy.py describes the files and the control
+loop). What ``export_policy`` does:
+
+1. Checks the arguments (robot name, the student path) before anything is built.
+2. Builds the project's model of the robot (``sim2sim.prepare_model``: its true morphology
+   and control vectors, or the ``morph`` / ``ctrl`` given) and takes the policy's fixed
+   inputs for it -- the morph / ctrl vectors normalised with the training preset, the robot
+   id -- from ``sim2sim.initial_obs``, the deployment path's own observation.
+3. Writes the student path's layers (adaptation module, morph encoder, actor; the critic and
+   the teacher's encoder are left out) and the observation normaliser (mean, and std =
+   max(sqrt(var), std_min)) to ``weights.npz``, and the manifest ``policy.json``: joints
+   (order, default pose, action scale, torque and angle limits), the PD law and its gains,
+   the observation layout, scales and clip, the gait clock, the normaliser's clip, the
+   network's structure, the morph / ctrl vectors (SI), what training randomised (env factors,
+   latency, sensor noise) and, if given, the command box the curriculum had opened.
+4. Records ``check.npz`` with ``sim2sim.trace``: the sensor readings of a MuJoCo C rollout of
+   the JAX policy (2 s per command at 0, 0.5 and 1.0 m/s and a 0.5 rad/s turn) and the
+   actions it took on them.
+5. Loads the written bundle with the NumPy controller and replays check.npz through it; a
+   bundle whose actions differ from the JAX policy's by more than ``deploy.CHECK_ATOL`` is not
+   written (ValueError). The directory appears complete or not at all (written to a
+   temporary sibling, then renamed).
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import shutil
+import tempfile
+from typing import Any, Dict, Optional, Sequence
+
+import numpy as np
+
+from mcarl import deploy
+
+CHECK_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.5))
+CHECK_SECONDS = 2.0
+
+
+def _dense_layers(tree, who: str):
+    """[(kernel, bias), ...] of a flax MLP's params, in layer order."""
+    node = tree["params"] if "params" in tree else tree
+    if "MLP_0" in node:
+        node = node["MLP_0"]
+    names = sorted((k for k in node if k.startswith("Dense_")), key=lambda k: int(k[6:]))
+    if not names:
+        raise ValueError(f"export: no Dense layers in the {who} params ({sorted(node)})")
+    return [(np.asarray(node[k]["kernel"], np.float32), np.asarray(node[k]["bias"], np.float32))
+            for k in names]
+
+
+def _check_args(policy, robot: str, out_dir: str, overwrite: bool) -> None:
+    from mcarl.envs.config import ROBOTS
+
+    if robot not in ROBOTS:
+        raise ValueError(f"export: robot {robot!r}: allowed values are {ROBOTS}")
+    if not (hasattr(policy, "spec") and hasattr(policy, "params")):
+        raise ValueError(f"export: policy must be a mcarl Policy (mcarl.load_policy); got "
+                         f"{type(policy).__name__}")
+    if policy.spec.path != "student":
+        raise ValueError(f"export: policy path {policy.spec.path!r}: only the deployable "
+                         "'student' path can be exported (it reads no privileged input)")
+    if not out_dir:
+        raise ValueError("export: out_dir must be a directory path")
+    if os.path.exists(out_dir) and not overwrite:
+        raise ValueError(f"export: {out_dir} exists (pass overwrite=True / --overwrite to "
+                         "replace it)")
+    if os.path.exists(out_dir) and not os.path.isfile(os.path.join(out_dir, deploy.MANIFEST)) \
+            and os.listdir(out_dir):
+        raise ValueError(f"export: {out_dir} exists and is not a deploy bundle; not replaced")
+
+
+def _box(commands_trained) -> Optional[Dict[str, list]]:
+    if commands_trained is None:
+        return None
+    low, high = (np.asarray(commands_trained[k], np.float64) for k in ("low", "high"))
+    if low.shape != (3,) or high.shape != (3,) or np.any(low > high):
+        raise ValueError(f"export: commands_trained must be dict(low=[3], high=[3]) with low "
+                         f"<= high; got {commands_trained!r}")
+    return dict(low=low.tolist(), high=high.tolist(), axes=["vx (m/s)", "vy (m/s)",
+                                                            "wz (rad/s)"])
+
+
+def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
+                  commands_trained: Optional[Dict[str, Sequence[float]]] = None,
+                  source: Optional[Dict[str, Any]] = None,
+                  check_commands=CHECK_COMMANDS, check_seconds: float = CHECK_SECONDS,
+                  overwrite: bool = False) -> Dict[str, Any]:
+    """Write the deploy bundle of ``policy`` on ``robot`` to ``out_dir``; returns the manifest
+    (with ``check``: the NumPy controller's largest action difference to the JAX policy)."""
+    from mcarl import api, sim2sim
+    from mcarl.envs import observations as obslib
+    from mcarl.systems import morphology
+
+    _check_args(policy, robot, out_dir, overwrite)
+    box = _box(commands_trained)
+    io = sim2sim._PolicyIO(policy)  # the deployment path's view of the training config
+    cfg = io.cfg
+    mm = sim2sim.prepare_model(robot, morph=morph, ctrl=ctrl)
+    obs0 = sim2sim.initial_obs(policy, mm)
+    spec, net = policy.spec, policy.spec.network
+    used = tuple(spec.used_keys)
+
+    arrays = {}
+    params = policy.params
+    use_latent = bool(net.use_privileged)
+    if use_latent:
+        for i, (w, b) in enumerate(_dense_layers(params["adapt"]["adapt"], "adaptation")):
+            arrays[f"adapt/{i}/kernel"], arrays[f"adapt/{i}/bias"] = w, b
+    parts = tuple(net.encoder_parts)
+    if parts:
+        for i, (w, b) in enumerate(_dense_layers(params["policy"]["morph_enc"], "morph enc")):
+            arrays[f"morph_enc/{i}/kernel"], arrays[f"morph_enc/{i}/bias"] = w, b
+        for k in parts:
+            arrays[f"fixed/{k}"] = np.asarray(obs0[k], np.float32)
+    for i, (w, b) in enumerate(_dense_layers(params["policy"]["actor"], "actor")):
+        arrays[f"actor/{i}/kernel"], arrays[f"actor/{i}/bias"] = w, b
+    normed = [k for k in used if k in policy.normalizer.mean]
+    for k in normed:
+        var = np.asarray(policy.normalizer.var[k], np.float32)
+        arrays[f"norm/{k}/mean"] = np.asarray(policy.normalizer.mean[k], np.float32)
+        arrays[f"norm/{k}/std"] = np.maximum(np.sqrt(var), np.float32(spec.norm_std_min))
+
+    cv = mm.ctrl
+    scale = (np.float32(cv[2]) * (1.0 + sim2sim._HIP_MASK * (np.float32(cv[3]) - 1.0))
+             ).astype(np.float32)
+    taus = [float(cv[5 + k % 3]) for k in range(12)]
+    mv = mm.morph
+    limits = [(float(mv[8 + 2 * (k % 3)]), float(mv[9 + 2 * (k % 3)])) for k in range(12)]
+    ob = cfg.obs
+    lvl = float(ob.noise_level) if ob.add_noise else 0.0
+    man = dict(
+        format=deploy.FORMAT, robot=robot,
+        created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        source=dict(source or {}, checkpoint_step=int(policy.step)),
+        dt=io.dt, sim_dt=float(cfg.sim_dt), decimation=int(cfg.decimation),
+        joints=[dict(name=n, index=k, q_default=float(mm.q_default[k]),
+                     action_scale=float(scale[k]), torque_limit=taus[k],
+                     lower=limits[k][0], upper=limits[k][1])
+                for k, n in enumerate(sim2sim.LEG_JOINTS)],
+        conventions="joint order FR, FL, RR, RL x (hip, thigh, calf); Unitree signs: "
+                    "abduction about +x, thigh and knee about +y, knee negative in stance; "
+                    "base frame x forward, y left, z up",
+        control=dict(
+            kp=float(cv[0]), kd=float(cv[1]), motor_strength=float(cv[4]),
+            clip_actions=io.clip_actions, q_default=[float(x) for x in mm.q_default],
+            action_scale_per_joint=[float(x) for x in scale], torque_limits_per_joint=taus,
+            pd_law="tau = clip(kp * motor_strength * (q_target - q) - kd * motor_strength * "
+                   "qd, -torque_limit, torque_limit), at every physics step (sim_dt)"),
+        observation=dict(
+            history_len=io.history_len, clip=float(ob.clip),
+            scales=dict(ang_vel=float(ob.ang_vel_scale),
+                        command=[float(x) for x in ob.command_scale],
+                        dof_pos=float(ob.dof_pos_scale), dof_vel=float(ob.dof_vel_scale)),
+            state_layout={k: [s.start, s.stop] for k, s in obslib.STATE_LAYOUT.items()},
+            clock=(dict(frequency=io.gait_frequency,
+                        offsets=[float(o) for o in cfg.gait.offsets])
+                   if "clock" in used else None),
+            normalized_parts=normed),
+        normalizer=dict(std_min=float(spec.norm_std_min), clip=float(spec.norm_clip)),
+        network=dict(input_set=net.input_set, activation=net.activation,
+                     use_latent=use_latent, encoder_parts=list(parts),
+                     actor_hidden=list(net.actor_hidden), adapt_hidden=list(net.adapt_hidden),
+                     morph_layers=list(net.morph_layers), latent_dim=int(net.latent_dim)),
+        vectors=dict(preset=str(cfg.morph_preset),
+                     morph={f: float(x) for f, x in zip(morphology.MORPH_FIELDS, mv)},
+                     ctrl={f: float(x) for f, x in zip(morphology.CTRL_FIELDS, cv)}),
+        training=dict(
+            latency_s=[float(x) for x in cfg.factors.latency],
+            sensor_noise_half_width=dict(
+                ang_vel_rad_s=float(ob.noise_ang_vel) * lvl,
+                gravity=float(ob.noise_gravity) * lvl,
+                dof_pos_rad=float(ob.noise_dof_pos) * lvl,
+                dof_vel_rad_s=float(ob.noise_dof_vel) * lvl),
+            env_factors=api._jsonable(cfg.factors.to_dict())),
+        commands_trained=box)
+
+    rec = sim2sim.trace(policy, mm, check_commands, seconds=check_seconds, joint_noise=0.0)
+    parent = os.path.dirname(os.path.abspath(out_dir))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # a plain directory's mode, not mkdtemp's 0700
+    try:
+        np.savez(os.path.join(tmp, deploy.WEIGHTS), **arrays)
+        np.savez(os.path.join(tmp, deploy.CHECK), **rec)
+        shutil.copyfile(deploy.__file__, os.path.join(tmp, "controller.py"))
+        with open(os.path.join(tmp, deploy.MANIFEST), "w") as f:
+            json.dump(man, f, indent=1)
+        res = deploy.check(tmp)
+        if not res["ok"]:
+            raise ValueError(f"export: the NumPy controller's actions differ from the JAX "
+                             f"policy's by {res['max_abs_error']:.2e} (> {res['atol']:.0e}); "
+                             "no bundle written")
+        man["check"] = dict(res, commands=[list(map(float, c)) for c in check_commands],
+                            seconds=float(check_seconds))
+        with open(os.path.join(tmp, deploy.MANIFEST), "w") as f:
+            json.dump(man, f, indent=1)
+        old = None
+        if os.path.exists(out_dir):  # the previous bundle goes only once the new one is in
+            old = tempfile.mkdtemp(prefix=".replaced-", dir=parent)
+            os.rename(out_dir, os.path.join(old, "bundle"))
+        os.rename(tmp, out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return man

@@ -1,0 +1,205 @@
+"""Deploy bundles (mcarl/export.py) and the NumPy controller (mcarl/deploy.py), checked against
+the JAX deployment path (sim2sim's observation functions and ``Policy.apply``) and MuJoCo C.
+
+The policy is the shared tiny training run (tests/test_api.py: ``tiny_workdir``)."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from mcarl import api, deploy, export, sim2sim, systems
+
+from test_api import tiny_workdir  # noqa: E402  (shared 3-iteration training run)
+
+BOX = dict(low=[0.0, -0.1, -1.0], high=[1.5, 0.1, 1.0])
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    policy = api.load_policy(tiny_workdir())
+    out = str(tmp_path_factory.mktemp("deploy") / "go2")
+    man = export.export_policy(policy, "go2", out, commands_trained=BOX,
+                               source=dict(run="tiny"))
+    return policy, out, man
+
+
+def _sensors(mm, d):
+    """What a robot's IMU and encoders give, read from MuJoCo: (gyro, quat, q, qd)."""
+    fq, fd = mm.free_qpos, mm.free_dof
+    return (d.qvel[fd + 3:fd + 6].copy(), d.qpos[fq + 3:fq + 7].copy(),
+            mm.signs * (d.qpos[mm.qpos_adr] - mm.offsets), mm.signs * d.qvel[mm.dof_adr])
+
+
+def test_closed_loop_in_mujoco_c_matches_the_jax_path(exported):
+    """The NumPy controller drives the project's Go2 in MuJoCo C for 1.5 s per command; at
+    every step the JAX deployment path (sim2sim's jitted observation + Policy.apply, with its
+    own history, clock and last action) gets the same sensor readings: the actions agree to
+    float32 round-off, and the controller's gravity input is MuJoCo's R^T (0, 0, -1)."""
+    policy, out, _ = exported
+    b = deploy.load(out)
+    mm = sim2sim.prepare_model("go2")
+    io = sim2sim._PolicyIO(policy)
+    fixed = {k: v[None] for k, v in sim2sim.initial_obs(policy, mm).items()
+             if k in ("morph", "ctrl", "robot_id")}
+    n_sub = mm.substeps(b.dt)
+    worst = 0.0
+    for cmd in ((0.0, 0.0, 0.0), (1.0, 0.0, 0.5)):
+        d = mujoco.MjData(mm.model)
+        d.qpos[:] = mm.standing_qpos
+        mujoco.mj_forward(mm.model, d)
+        s = deploy.reset(b)
+        hist = np.zeros((1, io.history_len, io.state_size), np.float32)
+        phase = np.zeros(1, np.float32)
+        last = np.zeros((1, 12), np.float32)
+        for t in range(75):
+            gyro, quat, q, qd = _sensors(mm, d)
+            grav = deploy.projected_gravity(quat)
+            R = np.zeros(9)
+            mujoco.mju_quat2Mat(R, quat / np.linalg.norm(quat))  # (d.xmat is a step old)
+            np.testing.assert_allclose(grav, -R.reshape(3, 3)[2], atol=1e-12)
+            s, a, q_target = deploy.step(b, s, gyro, grav, q, qd, cmd)
+            raw = dict(w_base=gyro[None].astype(np.float32), gravity=grav[None].astype(np.float32),
+                       command=np.asarray([cmd], np.float32),
+                       q_rel=q[None].astype(np.float32) - b.q_default,
+                       qdot=qd[None].astype(np.float32), last_action=last)
+            obs, ref = io.fn(policy, raw, hist, t == 0, phase, fixed,
+                             np.zeros((1, io.state_size), np.float32))
+            ref = np.clip(np.asarray(ref)[0], -io.clip_actions, io.clip_actions)
+            worst = max(worst, float(np.max(np.abs(a - ref))))
+            hist, last = np.asarray(obs["history"]), ref[None].astype(np.float32)
+            phase = np.mod(phase + np.float32(io.gait_frequency * io.dt), np.float32(1.0))
+            d.ctrl[mm.actuators] = mm.signs * q_target.astype(np.float64) + mm.offsets
+            mujoco.mj_step(mm.model, d, nstep=n_sub)
+    assert worst < 1e-5, worst
+
+
+def test_pd_torque_is_mujocos_actuator_force(exported):
+    """``pd_torque`` against the PD actuators MuJoCo C applies (the export's model), on random
+    states with errors large enough to hit the torque limits."""
+    _, out, _ = exported
+    b = deploy.load(out)
+    mm = sim2sim.prepare_model("go2")
+    d = mujoco.MjData(mm.model)
+    rng = np.random.default_rng(0)
+    clipped = 0
+    for _ in range(20):
+        d.qpos[:] = mm.standing_qpos
+        d.qpos[mm.qpos_adr] += rng.uniform(-0.3, 0.3, 12)
+        d.qvel[mm.dof_adr] = rng.uniform(-10, 10, 12)
+        q_target = b.q_default + rng.uniform(-1.5, 1.5, 12)
+        d.ctrl[mm.actuators] = q_target
+        mujoco.mj_forward(mm.model, d)
+        _, _, q, qd = _sensors(mm, d)
+        tau = deploy.pd_torque(b, q, qd, q_target)
+        np.testing.assert_allclose(tau, d.actuator_force[mm.actuators], rtol=1e-9, atol=1e-9)
+        clipped += int(np.sum(np.isclose(np.abs(tau), b.manifest["control"][
+            "torque_limits_per_joint"])))
+    assert clipped > 0  # the limits were exercised
+
+
+def test_manifest_is_the_robots_spec_and_the_check_passed(exported):
+    policy, out, man = exported
+    assert sorted(os.listdir(out)) == ["check.npz", "controller.py", "policy.json",
+                                       "weights.npz"]
+    assert not [p for p in os.listdir(os.path.dirname(out)) if p.startswith(".")]
+    assert os.stat(out).st_mode & 0o055  # a plain directory, not mkdtemp's 0700
+    with open(os.path.join(out, "policy.json")) as f:
+        assert json.load(f) == man
+    spec = systems.get_spec("go2")
+    assert [j["name"] for j in man["joints"]] == list(sim2sim.LEG_JOINTS)
+    np.testing.assert_allclose([j["q_default"] for j in man["joints"]], spec.default_qpos())
+    c = man["control"]
+    assert (c["kp"], c["kd"], c["motor_strength"]) == (spec.kp, spec.kd, spec.motor_strength)
+    assert c["torque_limits_per_joint"] == [float(x) for x in spec.torque_limits] * 4
+    assert [j["lower"] for j in man["joints"][:3]] == [spec.hip_range[0], spec.thigh_range[0],
+                                                       spec.calf_range[0]]
+    cfg = policy.config.env
+    assert man["observation"]["history_len"] == cfg.history_len
+    assert man["dt"] == pytest.approx(cfg.sim_dt * cfg.decimation)
+    assert man["training"]["latency_s"] == list(cfg.factors.latency)
+    assert man["commands_trained"]["low"] == BOX["low"]
+    assert man["check"]["ok"] and man["check"]["steps"] == 4 * 100
+    assert man["check"]["max_abs_error"] < 1e-5
+    assert man["source"] == dict(run="tiny", checkpoint_step=policy.step)
+    import mcarl
+    assert mcarl.export_policy is export.export_policy
+    b = deploy.load(out)
+    np.testing.assert_allclose(deploy.clamp_command(b, [3.0, -1.0, 0.5]), [1.5, -0.1, 0.5])
+
+
+def _run_without_jax(bundle_dir):
+    """``controller.py --check`` from the bundle, with jax, mujoco and mcarl unimportable."""
+    code = ("import sys, runpy; sys.modules.update(jax=None, mujoco=None, mcarl=None); "
+            f"sys.argv = ['controller.py', '--check', {bundle_dir!r}]; "
+            f"runpy.run_path({os.path.join(bundle_dir, 'controller.py')!r}, "
+            "run_name='__main__')")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=bundle_dir, timeout=120)
+
+
+def test_bundle_checks_itself_with_numpy_only_and_catches_a_changed_weight(exported, tmp_path):
+    _, out, _ = exported
+    r = _run_without_jax(out)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert ": ok" in r.stdout
+    bad = str(tmp_path / "bad")
+    shutil.copytree(out, bad)
+    with np.load(os.path.join(bad, "weights.npz")) as w:
+        arrays = dict(w)
+    last = max(int(k.split("/")[1]) for k in arrays if k.startswith("actor/"))
+    arrays[f"actor/{last}/bias"] = arrays[f"actor/{last}/bias"] + np.float32(1e-3)
+    np.savez(os.path.join(bad, "weights.npz"), **arrays)
+    r = _run_without_jax(bad)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "FAILED" in r.stdout
+
+
+def test_bad_input(exported, tmp_path):
+    policy, out, _ = exported
+    with pytest.raises(ValueError, match=r"robot 'spot': allowed values are \("):
+        export.export_policy(policy, "spot", str(tmp_path / "x"))
+    with pytest.raises(ValueError, match="exists"):
+        export.export_policy(policy, "go2", out)
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "a.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not a deploy bundle"):
+        export.export_policy(policy, "go2", str(other), overwrite=True)
+    assert (other / "a.txt").read_text() == "mine"
+    teacher = api.load_policy(tiny_workdir(), policy_path="teacher")
+    with pytest.raises(ValueError, match="'student' path"):
+        export.export_policy(teacher, "go2", str(tmp_path / "t"))
+    with pytest.raises(ValueError, match="commands_trained"):
+        export.export_policy(policy, "go2", str(tmp_path / "y"),
+                             commands_trained=dict(low=[1, 0, 0], high=[0, 0, 0]))
+    b = deploy.load(out)
+    s = deploy.reset(b)
+    z3, z12 = np.zeros(3), np.zeros(12)
+    with pytest.raises(ValueError, match=r"q must have shape \(12,\)"):
+        deploy.step(b, s, z3, [0, 0, -1], np.zeros(11), z12, z3)
+    with pytest.raises(ValueError, match="gyro is not finite"):
+        deploy.step(b, s, [np.nan, 0, 0], [0, 0, -1], z12, z12, z3)
+    with pytest.raises(ValueError, match="no policy.json"):
+        deploy.load(str(tmp_path))
+    moved = tmp_path / "old_format"
+    shutil.copytree(out, moved)
+    man = json.loads((moved / "policy.json").read_text())
+    man["format"] = "mcarl-deploy/0"
+    (moved / "policy.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="format 'mcarl-deploy/0'"):
+        deploy.load(str(moved))
+
+
+def test_overwrite_replaces_a_bundle(exported, tmp_path):
+    policy, out, _ = exported
+    dst = str(tmp_path / "b")
+    shutil.copytree(out, dst)
+    man = export.export_policy(policy, "a1", dst, overwrite=True)
+    assert man["robot"] == "a1" and deploy.load(dst).manifest["robot"] == "a1"
+    assert man["commands_trained"] is None
+    assert sorted(os.listdir(tmp_path)) == ["b"]  # no temporary left behind
