@@ -5,10 +5,10 @@
 
 The bundle (``policy.json``, ``weights.npz``, ``check.npz``, ``controller.py``) holds the
 student path, the observation layout and normaliser, the PD law and gains, the joint order and
-limits, what training randomised and the command box the run's curriculum had opened by the
-checkpoint; mcarl/deploy.py documents the control loop. The export replays a MuJoCo C
+limits, what training randomised and the command cells the run's curriculum had opened by
+the checkpoint; mcarl/deploy.py documents the control loop. The export replays a MuJoCo C
 rollout's sensor readings through the NumPy controller and refuses to write a bundle whose
-actions differ from the JAX policy's. Before a robot: ``launch/sim2sim.py`` on a vendor model
+actions or PD targets differ from the JAX policy's. Before a robot: ``launch/sim2sim.py`` on a vendor model
 of it (with ``--latency`` and ``--obs_noise`` at the robot's own figures) and
 ``bench/robustness.py``.
 """
@@ -45,7 +45,7 @@ def main(argv):
     if os.path.exists(out) and not _OVERWRITE.value:  # before anything is loaded
         raise app.UsageError(f"--out {out} exists (pass --overwrite to replace it)")
     policy = mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
-    _, cstate, _ = api.load_curriculum(_RUN.value, seed=_SEED.value, step=policy.step)
+    cells = export.curriculum_cells(_RUN.value, seed=_SEED.value, step=policy.step)
     source = dict(run=os.path.abspath(_RUN.value), seed=_SEED.value)
     code = os.path.join(run_dir or "", "code.json")
     if run_dir and os.path.isfile(code):
@@ -54,16 +54,17 @@ def main(argv):
         if starts:  # the code of the run's last start (the one that wrote the checkpoint)
             source.update(commit=starts[-1].get("commit"), dirty=starts[-1].get("dirty"))
     man = export.export_policy(policy, _ROBOT.value, out, source=source,
-                               commands_trained=dict(low=cstate.low, high=cstate.high),
-                               overwrite=_OVERWRITE.value)
+                               commands_trained=cells, overwrite=_OVERWRITE.value)
     c, box = man["check"], man["commands_trained"]
     print(f"wrote {out}: {_ROBOT.value}, checkpoint {policy.step}, the policy step "
           f"{man['dt']} s, history {man['observation']['history_len']}")
-    print(f"commands trained: vx {box['low'][0]:.2f}..{box['high'][0]:.2f} m/s, vy "
-          f"{box['low'][1]:.2f}..{box['high'][1]:.2f} m/s, wz {box['low'][2]:.2f}.."
-          f"{box['high'][2]:.2f} rad/s")
+    if box:
+        print(f"commands trained: {len(box['cell_centers'])} curriculum cells in vx "
+              f"{box['low'][0]:.2f}..{box['high'][0]:.2f} m/s, vy {box['low'][1]:.2f}.."
+              f"{box['high'][1]:.2f} m/s, wz {box['low'][2]:.2f}..{box['high'][2]:.2f} rad/s "
+              "(deploy.clamp_command keeps a command inside the cells)")
     print(f"check: the NumPy controller against the JAX policy on {c['steps']} MuJoCo C policy "
-          f"steps: max |action difference| {c['max_abs_error']:.1e}")
+          f"steps: max |action, PD target difference| {c['max_abs_error']:.1e}")
     print(f"on the robot: python {os.path.join(out, 'controller.py')} --check {out}")
 
 

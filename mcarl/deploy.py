@@ -29,15 +29,28 @@ manifest's ``joints`` spell out)
 * ``q``, ``qd`` (12): joint angles (rad) and velocities (rad/s), FR, FL, RR, RL x (hip, thigh,
   calf), Unitree conventions (abduction +x; thigh and knee about +y, knee negative in stance).
 * ``command`` (3): forward and lateral speed (m/s) and yaw rate (rad/s) in the base frame. The
-  manifest's ``commands_trained`` is the box the curriculum had opened by the checkpoint:
-  ``clamp_command`` keeps a command inside it (not applied unless called).
+  manifest's ``commands_trained`` lists the command cells the curriculum had opened by the
+  checkpoint (centres and width; ``low`` / ``high`` is only their bounding box):
+  ``clamp_command`` moves a command to the nearest point of those cells (not applied unless
+  called).
 
 Outputs: ``action`` (12, clipped at +-``clip_actions``) and ``q_target`` = ``q_default +
 action_scale * (hip_scale on hips) * action`` (rad), the PD position target to hold until the
 next policy step. Training applied it through ``tau = clip(Kp ms (q_target - q) - Kd ms qd,
-+-tau_max)`` at every 5 ms physics step (``pd_torque``; gains, motor strength ``ms`` and
-limits in the manifest's ``control``); it was trained with 0-20 ms of action latency
-(``training.latency_s``).
++-tau_max)`` at every physics step (``sim_dt``; ``pd_torque``; gains, motor strength ``ms``
+and limits in the manifest's ``control``), the new target reaching the motors
+``training.latency_s`` after the observation (the previous target held for
+round(latency / sim_dt) physics steps of each policy step, drawn per episode in that range):
+a robot's loop delay should lie inside it.
+
+Safety (the operator's, not the policy's): training clamped neither the action (its
+``clip_actions`` is 100, no clip in practice) nor ``q_target``; MuJoCo's joint limits stopped
+the joints. The manifest's per-joint ``lower`` / ``upper`` are the model's ranges (one per
+joint type, the same on every leg): clamp ``q_target`` to the robot's own limits and keep the
+torque limits in the motor drivers. Training started every episode standing at ``q_default``
+at rest (small joint noise): call ``reset`` and start the loop from that pose. The gait clock
+(``observation.clock``: ``frequency`` in Hz, one phase ``offset`` per foot in FR, FL, RR, RL
+order) starts at phase 0 at ``reset``.
 
 What ``step`` computes (the env's observation functions, mcarl/envs/observations.py, and the
 student path of mcarl/networks/modules.py)
@@ -59,6 +72,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from typing import Any, Dict, List, NamedTuple, Sequence, Tuple
@@ -68,7 +82,7 @@ import numpy as np
 FORMAT = "mcarl-deploy/1"
 MANIFEST, WEIGHTS, CHECK = "policy.json", "weights.npz", "check.npz"
 STATE_SIZE = 45
-CHECK_ATOL = 1e-4  # rad-scale action units; float32 round-off is ~1e-7
+CHECK_ATOL = 1e-4  # action units and rad (the PD target); float32 round-off is ~1e-6
 SENSORS = ("gyro", "gravity", "q", "qd", "command")
 _SHAPES = {"gyro": (3,), "gravity": (3,), "q": (12,), "qd": (12,), "command": (3,)}
 
@@ -131,8 +145,28 @@ def load(path: str) -> Bundle:
     if man.get("format") != FORMAT:
         raise ValueError(f"{mpath}: format {man.get('format')!r}; this controller reads "
                          f"{FORMAT!r}")
-    net, obs, ctl = man["network"], man["observation"], man["control"]
-    with np.load(os.path.join(path, WEIGHTS)) as w:
+    try:
+        net, obs, ctl = man["network"], man["observation"], man["control"]
+        for sec, keys in (("network", ("activation", "use_latent", "encoder_parts")),
+                          ("observation", ("history_len", "clip", "scales", "normalized_parts")),
+                          ("control", ("q_default", "action_scale_per_joint", "clip_actions",
+                                       "kp", "kd", "motor_strength",
+                                       "torque_limits_per_joint")),
+                          ("normalizer", ("clip",))):
+            for k in keys:
+                _ = man[sec][k]
+        _ = man["dt"]
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{mpath}: the manifest lacks {err}") from None
+    wpath = os.path.join(path, WEIGHTS)
+    if not os.path.isfile(wpath):
+        raise ValueError(f"{path}: no {WEIGHTS}")
+    with np.load(wpath) as w:
+        want = ([f"norm/{k}/{x}" for k in obs["normalized_parts"] for x in ("mean", "std")]
+                + [f"fixed/{k}" for k in net["encoder_parts"]])
+        missing = [k for k in want if k not in w]
+        if missing:
+            raise ValueError(f"{wpath}: missing arrays {missing}")
         layers = {k: _layers(w, k) for k in ("adapt", "morph_enc", "actor")}
         norm = {k: (np.asarray(w[f"norm/{k}/mean"], np.float32),
                     np.asarray(w[f"norm/{k}/std"], np.float32))
@@ -228,7 +262,7 @@ def step(bundle: Bundle, state: ControllerState, gyro, gravity, q, qd, command
     clock = obs_m.get("clock")
     if clock:
         ph = np.mod(state.phase + np.asarray(clock["offsets"], np.float32), np.float32(1.0))
-        parts.append(np.sin(np.float32(2.0 * np.pi) * ph).astype(np.float32))
+        parts.append(normed("clock", np.sin(np.float32(2.0 * np.pi) * ph).astype(np.float32)))
     if net["use_latent"]:
         parts.append(_mlp(bundle.layers["adapt"], normed("history", hist).reshape(-1), act))
     if bundle.z_fixed is not None:
@@ -266,29 +300,54 @@ def pd_torque(bundle: Bundle, q, qd, q_target) -> np.ndarray:
 
 
 def clamp_command(bundle: Bundle, command) -> np.ndarray:
-    """The command clipped into the box the curriculum had opened (``commands_trained``);
-    unchanged if the bundle has none."""
-    box = bundle.manifest.get("commands_trained")
+    """The nearest command (Euclidean in (vx, vy, wz)) inside the command cells the curriculum
+    had opened by the checkpoint (``commands_trained``: the open cells' centres and their
+    width; the union of those cells, not their bounding box); unchanged if the bundle has
+    none."""
+    tr = bundle.manifest.get("commands_trained")
     c = np.asarray(command, np.float64)
-    if not box:
+    if c.shape != (3,) or not np.all(np.isfinite(c)):
+        raise ValueError(f"clamp_command: command must be 3 finite numbers, got {c.tolist()}")
+    if not tr:
         return c
-    return np.clip(c, box["low"], box["high"])
+    centers = np.asarray(tr["cell_centers"], np.float64)
+    half = 0.5 * np.asarray(tr["cell_width"], np.float64)
+    inside = np.clip(c, centers - half, centers + half)  # [K, 3]: c clipped into each cell
+    return inside[int(np.argmin(np.sum((inside - c) ** 2, axis=1)))]
 
 
 def check(path: str, atol: float = CHECK_ATOL) -> Dict[str, Any]:
     """Replay the bundle's recorded sensor readings (``check.npz``) through ``step`` and compare
     with the JAX policy's actions on them: dict(max_abs_error, steps, atol, ok)."""
     b = load(path)
-    with np.load(os.path.join(path, CHECK)) as c:
-        rec = {k: np.asarray(c[k]) for k in SENSORS + ("action",)}
-    err, n = 0.0, 0
-    for e in range(rec["action"].shape[0]):  # one rollout per recorded command
+    cpath = os.path.join(path, CHECK)
+    if not os.path.isfile(cpath):
+        raise ValueError(f"{path}: no {CHECK}")
+    with np.load(cpath) as c:
+        missing = [k for k in SENSORS + ("action", "q_target") if k not in c]
+        if missing:
+            raise ValueError(f"{cpath}: missing arrays {missing}")
+        rec = {k: np.asarray(c[k]) for k in SENSORS + ("action", "q_target")}
+    E, T = rec["action"].shape[:2] if rec["action"].ndim == 3 else (0, 0)
+    for k, v in rec.items():
+        want = (E, T) + (_SHAPES[k] if k in _SHAPES else (12,))
+        if v.shape != want or E * T == 0:
+            raise ValueError(f"{cpath}: {k} has shape {v.shape}, expected {want} with at "
+                             "least one step")
+    err = 0.0
+    for e in range(E):  # one rollout per recorded command
         s = reset(b)
-        for t in range(rec["action"].shape[1]):
-            s, a, _ = step(b, s, *(rec[k][e, t] for k in SENSORS))
-            err = max(err, float(np.max(np.abs(a - rec["action"][e, t]))))
-            n += 1
-    return dict(max_abs_error=err, steps=n, atol=float(atol), ok=bool(err <= atol))
+        for t in range(T):
+            s, a, q_target = step(b, s, *(rec[k][e, t] for k in SENSORS))
+            d = np.concatenate([np.abs(a - rec["action"][e, t]),
+                                np.abs(q_target - rec["q_target"][e, t])])
+            err = float("nan") if not np.all(np.isfinite(d)) else max(err, float(d.max()))
+            if not math.isfinite(err):  # a record that is not finite: a failed check
+                break
+        if not math.isfinite(err):
+            break
+    ok = bool(math.isfinite(err) and err <= atol)
+    return dict(max_abs_error=err, steps=E * T, atol=float(atol), ok=ok)
 
 
 def main(argv: Sequence[str] = None) -> int:
@@ -302,7 +361,7 @@ def main(argv: Sequence[str] = None) -> int:
         return 2
     r = check(args.check, args.atol)
     verdict = "ok" if r["ok"] else "FAILED"
-    print(f"{args.check}: {r['steps']} policy steps, max |action - JAX action| = "
+    print(f"{args.check}: {r['steps']} policy steps, max |action, PD target - JAX's| = "
           f"{r['max_abs_error']:.2e} (tolerance {r['atol']:.0e}): {verdict}")
     return 0 if r["ok"] else 1
 

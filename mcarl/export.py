@@ -19,20 +19,23 @@ loop). What ``export_policy`` does:
    max(sqrt(var), std_min)) to ``weights.npz``, and the manifest ``policy.json``: joints
    (order, default pose, action scale, torque and angle limits), the PD law and its gains,
    the observation layout, scales and clip, the gait clock, the normaliser's clip, the
-   network's structure, the morph / ctrl vectors (SI), what training randomised (env factors,
-   latency, sensor noise) and, if given, the command box the curriculum had opened.
+   network's structure, the morph / ctrl vectors (with their units), what training
+   randomised (env factors, latency, sensor noise) and, if given, the command cells the
+   curriculum had opened (``curriculum_cells``).
 4. Records ``check.npz`` with ``sim2sim.trace``: the sensor readings of a MuJoCo C rollout of
-   the JAX policy (2 s per command at 0, 0.5 and 1.0 m/s and a 0.5 rad/s turn) and the
-   actions it took on them.
+   the JAX policy (2 s per command: standing, 0.5 and 1.0 m/s, and 0.3 m/s forward with 0.1
+   m/s sideways and a 0.5 rad/s turn) and the actions and PD targets it chose from them.
 5. Loads the written bundle with the NumPy controller and replays check.npz through it; a
-   bundle whose actions differ from the JAX policy's by more than ``deploy.CHECK_ATOL`` is not
-   written (ValueError). The directory appears complete or not at all (written to a
-   temporary sibling, then renamed).
+   bundle whose actions or PD targets differ from the JAX policy's by more than
+   ``deploy.CHECK_ATOL`` is not written (ValueError). The bundle is written to a temporary
+   sibling directory and renamed into place (a previous bundle there is moved aside first and
+   put back if the rename fails).
 """
 from __future__ import annotations
 
 import datetime
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -42,7 +45,7 @@ import numpy as np
 
 from mcarl import deploy
 
-CHECK_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.5))
+CHECK_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.3, 0.1, 0.5))
 CHECK_SECONDS = 2.0
 
 
@@ -74,20 +77,61 @@ def _check_args(policy, robot: str, out_dir: str, overwrite: bool) -> None:
     if os.path.exists(out_dir) and not overwrite:
         raise ValueError(f"export: {out_dir} exists (pass overwrite=True / --overwrite to "
                          "replace it)")
-    if os.path.exists(out_dir) and not os.path.isfile(os.path.join(out_dir, deploy.MANIFEST)) \
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ValueError(f"export: {out_dir} exists and is not a directory; not replaced")
+    if os.path.isdir(out_dir) and not os.path.isfile(os.path.join(out_dir, deploy.MANIFEST)) \
             and os.listdir(out_dir):
         raise ValueError(f"export: {out_dir} exists and is not a deploy bundle; not replaced")
 
 
-def _box(commands_trained) -> Optional[Dict[str, list]]:
+def _check_rollout(check_commands, check_seconds) -> None:
+    c = np.asarray(check_commands, np.float64)
+    if c.ndim != 2 or c.shape[1] != 3 or len(c) == 0 or not np.all(np.isfinite(c)):
+        raise ValueError(f"export: check_commands must be a non-empty list of finite (vx, vy, "
+                         f"wz), got {check_commands!r}")
+    if not (isinstance(check_seconds, (int, float)) and math.isfinite(check_seconds)
+            and check_seconds >= 0.02):
+        raise ValueError(f"export: check_seconds must be a finite number >= one policy step "
+                         f"(0.02 s), got {check_seconds!r}")
+
+
+def _cells(commands_trained) -> Optional[Dict[str, Any]]:
+    """The manifest's ``commands_trained`` from dict(cell_centers=[K, 3], cell_width=[3])."""
     if commands_trained is None:
         return None
-    low, high = (np.asarray(commands_trained[k], np.float64) for k in ("low", "high"))
-    if low.shape != (3,) or high.shape != (3,) or np.any(low > high):
-        raise ValueError(f"export: commands_trained must be dict(low=[3], high=[3]) with low "
-                         f"<= high; got {commands_trained!r}")
-    return dict(low=low.tolist(), high=high.tolist(), axes=["vx (m/s)", "vy (m/s)",
-                                                            "wz (rad/s)"])
+    try:
+        centers = np.asarray(commands_trained["cell_centers"], np.float64)
+        width = np.asarray(commands_trained["cell_width"], np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise ValueError("export: commands_trained must be dict(cell_centers=[K, 3], "
+                         f"cell_width=[3]) (curriculum cells), got {commands_trained!r}") from None
+    if (centers.ndim != 2 or centers.shape[1:] != (3,) or len(centers) == 0
+            or width.shape != (3,) or not np.all(np.isfinite(centers))
+            or not np.all(np.isfinite(width)) or np.any(width < 0)):
+        raise ValueError(f"export: commands_trained: cell_centers must be [K >= 1, 3] and "
+                         f"cell_width [3] >= 0, all finite; got shapes {centers.shape}, "
+                         f"{width.shape}")
+    return dict(cell_centers=centers.tolist(), cell_width=width.tolist(),
+                low=(centers - width / 2).min(axis=0).tolist(),
+                high=(centers + width / 2).max(axis=0).tolist(),
+                axes=["vx (m/s)", "vy (m/s)", "wz (rad/s)"],
+                meaning="the command cells the curriculum had opened by the checkpoint "
+                        "(low / high: their bounding box, which may hold cells never opened); "
+                        "deploy.clamp_command moves a command into the nearest open cell")
+
+
+def curriculum_cells(run: str, *, seed: int = 0, step: Optional[int] = None
+                     ) -> Optional[Dict[str, Any]]:
+    """``commands_trained`` of a run's checkpoint: the open cells of its curriculum carry
+    (``api.load_curriculum``); None for a curriculum without cells."""
+    from mcarl import api
+
+    cur, cstate, _ = api.load_curriculum(run, seed=seed, step=step)
+    grid = getattr(cur, "grid", None)
+    if grid is None:
+        return None
+    open_ = np.asarray(cstate.open, bool)
+    return dict(cell_centers=grid.centers()[open_], cell_width=grid.width)
 
 
 def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
@@ -102,7 +146,8 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
     from mcarl.systems import morphology
 
     _check_args(policy, robot, out_dir, overwrite)
-    box = _box(commands_trained)
+    _check_rollout(check_commands, check_seconds)
+    box = _cells(commands_trained)
     io = sim2sim._PolicyIO(policy)  # the deployment path's view of the training config
     cfg = io.cfg
     mm = sim2sim.prepare_model(robot, morph=morph, ctrl=ctrl)
@@ -173,9 +218,15 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
                      morph_layers=list(net.morph_layers), latent_dim=int(net.latent_dim)),
         vectors=dict(preset=str(cfg.morph_preset),
                      morph={f: float(x) for f, x in zip(morphology.MORPH_FIELDS, mv)},
-                     ctrl={f: float(x) for f, x in zip(morphology.CTRL_FIELDS, cv)}),
+                     morph_units=dict(zip(morphology.MORPH_FIELDS, morphology.MORPH_UNITS)),
+                     ctrl={f: float(x) for f, x in zip(morphology.CTRL_FIELDS, cv)},
+                     ctrl_units=dict(zip(morphology.CTRL_FIELDS, morphology.CTRL_UNITS))),
         training=dict(
-            latency_s=[float(x) for x in cfg.factors.latency],
+            # the range drawn per episode; without randomisation the nominal value (no
+            # latency, clipped into the range: factors.nominal)
+            latency_s=([float(x) for x in cfg.factors.latency] if cfg.factors.randomize
+                       else [float(cfg.factors.latency[0])] * 2),
+            factors_randomized=bool(cfg.factors.randomize),
             sensor_noise_half_width=dict(
                 ang_vel_rad_s=float(ob.noise_ang_vel) * lvl,
                 gravity=float(ob.noise_gravity) * lvl,
@@ -199,7 +250,8 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
             json.dump(man, f, indent=1)
         res = deploy.check(tmp)
         if not res["ok"]:
-            raise ValueError(f"export: the NumPy controller's actions differ from the JAX "
+            raise ValueError(f"export: the NumPy controller's actions or PD targets differ from "
+                             f"the JAX "
                              f"policy's by {res['max_abs_error']:.2e} (> {res['atol']:.0e}); "
                              "no bundle written")
         man["check"] = dict(res, commands=[list(map(float, c)) for c in check_commands],
@@ -210,9 +262,15 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
         if os.path.exists(out_dir):  # the previous bundle goes only once the new one is in
             old = tempfile.mkdtemp(prefix=".replaced-", dir=parent)
             os.rename(out_dir, os.path.join(old, "bundle"))
-        os.rename(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        try:
+            os.rename(tmp, out_dir)
+        except OSError:
+            if old is not None:  # put the previous bundle back
+                os.rename(os.path.join(old, "bundle"), out_dir)
+            raise
+        finally:
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return man

@@ -16,16 +16,25 @@ from mcarl import api, deploy, export, sim2sim, systems
 
 from test_api import tiny_workdir  # noqa: E402  (shared 3-iteration training run)
 
-BOX = dict(low=[0.0, -0.1, -1.0], high=[1.5, 0.1, 1.0])
+# three open curriculum cells (vx, vy, wz): their union is not their bounding box
+CELLS = dict(cell_centers=[[0.15, 0.0, 0.0], [0.45, 0.0, 0.0], [0.45, 0.0, 0.25]],
+             cell_width=[0.3, 0.2, 0.5])
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     policy = api.load_policy(tiny_workdir())
     out = str(tmp_path_factory.mktemp("deploy") / "go2")
-    man = export.export_policy(policy, "go2", out, commands_trained=BOX,
+    man = export.export_policy(policy, "go2", out, commands_trained=CELLS,
                                source=dict(run="tiny"))
     return policy, out, man
+
+
+def _spec_scale(robot):
+    """Per-joint action scale from the robot's spec: action_scale, x hip_scale on the hips."""
+    spec = systems.get_spec(robot)
+    return np.array([spec.action_scale * (spec.hip_scale if k % 3 == 0 else 1.0)
+                     for k in range(12)])
 
 
 def _sensors(mm, d):
@@ -39,7 +48,8 @@ def test_closed_loop_in_mujoco_c_matches_the_jax_path(exported):
     """The NumPy controller drives the project's Go2 in MuJoCo C for 1.5 s per command; at
     every step the JAX deployment path (sim2sim's jitted observation + Policy.apply, with its
     own history, clock and last action) gets the same sensor readings: the actions agree to
-    float32 round-off, and the controller's gravity input is MuJoCo's R^T (0, 0, -1)."""
+    float32 round-off, so do the PD targets against the spec's default pose and action scales,
+    and the controller's gravity input is MuJoCo's R^T (0, 0, -1)."""
     policy, out, _ = exported
     b = deploy.load(out)
     mm = sim2sim.prepare_model("go2")
@@ -47,7 +57,8 @@ def test_closed_loop_in_mujoco_c_matches_the_jax_path(exported):
     fixed = {k: v[None] for k, v in sim2sim.initial_obs(policy, mm).items()
              if k in ("morph", "ctrl", "robot_id")}
     n_sub = mm.substeps(b.dt)
-    worst = 0.0
+    scale = _spec_scale("go2")
+    worst = worst_target = 0.0
     for cmd in ((0.0, 0.0, 0.0), (1.0, 0.0, 0.5)):
         d = mujoco.MjData(mm.model)
         d.qpos[:] = mm.standing_qpos
@@ -65,17 +76,19 @@ def test_closed_loop_in_mujoco_c_matches_the_jax_path(exported):
             s, a, q_target = deploy.step(b, s, gyro, grav, q, qd, cmd)
             raw = dict(w_base=gyro[None].astype(np.float32), gravity=grav[None].astype(np.float32),
                        command=np.asarray([cmd], np.float32),
-                       q_rel=q[None].astype(np.float32) - b.q_default,
+                       q_rel=q[None].astype(np.float32) - mm.q_default.astype(np.float32),
                        qdot=qd[None].astype(np.float32), last_action=last)
             obs, ref = io.fn(policy, raw, hist, t == 0, phase, fixed,
                              np.zeros((1, io.state_size), np.float32))
             ref = np.clip(np.asarray(ref)[0], -io.clip_actions, io.clip_actions)
             worst = max(worst, float(np.max(np.abs(a - ref))))
+            worst_target = max(worst_target, float(np.max(np.abs(
+                q_target - (mm.q_default + scale * ref)))))
             hist, last = np.asarray(obs["history"]), ref[None].astype(np.float32)
             phase = np.mod(phase + np.float32(io.gait_frequency * io.dt), np.float32(1.0))
             d.ctrl[mm.actuators] = mm.signs * q_target.astype(np.float64) + mm.offsets
             mujoco.mj_step(mm.model, d, nstep=n_sub)
-    assert worst < 1e-5, worst
+    assert worst < 1e-5 and worst_target < 1e-5, (worst, worst_target)
 
 
 def test_pd_torque_is_mujocos_actuator_force(exported):
@@ -116,20 +129,28 @@ def test_manifest_is_the_robots_spec_and_the_check_passed(exported):
     c = man["control"]
     assert (c["kp"], c["kd"], c["motor_strength"]) == (spec.kp, spec.kd, spec.motor_strength)
     assert c["torque_limits_per_joint"] == [float(x) for x in spec.torque_limits] * 4
+    np.testing.assert_allclose([j["action_scale"] for j in man["joints"]], _spec_scale("go2"),
+                               rtol=1e-6)
     assert [j["lower"] for j in man["joints"][:3]] == [spec.hip_range[0], spec.thigh_range[0],
                                                        spec.calf_range[0]]
     cfg = policy.config.env
     assert man["observation"]["history_len"] == cfg.history_len
     assert man["dt"] == pytest.approx(cfg.sim_dt * cfg.decimation)
     assert man["training"]["latency_s"] == list(cfg.factors.latency)
-    assert man["commands_trained"]["low"] == BOX["low"]
+    tr = man["commands_trained"]
+    assert tr["cell_centers"] == CELLS["cell_centers"]
+    np.testing.assert_allclose(tr["low"], [0.0, -0.1, -0.25])
+    np.testing.assert_allclose(tr["high"], [0.6, 0.1, 0.5])
     assert man["check"]["ok"] and man["check"]["steps"] == 4 * 100
     assert man["check"]["max_abs_error"] < 1e-5
     assert man["source"] == dict(run="tiny", checkpoint_step=policy.step)
     import mcarl
     assert mcarl.export_policy is export.export_policy
     b = deploy.load(out)
-    np.testing.assert_allclose(deploy.clamp_command(b, [3.0, -1.0, 0.5]), [1.5, -0.1, 0.5])
+    np.testing.assert_allclose(deploy.clamp_command(b, [3.0, -1.0, 0.5]), [0.6, -0.1, 0.5])
+    # inside the bounding box but in no open cell: moved to the nearest cell
+    np.testing.assert_allclose(deploy.clamp_command(b, [0.1, 0.0, 0.5]), [0.3, 0.0, 0.5])
+    np.testing.assert_allclose(deploy.clamp_command(b, [0.2, 0.05, 0.1]), [0.2, 0.05, 0.1])
 
 
 def _run_without_jax(bundle_dir):
@@ -159,6 +180,45 @@ def test_bundle_checks_itself_with_numpy_only_and_catches_a_changed_weight(expor
     assert "FAILED" in r.stdout
 
 
+def test_check_catches_a_wrong_action_scale_and_bad_records(exported, tmp_path):
+    """``check`` compares the PD targets too (a bundle whose hip scale is lost fails), and a
+    record with NaNs or no steps is a failure, not a pass."""
+    _, out, _ = exported
+    assert deploy.check(out)["ok"]
+    wrong = tmp_path / "scale"
+    shutil.copytree(out, wrong)
+    man = json.loads((wrong / "policy.json").read_text())
+    man["control"]["action_scale_per_joint"] = [0.5] * 12
+    (wrong / "policy.json").write_text(json.dumps(man))
+    assert not deploy.check(str(wrong))["ok"]
+    for name, edit in (("nan", lambda r: r["action"].__setitem__((0, 0, 0), np.nan)),
+                       ("empty", lambda r: r.update({k: v[:, :0] for k, v in r.items()}))):
+        d = tmp_path / name
+        shutil.copytree(out, d)
+        with np.load(d / "check.npz") as c:
+            rec = dict(c)
+        edit(rec)
+        np.savez(d / "check.npz", **rec)
+        if name == "nan":
+            assert not deploy.check(str(d))["ok"]
+        else:
+            with pytest.raises(ValueError, match="at least one step"):
+                deploy.check(str(d))
+
+
+def test_a_normalised_clock_is_exported(exported, tmp_path):
+    """A policy whose normaliser has statistics for the gait clock (``normalize_keys`` with
+    "clock"): the JAX path normalises it, so must the controller (export's check)."""
+    policy, _, _ = exported
+    n = policy.normalizer
+    k = len(policy.config.env.gait.offsets)
+    clocked = policy.replace(normalizer=n.replace(
+        mean=dict(n.mean, clock=np.full(k, 0.2, np.float32)),
+        var=dict(n.var, clock=np.full(k, 0.3, np.float32))))
+    man = export.export_policy(clocked, "go2", str(tmp_path / "c"), check_seconds=0.4)
+    assert "clock" in man["observation"]["normalized_parts"] and man["check"]["ok"]
+
+
 def test_bad_input(exported, tmp_path):
     policy, out, _ = exported
     with pytest.raises(ValueError, match=r"robot 'spot': allowed values are \("):
@@ -174,9 +234,19 @@ def test_bad_input(exported, tmp_path):
     teacher = api.load_policy(tiny_workdir(), policy_path="teacher")
     with pytest.raises(ValueError, match="'student' path"):
         export.export_policy(teacher, "go2", str(tmp_path / "t"))
-    with pytest.raises(ValueError, match="commands_trained"):
-        export.export_policy(policy, "go2", str(tmp_path / "y"),
-                             commands_trained=dict(low=[1, 0, 0], high=[0, 0, 0]))
+    for bad in (dict(low=[0, 0, 0], high=[1, 0, 0]),
+                dict(cell_centers=[[0.1, 0.0, np.nan]], cell_width=[0.3, 0.2, 0.5])):
+        with pytest.raises(ValueError, match="commands_trained"):
+            export.export_policy(policy, "go2", str(tmp_path / "y"), commands_trained=bad)
+    with pytest.raises(ValueError, match="check_seconds"):
+        export.export_policy(policy, "go2", str(tmp_path / "y"), check_seconds=float("nan"))
+    with pytest.raises(ValueError, match="check_commands"):
+        export.export_policy(policy, "go2", str(tmp_path / "y"), check_commands=[(1.0, 0.0)])
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    with pytest.raises(ValueError, match="not a directory"):
+        export.export_policy(policy, "go2", str(a_file), overwrite=True)
+    assert not (tmp_path / "y").exists()
     b = deploy.load(out)
     s = deploy.reset(b)
     z3, z12 = np.zeros(3), np.zeros(12)
@@ -186,9 +256,15 @@ def test_bad_input(exported, tmp_path):
         deploy.step(b, s, [np.nan, 0, 0], [0, 0, -1], z12, z12, z3)
     with pytest.raises(ValueError, match="no policy.json"):
         deploy.load(str(tmp_path))
+    with pytest.raises(ValueError, match="command must be 3 finite numbers"):
+        deploy.clamp_command(b, [1.0, 0.0])
     moved = tmp_path / "old_format"
     shutil.copytree(out, moved)
     man = json.loads((moved / "policy.json").read_text())
+    del man["control"]["kp"]
+    (moved / "policy.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="the manifest lacks 'kp'"):
+        deploy.load(str(moved))
     man["format"] = "mcarl-deploy/0"
     (moved / "policy.json").write_text(json.dumps(man))
     with pytest.raises(ValueError, match="format 'mcarl-deploy/0'"):
@@ -203,3 +279,4 @@ def test_overwrite_replaces_a_bundle(exported, tmp_path):
     assert man["robot"] == "a1" and deploy.load(dst).manifest["robot"] == "a1"
     assert man["commands_trained"] is None
     assert sorted(os.listdir(tmp_path)) == ["b"]  # no temporary left behind
+    np.testing.assert_allclose(deploy.clamp_command(deploy.load(dst), [9.0, 0, 0]), [9.0, 0, 0])
