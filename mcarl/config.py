@@ -226,7 +226,13 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.eval.speeds = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
     elif scale == "quickstart":
         c.ppo.num_envs = 256
-        c.total_env_steps = 3_000_000
+        # 3.6M steps (586 iterations), not 3.0M: on the same two seeds (fric_rows' keys, one
+        # num_seeds=2 program each) 3.6M met issue 10's targets in 104 / 118 of the 204 MuJoCo
+        # C grid entries against 36 / 114, fell in 19 / 13 against 25 / 26, tracked 0.5-1.5 m/s
+        # with a mean error of 0.09-0.11 on Go1 / Go2 / A1 against 0.23-0.27 and fell at none
+        # of those commands on them (runs/qs36, docs/results_notes.md). The README command
+        # stays within ~30 min on 2 cores (3.0M: 22.5 min end to end, runs/qs18).
+        c.total_env_steps = 3_600_000
         # smaller MLPs than the paper's [512, 256, 128]: ~2x cheaper updates on 2 CPU cores
         c.network.actor_hidden = (256, 128, 64)
         c.network.critic_hidden = (256, 128, 64)
