@@ -176,8 +176,7 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
         arrays[f"norm/{k}/std"] = np.maximum(np.sqrt(var), np.float32(spec.norm_std_min))
 
     cv = mm.ctrl
-    scale = (np.float32(cv[2]) * (1.0 + sim2sim._HIP_MASK * (np.float32(cv[3]) - 1.0))
-             ).astype(np.float32)
+    scale = sim2sim.action_scales(cv)
     taus = [float(cv[5 + k % 3]) for k in range(12)]
     mv = mm.morph
     limits = [(float(mv[8 + 2 * (k % 3)]), float(mv[9 + 2 * (k % 3)])) for k in range(12)]

@@ -181,6 +181,13 @@ WATCH_BODIES = ("trunk", "hip")  # ``evaluate(watch_bodies=...)`` default: the e
 FALL_CAUSES = ("diverged", "height", "tilt", "contact")  # the order the fall tests are read in
 PD_PREFIX = "mcarl_pd_"
 _HIP_MASK = np.array([1.0, 0.0, 0.0] * 4, np.float32)
+
+
+def action_scales(ctrl_vecs) -> np.ndarray:
+    """Per-joint rad per action unit [..., 12] (float32) of control vectors [..., 8]:
+    action_scale, times hip_scale on the hip joints (the env's PD-target rule)."""
+    c = np.asarray(ctrl_vecs, np.float32)
+    return c[..., 2:3] * (1.0 + _HIP_MASK * (c[..., 3:4] - 1.0))
 _BAD_WARNINGS = tuple(int(w) for w in (
     mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL))
@@ -735,7 +742,7 @@ class _Batch:
                                   ).astype(np.float32)
         # the robots' control-parameter vectors (8; not MuJoCo's actuator inputs data.ctrl)
         ctrl_vecs = np.stack([self.models[k].ctrl for k in self.model_of]).astype(np.float32)
-        self.scale = ctrl_vecs[:, 2:3] * (1.0 + _HIP_MASK * (ctrl_vecs[:, 3:4] - 1.0))
+        self.scale = action_scales(ctrl_vecs)
         self.signs = np.stack([self.models[k].signs for k in self.model_of])
         self.offsets = np.stack([self.models[k].offsets for k in self.model_of])
         self.fixed = io.fixed_obs([self.models[k].morph for k in self.model_of], ctrl_vecs,
