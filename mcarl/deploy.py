@@ -181,16 +181,10 @@ def load(path: str) -> Bundle:
                          "morph_enc layers")
     clip = float(man["normalizer"]["clip"])
     act = _act(net["activation"])
-
-    def normed(k, x):
-        if k not in norm:
-            return x
-        mean, std = norm[k]
-        return np.clip((x - mean) / std, -clip, clip).astype(np.float32)
-
     z_fixed = None
     if net["encoder_parts"]:
-        x = np.concatenate([normed(k, fixed[k]).reshape(-1) for k in net["encoder_parts"]])
+        x = np.concatenate([_normed(norm, clip, k, fixed[k]).reshape(-1)
+                            for k in net["encoder_parts"]])
         z_fixed = _mlp(layers["morph_enc"], x, act, activate_final=True)
     sc = obs["scales"]
     obs_scale = np.concatenate([
@@ -200,6 +194,15 @@ def load(path: str) -> Bundle:
                   q_default=np.asarray(ctl["q_default"], np.float32),
                   scale=np.asarray(ctl["action_scale_per_joint"], np.float32),
                   obs_scale=obs_scale, dt=float(man["dt"]))
+
+
+def _normed(norm, clip: float, k: str, x) -> np.ndarray:
+    """The normaliser on part ``k`` (unchanged if it has no statistics): clip((x - mean) /
+    std, +-clip), float32."""
+    if k not in norm:
+        return x
+    mean, std = norm[k]
+    return np.clip((x - mean) / std, -clip, clip).astype(np.float32)
 
 
 def _mlp(layers, x, act, activate_final=False):
@@ -253,10 +256,7 @@ def step(bundle: Bundle, state: ControllerState, gyro, gravity, q, qd, command
     clip = float(man["normalizer"]["clip"])
 
     def normed(k, x):
-        if k not in bundle.norm:
-            return x
-        mean, std = bundle.norm[k]
-        return np.clip((x - mean) / std, -clip, clip).astype(np.float32)
+        return _normed(bundle.norm, clip, k, x)
 
     parts = [normed("state", s)]
     clock = obs_m.get("clock")
