@@ -73,6 +73,8 @@ episode there) and ``<out>/grid.png`` (speed / command and fall rate heat maps).
 
     python bench/robustness.py --run=runs/quickstart                    # all cells, 4 robots
     python bench/robustness.py --run=runs/quickstart --robots=go1 --cells=nominal,damping_0
+    python bench/robustness.py --bundle=deploy/go2      # a deploy bundle (launch/export.py),
+                                                         # its own NumPy controller, its robot
 """
 from __future__ import annotations
 
@@ -312,14 +314,18 @@ def grid_heatmap(grid: dict, robots, commands, path: str) -> None:
 # ------------------------------------------------------------------------------ main
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--run", required=True, help="run dir (or checkpoint step dir)")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--run", help="run dir (or checkpoint step dir)")
+    src.add_argument("--bundle", help="deploy bundle dir (launch/export.py): run by its own "
+                     "NumPy controller, on its robot with its gains and vectors")
     ap.add_argument("--out", default=None, help="output dir (default <run>/robustness, "
                     "robustness_heading_hold with --heading_hold, then _seed<s> for "
-                    "--train_seed=s of a num_seeds > 1 run)")
+                    "--train_seed=s of a num_seeds > 1 run; <bundle>-robustness)")
     ap.add_argument("--num_envs", type=int, default=4, help="envs per cell, robot and command")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--settle_seconds", type=float, default=2.0)
-    ap.add_argument("--robots", default=",".join(ROBOTS))
+    ap.add_argument("--robots", default=None, help=f"comma separated (default "
+                    f"{','.join(ROBOTS)}; a bundle's robot with --bundle)")
     ap.add_argument("--commands", default=",".join(f"{v:g}" for v in COMMANDS),
                     help="forward speeds vx (m/s)")
     ap.add_argument("--cells", default=None, help="subset of cells, comma separated")
@@ -340,13 +346,24 @@ def main(argv=None):
     unknown = [c for c in names if c not in all_cells]
     if unknown:
         ap.error(f"unknown cells {unknown}; available: {list(all_cells)}")
-    robots = [r.strip() for r in args.robots.split(",")]
+    robots = [r.strip() for r in (args.robots or ",".join(ROBOTS)).split(",")]
     bad = [r for r in robots if r not in ROBOTS]
     if bad:
         ap.error(f"unknown robots {bad}; available: {ROBOTS}")
     commands = [float(v) for v in args.commands.split(",")]
-    policy = mcarl.load_policy(args.run, seed=args.train_seed)
-    if args.out is None:  # as eval_dir_name: _heading_hold, then _seed<s> of a num_seeds run
+    vectors = {}
+    if args.bundle:
+        policy = s2s.load_bundle(args.bundle)
+        if args.robots is not None and robots != [policy.robot]:
+            ap.error(f"--robots={args.robots}, but the bundle is {policy.robot}'s; omit "
+                     "--robots")
+        robots = [policy.robot]
+        vectors = dict(morph=policy.morph, ctrl=policy.ctrl)
+    else:
+        policy = mcarl.load_policy(args.run, seed=args.train_seed)
+    if args.out is None and args.bundle:  # beside the bundle: the bundle dir stays the artifact
+        out = os.path.normpath(args.bundle) + "-robustness"
+    elif args.out is None:  # as eval_dir_name: _heading_hold, then _seed<s> of a num_seeds run
         from mcarl.evaluate import seed_of_run
 
         s = seed_of_run(args.run, args.train_seed)
@@ -359,7 +376,7 @@ def main(argv=None):
     keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
     kw = {c: {k: v for k, v in all_cells[c][1].items() if k not in ROLLOUT_KEYS}
           for c in names}
-    models = [s2s.prepare_model(r, name=f"{c}/{r}", **kw[c]) for c, r in keys]
+    models = [s2s.prepare_model(r, name=f"{c}/{r}", **kw[c], **vectors) for c, r in keys]
     pushes = [all_cells[c][1].get("push") for c, _ in keys]
     t_sim = time.time()
     results = s2s.evaluate(policy, models, commands, num_envs=args.num_envs,
@@ -372,7 +389,8 @@ def main(argv=None):
                                                               s2s.NOISE_SENSORS)
                                           for c, _ in keys])
     sim_s = time.time() - t_sim
-    grid = dict(run=os.path.abspath(args.run), policy_step=policy.step, robots=robots,
+    grid = dict(run=os.path.abspath(args.run or args.bundle), bundle=bool(args.bundle),
+                policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,
                 settle_seconds=args.settle_seconds, seed=args.seed, train_seed=args.train_seed,
                 heading_hold=args.heading_hold,

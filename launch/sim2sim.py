@@ -15,6 +15,12 @@
         --noise_sensors=gravity                     # one sensor's noise (the same draws)
     python launch/sim2sim.py --run=runs/quickstart --mjcf=my_robot.xml --joint_map=map.json \\
         --out=runs/quickstart/sim2sim --video=runs/quickstart/sim2sim/go1.mp4
+    python launch/sim2sim.py --bundle=deploy/go2 --mjcf=my_go2.xml     # an exported deploy
+                                                 # bundle, run by its own NumPy controller
+
+``--bundle`` (instead of ``--run``): a deploy bundle (launch/export.py) is run through its own
+``controller.py``, weights, scales and default pose -- the artifact that goes on the robot --
+on the bundle's robot (``--robot`` may only repeat it) with the bundle's gains and vectors.
 
 ``--robot`` is the policy's robot convention (default pose, torque limits, gains and the
 morphology / control vectors the policy observes); without ``--mjcf`` it is also the model
@@ -37,6 +43,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from absl import app, flags  # noqa: E402
 
 _RUN = flags.DEFINE_string("run", None, "run dir (or checkpoint step dir) of the policy")
+_BUNDLE = flags.DEFINE_string("bundle", None, "a deploy bundle dir (launch/export.py) to run "
+                              "instead of --run: its own NumPy controller")
 _SEED = flags.DEFINE_integer("seed", 0, "seed of a num_seeds > 1 run")
 _STEP = flags.DEFINE_integer("step", None, "checkpoint step (default: the newest)")
 _ROBOT = flags.DEFINE_enum("robot", "go1", ["go1", "go2", "a1", "mini_cheetah"],
@@ -103,8 +111,15 @@ def main(argv):
     import mcarl
     from mcarl import sim2sim as s2s
 
-    if not _RUN.value:
-        raise app.UsageError("--run is required")
+    if bool(_RUN.value) == bool(_BUNDLE.value):
+        raise app.UsageError("give one of --run (a training run) or --bundle (a deploy bundle)")
+    robot, bundle = _ROBOT.value, None
+    if _BUNDLE.value:
+        bundle = s2s.load_bundle(_BUNDLE.value)  # a ValueError names what is missing
+        if flags.FLAGS["robot"].present and robot != bundle.robot:
+            raise app.UsageError(f"--robot={robot}, but the bundle {_BUNDLE.value} is "
+                                 f"{bundle.robot}'s; omit --robot")
+        robot = bundle.robot
     commands = [parse_command(c) for c in _COMMANDS.value]
     options = {k: v for k, v in (("timestep", _TIMESTEP.value), ("cone", _CONE.value),
                                  ("impratio", _IMPRATIO.value),
@@ -121,9 +136,10 @@ def main(argv):
     s2s.check_body_kinds("--contact_bodies", _CONTACT.value)
     s2s.check_body_kinds("--watch_bodies", _WATCH.value)
     # the model first: a bad MJCF / joint map fails before the policy is loaded
-    model = s2s.prepare_model(_ROBOT.value, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
-                              options=options or None, collisions=_COLLISIONS.value)
-    policy = mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
+    vectors = {} if bundle is None else dict(morph=bundle.morph, ctrl=bundle.ctrl)
+    model = s2s.prepare_model(robot, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
+                              options=options or None, collisions=_COLLISIONS.value, **vectors)
+    policy = bundle or mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
     (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,
                           threads=_THREADS.value, joint_noise=_JOINT_NOISE.value,
@@ -138,7 +154,9 @@ def main(argv):
         print(f"video: {res.video}")
     if _OUT.value:
         os.makedirs(_OUT.value, exist_ok=True)
-        d = dict(res.to_dict(), run=os.path.abspath(_RUN.value))
+        src = dict(run=os.path.abspath(_RUN.value)) if _RUN.value else dict(
+            bundle=os.path.abspath(_BUNDLE.value))
+        d = dict(res.to_dict(), **src)
         with open(os.path.join(_OUT.value, "sim2sim.json"), "w") as f:
             json.dump(d, f, indent=1, allow_nan=False)
         with open(os.path.join(_OUT.value, "sim2sim.md"), "w") as f:

@@ -226,6 +226,7 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
             latency_s=([float(x) for x in cfg.factors.latency] if cfg.factors.randomize
                        else [float(cfg.factors.latency[0])] * 2),
             factors_randomized=bool(cfg.factors.randomize),
+            init_joint_noise=float(cfg.init.joint_noise),  # rad, uniform around q_default
             sensor_noise_half_width=dict(
                 ang_vel_rad_s=float(ob.noise_ang_vel) * lvl,
                 gravity=float(ob.noise_gravity) * lvl,

@@ -6,12 +6,21 @@
     res = mcarl.sim2sim(policy, "go1", mjcf="mujoco_menagerie/unitree_go1/scene.xml")
     print(res.markdown())                               # one line per command
     res.to_dict()                                       # every number (JSON-ready)
+    res = mcarl.sim2sim("deploy/go2", mjcf="my_go2.xml")  # a deploy bundle (BundlePolicy)
 
 The training env steps MJX in float32; this module replays the policy exactly as deployed (the
 deterministic student path, ``Policy.apply``) in MuJoCo C, float64, with the model's own
 timestep, integrator and solver, so that a policy that only works because of MJX's numerics
 (or of the project's simplified model) shows it. ``launch/sim2sim.py`` is the CLI,
 ``bench/robustness.py`` the grid of model variations.
+
+A deploy bundle (``mcarl.export_policy``; ``load_bundle(path)`` or the path itself) is run
+through its own ``controller.py`` (imported from the bundle), weights, normaliser, scales,
+default pose and clock, per env in NumPy, with the bundle's robot, gains and morph / ctrl
+vectors unless given: the artifact that goes on the robot, not the run it came from. Latency,
+pushes and heading hold act as for a Policy; ``obs_noise`` draws the same noise in observation
+units and hands the controller the sensor readings that produce it (divided by the
+observation scales); a reading or action the controller refuses (not finite) is a divergence.
 
 Model
 -----
@@ -167,7 +176,8 @@ from mcarl.systems.specs import JOINTS, LEGS
 
 __all__ = ["sim2sim", "evaluate", "prepare_model", "Sim2SimModel", "Sim2SimResult",
            "CommandStats", "JointRef", "Push", "parse_joint_map", "load_joint_map", "initial_obs",
-           "parse_commands", "trace", "LEG_JOINTS", "DEFAULT_COMMANDS", "OPTION_FIELDS"]
+           "parse_commands", "trace", "LEG_JOINTS", "DEFAULT_COMMANDS", "OPTION_FIELDS",
+           "BundlePolicy", "load_bundle"]
 
 LEG_JOINTS: Tuple[str, ...] = tuple(f"{leg}_{j}_joint" for leg in LEGS for j in JOINTS)
 DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.5, 0.0, 0.0))
@@ -646,6 +656,16 @@ class _PolicyIO:
         obs_on = copy.deepcopy(cfg.obs)
         obs_on.add_noise = True
         self.noise_amp = obslib.noise_amplitudes(obs_on)
+        self.no_noise = (f"the policy's training config has no noise to scale (obs.noise_level"
+                         f" = {cfg.obs.noise_level})")
+        self.joint_noise = float(cfg.init.joint_noise)
+        self.step = int(policy.step)
+        self.label = None
+
+    def targets(self, B: "_Batch", a) -> np.ndarray:
+        """PD targets [N, 12] (policy convention) of the clipped actions: the spec's default pose
+        and action scales of each env's model."""
+        return B.q_default + B.scale * a
 
     def fixed_obs(self, morphs, ctrls, robots) -> Dict[str, np.ndarray]:
         """morph / ctrl (normalised with the training preset) and robot_id of each env."""
@@ -661,6 +681,125 @@ class _PolicyIO:
             ctrl=np.asarray(morphology.normalise(np.asarray(ctrls, np.float32), r.ctrl_low,
                                                  r.ctrl_high), np.float32),
             robot_id=ids)
+
+
+class BundlePolicy:
+    """A deploy bundle (``mcarl.export_policy`` / launch/export.py) as a sim2sim policy.
+
+    The bundle's own ``controller.py`` (the NumPy controller copied into it at export) is
+    imported from the bundle directory and steps every env, with the bundle's weights,
+    normaliser, scales, default pose and clock: what runs on the robot is what runs here, so a
+    bundle that was damaged or edited after export shows it in MuJoCo C (``deploy.check`` only
+    replays the readings recorded at export). ``robot``, ``morph`` and ``ctrl`` (the manifest's
+    vectors, MORPH_FIELDS / CTRL_FIELDS order) build the model with the bundle's PD gains and
+    limits; ``step`` is the checkpoint the bundle came from. Loading executes the bundle's
+    controller.py: run only bundles you trust."""
+
+    def __init__(self, path: str):
+        import importlib.util
+
+        from mcarl.systems import morphology
+
+        path = os.fspath(path)
+        code = os.path.join(path, "controller.py")
+        if not os.path.isfile(code):
+            raise ValueError(f"bundle {path!r}: no controller.py (not an mcarl deploy bundle; "
+                             "make one with launch/export.py)")
+        name = f"mcarl_bundle_controller_{abs(hash(os.path.abspath(path)))}"
+        spec = importlib.util.spec_from_file_location(name, code)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        self.path, self.controller = path, mod
+        self.bundle = mod.load(path)  # ValueError on another format or missing arrays
+        man = self.bundle.manifest
+        try:
+            self.robot = str(man["robot"])
+            vec = man["vectors"]
+            self.morph = np.array([vec["morph"][f] for f in morphology.MORPH_FIELDS])
+            self.ctrl = np.array([vec["ctrl"][f] for f in morphology.CTRL_FIELDS])
+            self.step = int(man["source"]["checkpoint_step"])
+            _ = man["training"]["sensor_noise_half_width"], man["observation"]["state_layout"]
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"bundle {path!r}: policy.json lacks {err}") from None
+
+    def __repr__(self):
+        return f"BundlePolicy({self.path!r}, robot={self.robot!r}, step={self.step})"
+
+
+def load_bundle(path: str) -> BundlePolicy:
+    """A deploy bundle directory as a sim2sim policy (``BundlePolicy``)."""
+    return BundlePolicy(path)
+
+
+class _BundleIO:
+    """The bundle's view for ``evaluate``: its manifest's timing, clock, noise and clip, and its
+    controller's ``step`` per env (the carry of each env is its ``ControllerState``; the
+    "history" entry ``fn`` hands back is the list of them)."""
+
+    def __init__(self, bp: BundlePolicy):
+        b = bp.bundle
+        man = b.manifest
+        self.policy, self.ctl, self.bundle = bp, bp.controller, b
+        self.dt = float(b.dt)
+        self.history_len = int(b.history_len)
+        self.state_size = int(bp.controller.STATE_SIZE)
+        self.clip_actions = float(man["control"]["clip_actions"])
+        clock = man["observation"].get("clock")
+        self.gait_frequency = float(clock["frequency"]) if clock else 0.0
+        # the bundle's sensor noise (training's half-widths, sensor units) in state-observation
+        # units, as _PolicyIO.noise_amp; evaluate's draws are divided back into sensor units
+        hw = man["training"]["sensor_noise_half_width"]
+        sc = man["observation"]["scales"]
+        lay = {k: slice(*v) for k, v in man["observation"]["state_layout"].items()}
+        self.sensor_scale = np.ones(self.state_size, np.float32)
+        self.noise_amp = np.zeros(self.state_size, np.float32)
+        for k, h, scale in (("ang_vel", "ang_vel_rad_s", sc["ang_vel"]), ("gravity", "gravity", 1.0),
+                            ("dof_pos", "dof_pos_rad", sc["dof_pos"]),
+                            ("dof_vel", "dof_vel_rad_s", sc["dof_vel"])):
+            self.sensor_scale[lay[k]] = scale
+            self.noise_amp[lay[k]] = float(hw[h]) * scale
+        self.lay = lay
+        self.no_noise = ("the bundle's training had no sensor noise to scale (policy.json "
+                         "training.sensor_noise_half_width is 0)")
+        from mcarl.envs.config import default_config
+
+        self.joint_noise = float(man["training"].get("init_joint_noise",
+                                                     default_config().init.joint_noise))
+        self.step = bp.step
+        self.label = os.path.abspath(bp.path)
+
+    def fixed_obs(self, morphs, ctrls, robots) -> Dict[str, np.ndarray]:
+        return {}  # the bundle holds its own morph-encoder input
+
+    def targets(self, B: "_Batch", a) -> np.ndarray:
+        """The bundle's PD targets: its own default pose and action scales."""
+        return self.bundle.q_default + self.bundle.scale * a
+
+    def fn(self, policy, raw, history, first, phase, fixed, noise):
+        """(obs with the envs' controller states as "history", actions [N, 12]); an env whose
+        controller refuses its readings (not finite) or returns a non-finite action gets a NaN
+        action: ``evaluate`` counts it as diverged."""
+        del policy, phase, fixed  # the controller keeps its own clock
+        n = len(raw["command"])
+        states = [self.ctl.reset(self.bundle)] * n if np.all(first) else list(history)
+        sn = np.asarray(noise, np.float64) / self.sensor_scale
+        lay = self.lay
+        gyro = raw["w_base"] + sn[:, lay["ang_vel"]]
+        grav = raw["gravity"] + sn[:, lay["gravity"]]
+        q = raw["q"] + sn[:, lay["dof_pos"]]
+        qd = raw["qdot"] + sn[:, lay["dof_vel"]]
+        acts = np.full((n, 12), np.nan, np.float32)
+        for i in range(n):
+            try:
+                states[i], acts[i], _ = self.ctl.step(self.bundle, states[i], gyro[i], grav[i],
+                                                      q[i], qd[i], raw["command"][i])
+            except ValueError:
+                pass  # NaN action: diverged
+        return {"history": states}, acts
+
+
+def _policy_io(policy):
+    return _BundleIO(policy) if isinstance(policy, BundlePolicy) else _PolicyIO(policy)
 
 
 def _quat_to_mat(q):
@@ -755,6 +894,7 @@ class _Batch:
         cmd = self.commands if commands is None else np.asarray(commands, np.float32)
         return dict(w_base=w_base.astype(np.float32), gravity=gravity.astype(np.float32),
                     command=cmd,
+                    q=self.raw[:, _Q].astype(np.float32),
                     q_rel=self.raw[:, _Q].astype(np.float32) - self.q_default,
                     qdot=self.raw[:, _QD].astype(np.float32),
                     last_action=np.asarray(last_action, np.float32))
@@ -1219,16 +1359,15 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                                          and not isinstance(heading_hold, bool)
                                          and math.isfinite(heading_hold) and heading_hold > 0):
         raise ValueError(f"heading_hold must be None or a gain > 0 (1/s), got {heading_hold!r}")
-    io = _PolicyIO(policy)
-    jn = float(io.cfg.init.joint_noise) if joint_noise is None else float(joint_noise)
+    io = _policy_io(policy)
+    jn = io.joint_noise if joint_noise is None else float(joint_noise)
     if jn < 0:
         raise ValueError(f"joint_noise must be >= 0, got {jn}")
     hold = latency_steps(models, latency, io.dt)
     lat = _per_model(latency, "latency", len(models), "s")  # (validated by latency_steps)
     noise_k = _per_model(obs_noise, "obs_noise", len(models), "x the training amplitudes")
     if max(noise_k) > 0 and not np.any(io.noise_amp > 0):
-        raise ValueError("obs_noise: the policy's training config has no noise to scale "
-                         f"(obs.noise_level = {io.cfg.obs.noise_level}); pass obs_noise=0")
+        raise ValueError(f"obs_noise: {io.no_noise}; pass obs_noise=0")
     sensors = _noise_sensors_per_model(noise_sensors, len(models))
     t_start = time.time()
     B = _Batch(io, models, cmds, num_envs, seed, jn, init_qpos, init_qvel, hold_steps=hold)
@@ -1293,7 +1432,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             a = np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions)
             bad = alive & ~np.all(np.isfinite(a), axis=1)
             a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
-            target = B.q_default + B.scale * a
+            target = io.targets(B, a)
             model_targets = B.signs * target.astype(np.float64) + B.offsets
             run = np.flatnonzero(alive & ~bad)
             for i in run[push_step[run] == t]:
@@ -1365,7 +1504,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
         settings = dict(mm.options(), substeps=B.substeps[k], policy_dt=dt, num_envs=num_envs,
                         seconds=float(seconds), settle_seconds=float(settle_seconds),
                         seed=int(seed), joint_noise=jn, min_height=float(min_height),
-                        max_tilt_deg=float(max_tilt_deg), policy_step=int(policy.step),
+                        max_tilt_deg=float(max_tilt_deg), policy_step=io.step,
+                        bundle=io.label,
                         push=None if pushes[k] is None else dataclasses.asdict(pushes[k]),
                         heading_hold=None if heading_hold is None else float(heading_hold),
                         latency=lat[k], latency_substeps=hold[k], obs_noise=noise_k[k],
@@ -1463,7 +1603,8 @@ def trace(policy, model: Sim2SimModel, commands=DEFAULT_COMMANDS, *, seconds: fl
     return {k: np.swapaxes(np.stack(v), 0, 1) for k, v in rec.items()}
 
 
-def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, ctrl=None,
+def sim2sim(policy, robot: Optional[str] = None, *, mjcf=None, joint_map=None, morph=None,
+            ctrl=None,
             commands=DEFAULT_COMMANDS, num_envs: int = 4, seconds: float = 8.0,
             settle_seconds: float = 2.0, seed: int = 0, options=None,
             collisions: str = "all", frictionloss: bool = True, model_edit=None,
@@ -1478,11 +1619,25 @@ def sim2sim(policy, robot: str = "go1", *, mjcf=None, joint_map=None, morph=None
             watch_bodies: Sequence[str] = WATCH_BODIES) -> Sim2SimResult:
     """Run the deployed ``policy`` in MuJoCo C on one model; per-command metrics.
 
+    ``policy``: a ``Policy`` (``mcarl.load_policy``), or a deploy bundle (``load_bundle(path)``
+    or the bundle directory's path), run through the bundle's own NumPy controller.
     ``prepare_model`` arguments (robot, mjcf, joint_map, morph, ctrl, options, collisions,
     frictionloss, model_edit) build the model, ``evaluate`` arguments the rollout (latency,
     obs_noise, noise_sensors, contact_bodies and watch_bodies included); see the module
-    docstring.
+    docstring. ``robot`` defaults to "go1" for a Policy; for a bundle it is the bundle's robot
+    (another one is a ValueError) and ``morph`` / ``ctrl`` default to the bundle's vectors.
     """
+    if isinstance(policy, (str, os.PathLike)):
+        policy = load_bundle(policy)
+    if isinstance(policy, BundlePolicy):
+        if robot is not None and robot != policy.robot:
+            raise ValueError(f"robot: {robot!r}, but the bundle {policy.path!r} is "
+                             f"{policy.robot!r}'s (its default pose, gains and vectors); omit "
+                             "robot or export a bundle for that robot")
+        robot = policy.robot
+        morph = policy.morph if morph is None else morph
+        ctrl = policy.ctrl if ctrl is None else ctrl
+    robot = "go1" if robot is None else robot
     mm = prepare_model(robot, mjcf=mjcf, joint_map=joint_map, morph=morph, ctrl=ctrl,
                        options=options, collisions=collisions, frictionloss=frictionloss,
                        model_edit=model_edit)

@@ -280,3 +280,71 @@ def test_overwrite_replaces_a_bundle(exported, tmp_path):
     assert man["commands_trained"] is None
     assert sorted(os.listdir(tmp_path)) == ["b"]  # no temporary left behind
     np.testing.assert_allclose(deploy.clamp_command(deploy.load(dst), [9.0, 0, 0]), [9.0, 0, 0])
+
+
+_S2S = dict(commands=((0.0, 0.0, 0.0), (0.6, 0.0, 0.3)), num_envs=2, seconds=1.0,
+            settle_seconds=0.5, record=True)
+
+
+def test_sim2sim_runs_the_bundle_as_the_jax_policy(exported):
+    """``sim2sim`` on a bundle directory: its own controller.py, weights, scales and default
+    pose drive the project's Go2 in MuJoCo C; with the same initial states, 10 ms latency and
+    the same sensor-noise draws (mapped back from observation units to the sensors' units) the
+    trajectories are the JAX deployment path's to float32 round-off; the bundle's robot,
+    gains and vectors build the model."""
+    policy, out, man = exported
+    kw = dict(_S2S, latency=0.01, obs_noise=1.0)
+    ref = sim2sim.sim2sim(policy, "go2", **kw)
+    res = sim2sim.sim2sim(out, **kw)
+    assert res.robot == "go2" and res.settings["bundle"] == os.path.abspath(out)
+    assert res.settings["policy_step"] == man["source"]["checkpoint_step"] == policy.step
+    assert np.abs(res.qpos - ref.qpos).max() < 1e-4
+    assert np.abs(res.qpos[-1] - res.qpos[0]).max() > 1e-2  # it moved: not a vacuous match
+    for a, b in zip(ref.commands, res.commands):
+        assert abs(a.speed_mean - b.speed_mean) < 1e-3 and a.fall_rate == b.fall_rate
+    bp = sim2sim.load_bundle(out)
+    np.testing.assert_allclose(bp.ctrl, sim2sim.prepare_model("go2").ctrl)
+    assert res.settings["joint_noise"] == policy.config.env.init.joint_noise
+
+
+def test_sim2sim_of_a_bundle_uses_its_own_scales_and_reports_a_nan_policy_as_a_fall(
+        exported, tmp_path):
+    """An edited bundle (hip scale changed in policy.json) walks differently from the
+    exported one: what sim2sim runs is the bundle, not the run it came from. A bundle whose
+    actor emits NaN falls (diverged) instead of crashing."""
+    _, out, _ = exported
+    base = sim2sim.sim2sim(out, **_S2S)
+    edited = tmp_path / "edited"
+    shutil.copytree(out, edited)
+    man = json.loads((edited / "policy.json").read_text())
+    sc = man["control"]["action_scale_per_joint"]
+    man["control"]["action_scale_per_joint"] = [2.0 * v if k % 3 == 0 else v
+                                                for k, v in enumerate(sc)]
+    (edited / "policy.json").write_text(json.dumps(man))
+    assert np.abs(sim2sim.sim2sim(str(edited), **_S2S).qpos - base.qpos).max() > 1e-3
+    nan = tmp_path / "nan"
+    shutil.copytree(out, nan)
+    with np.load(nan / "weights.npz") as w:
+        arrays = dict(w)
+    last = max(int(k.split("/")[1]) for k in arrays if k.startswith("actor/"))
+    arrays[f"actor/{last}/bias"] = np.full_like(arrays[f"actor/{last}/bias"], np.nan)
+    np.savez(nan / "weights.npz", **arrays)
+    res = sim2sim.sim2sim(str(nan), **dict(_S2S, record=False))
+    assert all(c.fall_rate == 1.0 and c.fall_causes.get("diverged") == 2 for c in res.commands)
+
+
+def test_sim2sim_bundle_bad_input(exported, tmp_path):
+    _, out, _ = exported
+    with pytest.raises(ValueError, match=r"robot: 'go1', but the bundle .* is 'go2'"):
+        sim2sim.sim2sim(out, "go1", **_S2S)
+    with pytest.raises(ValueError, match="no controller.py"):
+        sim2sim.load_bundle(str(tmp_path))
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    man = json.loads((old / "policy.json").read_text())
+    del man["vectors"]
+    (old / "policy.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="policy.json lacks 'vectors'"):
+        sim2sim.load_bundle(str(old))
+    with pytest.raises(ValueError, match="policy must be a mcarl Policy"):
+        sim2sim.trace(sim2sim.load_bundle(out), sim2sim.prepare_model("go2"))
