@@ -333,9 +333,12 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="seed of the initial-state draws")
     ap.add_argument("--heading_hold", type=float, default=None,
                     help="gain (1/s) of an operator's heading loop (sim2sim.heading_hold)")
-    ap.add_argument("--train_seed", type=int, default=0,
-                    help="which seed of a num_seeds > 1 run to load")
+    ap.add_argument("--train_seed", type=int, default=None,
+                    help="which seed of a num_seeds > 1 run to load (default 0)")
     args = ap.parse_args(argv)
+    if args.bundle and args.train_seed is not None:
+        ap.error("--train_seed selects a seed of a run; a bundle holds one policy")
+    args.train_seed = args.train_seed or 0
 
     t0 = time.time()
     import mcarl
@@ -362,7 +365,8 @@ def main(argv=None):
     else:
         policy = mcarl.load_policy(args.run, seed=args.train_seed)
     if args.out is None and args.bundle:  # beside the bundle: the bundle dir stays the artifact
-        out = os.path.normpath(args.bundle) + "-robustness"
+        out = (os.path.normpath(args.bundle) + "-robustness"
+               + ("" if args.heading_hold is None else "_heading_hold"))
     elif args.out is None:  # as eval_dir_name: _heading_hold, then _seed<s> of a num_seeds run
         from mcarl.evaluate import seed_of_run
 
@@ -392,7 +396,8 @@ def main(argv=None):
     grid = dict(run=os.path.abspath(args.run or args.bundle), bundle=bool(args.bundle),
                 policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,
-                settle_seconds=args.settle_seconds, seed=args.seed, train_seed=args.train_seed,
+                settle_seconds=args.settle_seconds, seed=args.seed,
+                train_seed=None if args.bundle else args.train_seed,
                 heading_hold=args.heading_hold,
                 threads=args.threads,
                 batch_envs=len(models) * len(commands) * args.num_envs,

@@ -2,6 +2,7 @@
 
     python launch/export.py --run=runs/quickstart --robot=go2 --out=deploy/go2
     python deploy/go2/controller.py --check deploy/go2    # on the robot's computer: NumPy only
+    python launch/sim2sim.py --bundle=deploy/go2          # the bundle itself in MuJoCo C
 
 The bundle (``policy.json``, ``weights.npz``, ``check.npz``, ``controller.py``) holds the
 student path, the observation layout and normaliser, the PD law and gains, the joint order and
@@ -66,6 +67,8 @@ def main(argv):
     print(f"check: the NumPy controller against the JAX policy on {c['steps']} MuJoCo C policy "
           f"steps: max |action, PD target difference| {c['max_abs_error']:.1e}")
     print(f"on the robot: python {os.path.join(out, 'controller.py')} --check {out}")
+    print(f"the bundle in MuJoCo C: python launch/sim2sim.py --bundle={out} [--mjcf=<your "
+          f"model>]; python bench/robustness.py --bundle={out}")
 
 
 if __name__ == "__main__":

@@ -115,6 +115,10 @@ def main(argv):
         raise app.UsageError("give one of --run (a training run) or --bundle (a deploy bundle)")
     robot, bundle = _ROBOT.value, None
     if _BUNDLE.value:
+        given = [f"--{k}" for k in ("seed", "step") if flags.FLAGS[k].present]
+        if given:
+            raise app.UsageError(f"{', '.join(given)}: a checkpoint of a run; a bundle "
+                                 "holds one policy")
         bundle = s2s.load_bundle(_BUNDLE.value)  # a ValueError names what is missing
         if flags.FLAGS["robot"].present and robot != bundle.robot:
             raise app.UsageError(f"--robot={robot}, but the bundle {_BUNDLE.value} is "

@@ -718,9 +718,25 @@ class BundlePolicy:
             self.morph = np.array([vec["morph"][f] for f in morphology.MORPH_FIELDS])
             self.ctrl = np.array([vec["ctrl"][f] for f in morphology.CTRL_FIELDS])
             self.step = int(man["source"]["checkpoint_step"])
-            _ = man["training"]["sensor_noise_half_width"], man["observation"]["state_layout"]
+            hw = man["training"]["sensor_noise_half_width"]
+            lay, sc = man["observation"]["state_layout"], man["observation"]["scales"]
+            _ = [hw[k] for k in ("ang_vel_rad_s", "gravity", "dof_pos_rad", "dof_vel_rad_s")]
+            _ = [lay[k] for k in NOISE_SENSORS] + [sc[k] for k in ("ang_vel", "dof_pos",
+                                                                    "dof_vel")]
         except (KeyError, TypeError) as err:
             raise ValueError(f"bundle {path!r}: policy.json lacks {err}") from None
+        # one step at a standing reading: a damaged bundle (weights of the wrong shape, NaN
+        # weights) fails here, by name, not as falls in every env of a rollout
+        b = self.bundle
+        try:
+            _, a, _ = mod.step(b, mod.reset(b), np.zeros(3), np.array([0.0, 0.0, -1.0]),
+                               b.q_default, np.zeros(12), np.zeros(3))
+        except Exception as err:
+            raise ValueError(f"bundle {path!r}: its controller fails on a standing reading "
+                             f"({type(err).__name__}: {err})") from None
+        if np.shape(a) != (12,):
+            raise ValueError(f"bundle {path!r}: its controller returns an action of shape "
+                             f"{np.shape(a)}, not (12,)")
 
     def __repr__(self):
         return f"BundlePolicy({self.path!r}, robot={self.robot!r}, step={self.step})"
@@ -776,13 +792,19 @@ class _BundleIO:
         return self.bundle.q_default + self.bundle.scale * a
 
     def fn(self, policy, raw, history, first, phase, fixed, noise):
-        """(obs with the envs' controller states as "history", actions [N, 12]); an env whose
-        controller refuses its readings (not finite) or returns a non-finite action gets a NaN
-        action: ``evaluate`` counts it as diverged."""
+        """(obs with the envs' controller states as "history", actions [N, 12]); ``first``
+        (a bool or one per env) starts an env's controller from ``reset``. An env whose
+        controller refuses its readings or action as not finite gets a NaN action
+        (``evaluate`` counts it as diverged); any other error is raised."""
         del policy, phase, fixed  # the controller keeps its own clock
         n = len(raw["command"])
-        states = [self.ctl.reset(self.bundle)] * n if np.all(first) else list(history)
-        sn = np.asarray(noise, np.float64) / self.sensor_scale
+        first = np.broadcast_to(np.asarray(first, bool), (n,))
+        prev = history if isinstance(history, list) else [None] * n
+        states = [self.ctl.reset(self.bundle) if first[i] else prev[i] for i in range(n)]
+        if any(st is None for st in states):
+            raise ValueError("_BundleIO.fn: an env continues without a controller state")
+        sn = np.divide(np.asarray(noise, np.float64), self.sensor_scale,
+                       out=np.zeros(np.shape(noise)), where=self.sensor_scale != 0)
         lay = self.lay
         gyro = raw["w_base"] + sn[:, lay["ang_vel"]]
         grav = raw["gravity"] + sn[:, lay["gravity"]]
@@ -793,8 +815,10 @@ class _BundleIO:
             try:
                 states[i], acts[i], _ = self.ctl.step(self.bundle, states[i], gyro[i], grav[i],
                                                       q[i], qd[i], raw["command"][i])
-            except ValueError:
-                pass  # NaN action: diverged
+            except ValueError as err:
+                if "not finite" not in str(err):
+                    raise
+                # NaN action: diverged
         return {"history": states}, acts
 
 
@@ -1360,6 +1384,12 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                                          and math.isfinite(heading_hold) and heading_hold > 0):
         raise ValueError(f"heading_hold must be None or a gain > 0 (1/s), got {heading_hold!r}")
     io = _policy_io(policy)
+    if isinstance(policy, BundlePolicy):
+        other = [mm.name for mm in models if mm.robot != policy.robot]
+        if other:
+            raise ValueError(f"models {other} are not {policy.robot!r}'s, the robot of the "
+                             f"bundle {policy.path!r} (its default pose, scales and vectors): "
+                             f"prepare_model({policy.robot!r}, ...)")
     jn = io.joint_noise if joint_noise is None else float(joint_noise)
     if jn < 0:
         raise ValueError(f"joint_noise must be >= 0, got {jn}")

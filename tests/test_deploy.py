@@ -307,44 +307,90 @@ def test_sim2sim_runs_the_bundle_as_the_jax_policy(exported):
     assert res.settings["joint_noise"] == policy.config.env.init.joint_noise
 
 
-def test_sim2sim_of_a_bundle_uses_its_own_scales_and_reports_a_nan_policy_as_a_fall(
+def _explode(spec):
+    for a in spec.actuators:
+        a.gainprm[0] = 1e9
+        a.biasprm[1] = -1e9
+        a.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+
+
+def _edit_manifest(out, dst, edit):
+    shutil.copytree(out, dst)
+    man = json.loads((dst / "policy.json").read_text())
+    edit(man)
+    (dst / "policy.json").write_text(json.dumps(man))
+    return str(dst)
+
+
+def _edit_weights(out, dst, edit):
+    shutil.copytree(out, dst)
+    with np.load(dst / "weights.npz") as w:
+        arrays = dict(w)
+    edit(arrays)
+    np.savez(dst / "weights.npz", **arrays)
+    return str(dst)
+
+
+def test_sim2sim_of_a_bundle_uses_its_own_files_and_reports_divergence_as_a_fall(
         exported, tmp_path):
     """An edited bundle (hip scale changed in policy.json) walks differently from the
-    exported one: what sim2sim runs is the bundle, not the run it came from. A bundle whose
-    actor emits NaN falls (diverged) instead of crashing."""
+    exported one, and its manifest's initial joint noise is the one used: what sim2sim runs is
+    the bundle, not the run it came from. A model that blows up is a fall (diverged)."""
     _, out, _ = exported
     base = sim2sim.sim2sim(out, **_S2S)
-    edited = tmp_path / "edited"
-    shutil.copytree(out, edited)
-    man = json.loads((edited / "policy.json").read_text())
-    sc = man["control"]["action_scale_per_joint"]
-    man["control"]["action_scale_per_joint"] = [2.0 * v if k % 3 == 0 else v
-                                                for k, v in enumerate(sc)]
-    (edited / "policy.json").write_text(json.dumps(man))
-    assert np.abs(sim2sim.sim2sim(str(edited), **_S2S).qpos - base.qpos).max() > 1e-3
-    nan = tmp_path / "nan"
-    shutil.copytree(out, nan)
-    with np.load(nan / "weights.npz") as w:
-        arrays = dict(w)
-    last = max(int(k.split("/")[1]) for k in arrays if k.startswith("actor/"))
-    arrays[f"actor/{last}/bias"] = np.full_like(arrays[f"actor/{last}/bias"], np.nan)
-    np.savez(nan / "weights.npz", **arrays)
-    res = sim2sim.sim2sim(str(nan), **dict(_S2S, record=False))
-    assert all(c.fall_rate == 1.0 and c.fall_causes.get("diverged") == 2 for c in res.commands)
+
+    def hips_x2(man):
+        sc = man["control"]["action_scale_per_joint"]
+        man["control"]["action_scale_per_joint"] = [2.0 * v if k % 3 == 0 else v
+                                                    for k, v in enumerate(sc)]
+        man["training"]["init_joint_noise"] = 0.02
+    edited = sim2sim.sim2sim(_edit_manifest(out, tmp_path / "edited", hips_x2), **_S2S)
+    assert np.abs(edited.qpos - base.qpos).max() > 1e-3
+    assert edited.settings["joint_noise"] == 0.02 != base.settings["joint_noise"]
+    res = sim2sim.sim2sim(out, **dict(_S2S, record=False), model_edit=_explode)
+    assert all(c.fall_rate == 1.0 and c.fall_causes == {"diverged": 2} for c in res.commands)
 
 
 def test_sim2sim_bundle_bad_input(exported, tmp_path):
+    import importlib.util
+
     _, out, _ = exported
     with pytest.raises(ValueError, match=r"robot: 'go1', but the bundle .* is 'go2'"):
         sim2sim.sim2sim(out, "go1", **_S2S)
+    with pytest.raises(ValueError, match=r"models \['go1'\] are not 'go2''s"):
+        sim2sim.evaluate(sim2sim.load_bundle(out), [sim2sim.prepare_model("go1")])
     with pytest.raises(ValueError, match="no controller.py"):
         sim2sim.load_bundle(str(tmp_path))
-    old = tmp_path / "old"
-    shutil.copytree(out, old)
-    man = json.loads((old / "policy.json").read_text())
-    del man["vectors"]
-    (old / "policy.json").write_text(json.dumps(man))
     with pytest.raises(ValueError, match="policy.json lacks 'vectors'"):
-        sim2sim.load_bundle(str(old))
+        sim2sim.load_bundle(_edit_manifest(out, tmp_path / "old", lambda m: m.pop("vectors")))
+    with pytest.raises(ValueError, match="policy.json lacks 'dof_vel_rad_s'"):
+        sim2sim.load_bundle(_edit_manifest(
+            out, tmp_path / "old2",
+            lambda m: m["training"]["sensor_noise_half_width"].pop("dof_vel_rad_s")))
+    quiet = _edit_manifest(out, tmp_path / "quiet", lambda m: m["training"].update(
+        sensor_noise_half_width={k: 0.0 for k in m["training"]["sensor_noise_half_width"]}))
+    with pytest.raises(ValueError, match="obs_noise: the bundle's training had no sensor noise"):
+        sim2sim.sim2sim(quiet, obs_noise=1.0, **_S2S)
+
+    def cut_row(w):
+        w["actor/0/kernel"] = w["actor/0/kernel"][1:]
+
+    def nan_bias(w):
+        last = max(int(k.split("/")[1]) for k in w if k.startswith("actor/"))
+        w[f"actor/{last}/bias"] = np.full_like(w[f"actor/{last}/bias"], np.nan)
+    for name, edit, msg in (("shape", cut_row, "ValueError: matmul"),
+                            ("nan", nan_bias, "action is not finite")):
+        with pytest.raises(ValueError, match=f"fails on a standing reading .*{msg}"):
+            sim2sim.load_bundle(_edit_weights(out, tmp_path / name, edit))
     with pytest.raises(ValueError, match="policy must be a mcarl Policy"):
         sim2sim.trace(sim2sim.load_bundle(out), sim2sim.prepare_model("go2"))
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bench",
+                        "robustness.py")
+    spec = importlib.util.spec_from_file_location("bench_robustness_cli", path)
+    rb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rb)
+    for argv in (["--bundle", out, "--robots", "go1"], ["--bundle", out, "--train_seed", "1"],
+                 ["--bundle", out, "--run", out]):
+        with pytest.raises(SystemExit):
+            rb.main(argv + ["--cells", "nominal", "--out", str(tmp_path / "grid")])
+    assert not (tmp_path / "grid").exists()
