@@ -718,11 +718,7 @@ class BundlePolicy:
             self.morph = np.array([vec["morph"][f] for f in morphology.MORPH_FIELDS])
             self.ctrl = np.array([vec["ctrl"][f] for f in morphology.CTRL_FIELDS])
             self.step = int(man["source"]["checkpoint_step"])
-            hw = man["training"]["sensor_noise_half_width"]
-            lay, sc = man["observation"]["state_layout"], man["observation"]["scales"]
-            _ = [hw[k] for k in ("ang_vel_rad_s", "gravity", "dof_pos_rad", "dof_vel_rad_s")]
-            _ = [lay[k] for k in NOISE_SENSORS] + [sc[k] for k in ("ang_vel", "dof_pos",
-                                                                    "dof_vel")]
+            self.io = _BundleIO(self)  # reads the manifest's noise, layout and scales
         except (KeyError, TypeError) as err:
             raise ValueError(f"bundle {path!r}: policy.json lacks {err}") from None
         # one step at a standing reading: a damaged bundle (weights of the wrong shape, NaN
@@ -769,7 +765,8 @@ class _BundleIO:
         lay = {k: slice(*v) for k, v in man["observation"]["state_layout"].items()}
         self.sensor_scale = np.ones(self.state_size, np.float32)
         self.noise_amp = np.zeros(self.state_size, np.float32)
-        for k, h, scale in (("ang_vel", "ang_vel_rad_s", sc["ang_vel"]), ("gravity", "gravity", 1.0),
+        for k, h, scale in (("ang_vel", "ang_vel_rad_s", sc["ang_vel"]),
+                            ("gravity", "gravity", 1.0),
                             ("dof_pos", "dof_pos_rad", sc["dof_pos"]),
                             ("dof_vel", "dof_vel_rad_s", sc["dof_vel"])):
             self.sensor_scale[lay[k]] = scale
@@ -823,7 +820,7 @@ class _BundleIO:
 
 
 def _policy_io(policy):
-    return _BundleIO(policy) if isinstance(policy, BundlePolicy) else _PolicyIO(policy)
+    return policy.io if isinstance(policy, BundlePolicy) else _PolicyIO(policy)
 
 
 def _quat_to_mat(q):
