@@ -357,11 +357,13 @@ def main(argv=None):
     vectors = {}
     if args.bundle:
         policy = s2s.load_bundle(args.bundle)
-        if args.robots is not None and robots != [policy.robot]:
-            ap.error(f"--robots={args.robots}, but the bundle is {policy.robot}'s; omit "
-                     "--robots")
-        robots = [policy.robot]
-        vectors = dict(morph=policy.morph, ctrl=policy.ctrl)
+        if args.robots is not None and len(robots) > 1:
+            ap.error(f"--robots={args.robots}: a bundle is one robot's")
+        try:
+            vectors = policy.model_kwargs(None if args.robots is None else robots[0])
+        except ValueError as err:
+            ap.error(f"--robots: {err}")
+        robots = [vectors.pop("robot")]
     else:
         policy = mcarl.load_policy(args.run, seed=args.train_seed)
     if args.out is None and args.bundle:  # beside the bundle: the bundle dir stays the artifact

@@ -113,17 +113,18 @@ def main(argv):
 
     if bool(_RUN.value) == bool(_BUNDLE.value):
         raise app.UsageError("give one of --run (a training run) or --bundle (a deploy bundle)")
-    robot, bundle = _ROBOT.value, None
+    bundle, vectors = None, dict(robot=_ROBOT.value)
     if _BUNDLE.value:
         given = [f"--{k}" for k in ("seed", "step") if flags.FLAGS[k].present]
         if given:
             raise app.UsageError(f"{', '.join(given)}: a checkpoint of a run; a bundle "
                                  "holds one policy")
         bundle = s2s.load_bundle(_BUNDLE.value)  # a ValueError names what is missing
-        if flags.FLAGS["robot"].present and robot != bundle.robot:
-            raise app.UsageError(f"--robot={robot}, but the bundle {_BUNDLE.value} is "
-                                 f"{bundle.robot}'s; omit --robot")
-        robot = bundle.robot
+        try:
+            vectors = bundle.model_kwargs(_ROBOT.value if flags.FLAGS["robot"].present
+                                          else None)
+        except ValueError as err:
+            raise app.UsageError(f"--{err}") from None
     commands = [parse_command(c) for c in _COMMANDS.value]
     options = {k: v for k, v in (("timestep", _TIMESTEP.value), ("cone", _CONE.value),
                                  ("impratio", _IMPRATIO.value),
@@ -140,9 +141,8 @@ def main(argv):
     s2s.check_body_kinds("--contact_bodies", _CONTACT.value)
     s2s.check_body_kinds("--watch_bodies", _WATCH.value)
     # the model first: a bad MJCF / joint map fails before the policy is loaded
-    vectors = {} if bundle is None else dict(morph=bundle.morph, ctrl=bundle.ctrl)
-    model = s2s.prepare_model(robot, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
-                              options=options or None, collisions=_COLLISIONS.value, **vectors)
+    model = s2s.prepare_model(**vectors, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
+                              options=options or None, collisions=_COLLISIONS.value)
     policy = bundle or mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
     (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,

@@ -737,6 +737,16 @@ class BundlePolicy:
     def __repr__(self):
         return f"BundlePolicy({self.path!r}, robot={self.robot!r}, step={self.step})"
 
+    def model_kwargs(self, robot: Optional[str] = None, morph=None, ctrl=None) -> Dict[str, Any]:
+        """``prepare_model``'s robot / morph / ctrl for this bundle: its robot (another one is a
+        ValueError) and its vectors unless given."""
+        if robot is not None and robot != self.robot:
+            raise ValueError(f"robot: {robot!r}, but the bundle {self.path!r} is "
+                             f"{self.robot!r}'s (its default pose, gains and vectors); omit "
+                             "robot or export a bundle for that robot")
+        return dict(robot=self.robot, morph=self.morph if morph is None else morph,
+                    ctrl=self.ctrl if ctrl is None else ctrl)
+
 
 def load_bundle(path: str) -> BundlePolicy:
     """A deploy bundle directory as a sim2sim policy (``BundlePolicy``)."""
@@ -1656,17 +1666,9 @@ def sim2sim(policy, robot: Optional[str] = None, *, mjcf=None, joint_map=None, m
     """
     if isinstance(policy, (str, os.PathLike)):
         policy = load_bundle(policy)
-    if isinstance(policy, BundlePolicy):
-        if robot is not None and robot != policy.robot:
-            raise ValueError(f"robot: {robot!r}, but the bundle {policy.path!r} is "
-                             f"{policy.robot!r}'s (its default pose, gains and vectors); omit "
-                             "robot or export a bundle for that robot")
-        robot = policy.robot
-        morph = policy.morph if morph is None else morph
-        ctrl = policy.ctrl if ctrl is None else ctrl
-    robot = "go1" if robot is None else robot
-    mm = prepare_model(robot, mjcf=mjcf, joint_map=joint_map, morph=morph, ctrl=ctrl,
-                       options=options, collisions=collisions, frictionloss=frictionloss,
+    vectors = (policy.model_kwargs(robot, morph, ctrl) if isinstance(policy, BundlePolicy)
+               else dict(robot="go1" if robot is None else robot, morph=morph, ctrl=ctrl))
+    mm = prepare_model(**vectors, mjcf=mjcf, joint_map=joint_map, options=options, collisions=collisions, frictionloss=frictionloss,
                        model_edit=model_edit)
     return evaluate(policy, [mm], commands, num_envs=num_envs, seconds=seconds,
                     settle_seconds=settle_seconds, seed=seed, threads=threads,
