@@ -39,9 +39,13 @@ CORE = [
 ]
 
 EXTRAS = {
-    "test": ["pytest>=8.0", "pytest-xdist>=3.5"],
+    # onnx in the tests too: tests/test_deploy.py checks the ONNX graph of a bundle
+    "test": ["pytest>=8.0", "pytest-xdist>=3.5", "onnx>=1.16", "onnxruntime>=1.18"],
     "render": ["mediapy>=1.2", "imageio>=2.34", "imageio-ffmpeg>=0.5"],
     "bench": [],
+    # mcarl/deploy_onnx.py: a deploy bundle's policy as an ONNX graph (onnx builds it,
+    # onnxruntime checks it against the JAX policy's recorded actions)
+    "onnx": ["onnx>=1.16", "onnxruntime>=1.18"],
 }
 EXTRAS["all"] = sorted({d for v in EXTRAS.values() for d in v})
 

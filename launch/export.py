@@ -3,6 +3,8 @@
     python launch/export.py --run=runs/quickstart --robot=go2 --out=deploy/go2
     python deploy/go2/controller.py --check deploy/go2    # on the robot's computer: NumPy only
     python launch/sim2sim.py --bundle=deploy/go2          # the bundle itself in MuJoCo C
+    python launch/export.py --run=runs/quickstart --robot=go2 --out=deploy/go2 --onnx
+                                                          # + policy.onnx (ONNX Runtime, C++)
 
 The bundle (``policy.json``, ``weights.npz``, ``check.npz``, ``controller.py``) holds the
 student path, the observation layout and normaliser, the PD law and gains, the joint order and
@@ -29,6 +31,9 @@ _ROBOT = flags.DEFINE_enum("robot", "go1", ["go1", "go2", "a1", "mini_cheetah"],
                            "the morphology / control vectors the policy observes)")
 _OUT = flags.DEFINE_string("out", None, "bundle directory (default: <run>/deploy_<robot>)")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing bundle at --out")
+_ONNX = flags.DEFINE_bool("onnx", False, "also write policy.onnx (the policy network as an ONNX "
+                          "graph, checked in ONNX Runtime; mcarl/deploy_onnx.py; needs the "
+                          "onnx extra: pip install -e \".[onnx]\")")
 
 
 def main(argv):
@@ -45,6 +50,12 @@ def main(argv):
     out = _OUT.value or os.path.join(run_dir or _RUN.value, f"deploy_{_ROBOT.value}")
     if os.path.exists(out) and not _OVERWRITE.value:  # before anything is loaded
         raise app.UsageError(f"--out {out} exists (pass --overwrite to replace it)")
+    if _ONNX.value:
+        from mcarl import deploy_onnx
+        try:
+            deploy_onnx.require()
+        except ImportError as e:
+            raise app.UsageError(str(e)) from None
     policy = mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
     cells = export.curriculum_cells(_RUN.value, seed=_SEED.value, step=policy.step)
     source = dict(run=os.path.abspath(_RUN.value), seed=_SEED.value)
@@ -55,7 +66,8 @@ def main(argv):
         if starts:  # the code of the run's last start (the one that wrote the checkpoint)
             source.update(commit=starts[-1].get("commit"), dirty=starts[-1].get("dirty"))
     man = export.export_policy(policy, _ROBOT.value, out, source=source,
-                               commands_trained=cells, overwrite=_OVERWRITE.value)
+                               commands_trained=cells, overwrite=_OVERWRITE.value,
+                               onnx=_ONNX.value)
     c, box = man["check"], man["commands_trained"]
     print(f"wrote {out}: {_ROBOT.value}, checkpoint {policy.step}, the policy step "
           f"{man['dt']} s, history {man['observation']['history_len']}")
@@ -67,6 +79,12 @@ def main(argv):
     print(f"check: the NumPy controller against the JAX policy on {c['steps']} MuJoCo C policy "
           f"steps: max |action, PD target difference| {c['max_abs_error']:.1e}")
     print(f"on the robot: python {os.path.join(out, 'controller.py')} --check {out}")
+    if man.get("onnx"):
+        o = man["onnx"]
+        print(f"ONNX: {os.path.join(out, o['file'])} (inputs {', '.join(o['inputs'])}; outputs "
+              f"{', '.join(o['outputs'])}), in ONNX Runtime against the JAX policy: max "
+              f"|difference| {o['check']['max_abs_error']:.1e}; python -m mcarl.deploy_onnx "
+              f"--check {out}")
     print(f"the bundle in MuJoCo C: python launch/sim2sim.py --bundle={out} [--mjcf=<your "
           f"model>]; python bench/robustness.py --bundle={out}")
 

@@ -138,15 +138,20 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
                   commands_trained: Optional[Dict[str, Sequence[float]]] = None,
                   source: Optional[Dict[str, Any]] = None,
                   check_commands=CHECK_COMMANDS, check_seconds: float = CHECK_SECONDS,
-                  overwrite: bool = False) -> Dict[str, Any]:
+                  overwrite: bool = False, onnx: bool = False) -> Dict[str, Any]:
     """Write the deploy bundle of ``policy`` on ``robot`` to ``out_dir``; returns the manifest
-    (with ``check``: the NumPy controller's largest action difference to the JAX policy)."""
+    (with ``check``: the NumPy controller's largest action difference to the JAX policy).
+    ``onnx``: also ``policy.onnx`` (mcarl/deploy_onnx.py), checked in ONNX Runtime on the
+    same record (the manifest's ``onnx`` entry); needs the ``onnx`` extra."""
     from mcarl import api, sim2sim
     from mcarl.envs import observations as obslib
     from mcarl.systems import morphology
 
     _check_args(policy, robot, out_dir, overwrite)
     _check_rollout(check_commands, check_seconds)
+    if onnx:  # before anything is built: a missing extra is an ImportError naming it
+        from mcarl import deploy_onnx
+        deploy_onnx.require()
     box = _cells(commands_trained)
     io = sim2sim._PolicyIO(policy)  # the deployment path's view of the training config
     cfg = io.cfg
@@ -258,6 +263,8 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
                             seconds=float(check_seconds))
         with open(os.path.join(tmp, deploy.MANIFEST), "w") as f:
             json.dump(man, f, indent=1)
+        if onnx:
+            man["onnx"] = deploy_onnx.write(tmp)  # ValueError (nothing written) if it fails
         old = None
         if os.path.exists(out_dir):  # the previous bundle goes only once the new one is in
             old = tempfile.mkdtemp(prefix=".replaced-", dir=parent)

@@ -394,3 +394,64 @@ def test_sim2sim_bundle_bad_input(exported, tmp_path):
         with pytest.raises(SystemExit):
             rb.main(argv + ["--cells", "nominal", "--out", str(tmp_path / "grid")])
     assert not (tmp_path / "grid").exists()
+
+
+def test_onnx_graph_is_the_bundles_policy_and_a_wrong_graph_is_refused(exported, tmp_path,
+                                                                       monkeypatch):
+    """``deploy_onnx.write``: policy.onnx in ONNX Runtime reproduces the JAX policy's recorded
+    actions and PD targets on the bundle's 400 check steps (one batch), the manifest records it
+    and the CLI checks it; a graph with one weight changed fails the check, ``write`` leaves no
+    graph that fails, and a bundle without a graph is named."""
+    onnx = pytest.importorskip("onnx")  # the test extra installs it; users need the onnx extra
+    from onnx import numpy_helper
+
+    from mcarl import deploy_onnx
+
+    _, out, man = exported
+    b = str(tmp_path / "b")
+    shutil.copytree(out, b)
+    with pytest.raises(ValueError, match="no policy.onnx"):
+        deploy_onnx.check(b)
+    rec = deploy_onnx.write(b)
+    assert rec["inputs"] == ["state", "history", "clock"] and rec["outputs"] == ["action",
+                                                                                 "q_target"]
+    assert rec["check"]["steps"] == 400 and rec["check"]["max_abs_error"] < 1e-5
+    with open(os.path.join(b, "policy.json")) as f:
+        got = json.load(f)
+    assert got["onnx"] == rec and {k: v for k, v in got.items() if k != "onnx"} == man
+    assert sorted(os.listdir(b)) == ["check.npz", "controller.py", "policy.json",
+                                     "policy.onnx", "weights.npz"]
+    p = subprocess.run([sys.executable, "-m", "mcarl.deploy_onnx", "--check", b],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and ": ok" in p.stdout, p.stdout + p.stderr
+
+    # one actor weight changed in the graph: the check fails
+    model = onnx.load(os.path.join(b, "policy.onnx"))
+    init = next(t for t in model.graph.initializer if t.name.startswith("actor0_W"))
+    w = numpy_helper.to_array(init).copy()
+    w[0, 0] += 0.5
+    init.CopyFrom(numpy_helper.from_array(w, init.name))
+    onnx.save(model, os.path.join(b, "policy.onnx"))
+    bad = deploy_onnx.check(b)
+    assert not bad["ok"] and bad["max_abs_error"] > 1e-3
+
+    # write() refuses a graph that fails its check and keeps the graph the bundle had ...
+    c = str(tmp_path / "c")
+    shutil.copytree(out, c)
+    deploy_onnx.write(c)
+    before = open(os.path.join(c, "policy.onnx"), "rb").read()
+    monkeypatch.setattr(deploy_onnx, "build", lambda bundle: model)  # the changed graph
+    with pytest.raises(ValueError, match="ONNX graph's actions differ"):
+        deploy_onnx.write(c)
+    monkeypatch.undo()
+    assert open(os.path.join(c, "policy.onnx"), "rb").read() == before
+    assert not [f for f in os.listdir(c) if f.startswith(".")]
+    # ... and builds none from a bundle whose own NumPy check fails (weights changed after
+    # the JAX policy's actions were recorded)
+    with np.load(os.path.join(c, "weights.npz")) as z:
+        arrays = dict(z)
+    arrays["actor/0/bias"] = arrays["actor/0/bias"] + 0.5
+    np.savez(os.path.join(c, "weights.npz"), **arrays)
+    with pytest.raises(ValueError, match="NumPy controller itself differs"):
+        deploy_onnx.write(c)
+    assert open(os.path.join(c, "policy.onnx"), "rb").read() == before
