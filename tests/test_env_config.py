@@ -21,6 +21,7 @@ from mcarl.envs import factors
      "termination.contact_bodies"),
     (lambda c: c.rewards.scales.update({"moonwalk": 1.0}), "rewards.scales"),
     (lambda c: setattr(c.rewards, "tracking_sigma", 0.0), "rewards.tracking_sigma"),
+    (lambda c: setattr(c.rewards, "tracking_sigma_fine", -1.0), "rewards.tracking_sigma_fine"),
     (lambda c: setattr(c, "frictionloss_model", "tanh"), "frictionloss_model.*rows"),
     (lambda c: setattr(c, "frictionloss_delta", 0.0), "frictionloss_delta"),
     (lambda c: setattr(c.rewards, "negative_sigma", -0.02), "rewards.negative_sigma"),

@@ -22,6 +22,20 @@ def test_tracking():
     close(rw.tracking_lin_vel(jnp.array([0.7, 0.0]), jnp.array([0.7, 0.0]), 0.25), 1.0)
 
 
+def test_fine_tracking_terms_use_their_own_sigma():
+    """The *_fine terms are the paper's kernels at rewards.tracking_sigma_fine: hand values at
+    the small errors the paper's sigma barely sees (v 0.1 m/s, w 0.05 rad/s off)."""
+    q = {"v_base": jnp.array([1.4, 0.0, 0.0]), "w_base": jnp.array([0.0, 0.0, 0.05]),
+         "cmd": jnp.array([1.5, 0.0, 0.0])}
+    params = dict(tracking_sigma=0.25, tracking_sigma_fine=0.02)
+    out = rw.all_terms(q, params, active=("tracking_lin_vel", "tracking_ang_vel",
+                                          "tracking_lin_vel_fine", "tracking_ang_vel_fine"))
+    close(out["tracking_lin_vel"], math.exp(-0.01 / 0.25))       # 0.961
+    close(out["tracking_lin_vel_fine"], math.exp(-0.01 / 0.02))  # 0.607
+    close(out["tracking_ang_vel"], math.exp(-0.0025 / 0.25))     # 0.990
+    close(out["tracking_ang_vel_fine"], math.exp(-0.0025 / 0.02))  # 0.882
+
+
 def test_feet_air_time():
     air = jnp.array([0.7, 0.3, 0.02, 1.0])
     first = jnp.array([1.0, 1.0, 0.0, 0.0])
@@ -197,8 +211,8 @@ def test_all_terms_keys_and_jit_vmap():
         "foot_z": jnp.zeros((n, 4)), "foot_z_target": jnp.zeros((n, 4)),
         "heading_error": 0.1 * jnp.ones(n), "drift_error": 0.1 * jnp.ones((n, 2)),
     }
-    params = dict(tracking_sigma=0.25, dt=0.02, energy_eps=1e-3, feet_air_time_target=0.5,
-                  min_command=0.1, max_contact_force=100.0, gait_sigma=0.01,
+    params = dict(tracking_sigma=0.25, tracking_sigma_fine=0.02, dt=0.02, energy_eps=1e-3,
+                  feet_air_time_target=0.5, min_command=0.1, max_contact_force=100.0, gait_sigma=0.01,
                   heading_sigma=0.05, drift_sigma=0.05)
     out = jax.jit(jax.vmap(lambda x: rw.all_terms(x, params)))(q)
     assert set(out) == set(rw.TERMS)

@@ -49,6 +49,8 @@ REWARD_SCALES = {
     "heading": 0.0,                # not in the paper: integrated yaw-rate error (rewards.heading)
     "drift": 0.0,                  # not in the paper: integrated xy velocity error (rewards.drift)
     "feet_phase_error": 0.0,       # not in the paper: 1 - feet_phase, the gait score as a cost
+    "tracking_lin_vel_fine": 0.0,  # not in the paper: the tracking kernels at a small sigma
+    "tracking_ang_vel_fine": 0.0,  # (rewards.tracking_sigma_fine; rewards.py "Fine tracking")
 }
 assert set(REWARD_SCALES) == set(rw.TERMS)
 
@@ -172,6 +174,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.rewards = ml_collections.ConfigDict()
     c.rewards.scales = ml_collections.ConfigDict(dict(REWARD_SCALES))
     c.rewards.tracking_sigma = 0.25          # LG/WTW rewards.tracking_sigma
+    c.rewards.tracking_sigma_fine = 0.02     # the *_fine tracking terms (not in the paper)
     c.rewards.only_positive = True           # LG/WTW rewards.only_positive_rewards
     # > 0: WTW's only_positive_rewards_ji22_style instead, (sum of the positive scaled terms) x
     # exp((sum of the negative ones) / negative_sigma) (WTW scripts/train.py: 0.02;
@@ -340,6 +343,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     for k, v in c.rewards.scales.items():
         _number(f"rewards.scales.{k}", v)  # any sign (penalties < 0), but finite
     _number("rewards.tracking_sigma", c.rewards.tracking_sigma, low=0, low_open=True)
+    _number("rewards.tracking_sigma_fine", c.rewards.tracking_sigma_fine, low=0, low_open=True)
     _number("rewards.heading_sigma", c.rewards.heading_sigma, low=0, low_open=True)
     _number("rewards.heading_clip", c.rewards.heading_clip, low=0, low_open=True)
     _number("rewards.drift_sigma", c.rewards.drift_sigma, low=0, low_open=True)

@@ -210,7 +210,8 @@ class JoystickEnv(Env):
         self.reward_scales = {k: float(cfg.rewards.scales[k]) for k in rw.TERMS}
         self.active_terms = rw.active_terms(self.reward_scales)  # zero scales: not traced
         self.reward_params = dict(
-            tracking_sigma=float(cfg.rewards.tracking_sigma), dt=self.dt,
+            tracking_sigma=float(cfg.rewards.tracking_sigma),
+            tracking_sigma_fine=float(cfg.rewards.tracking_sigma_fine), dt=self.dt,
             energy_eps=float(cfg.rewards.energy_eps),
             feet_air_time_target=float(cfg.rewards.feet_air_time_target),
             min_command=float(cfg.rewards.min_command),

@@ -41,6 +41,17 @@ def tracking_ang_vel(w_z, cmd_wz, sigma):
     return jnp.exp(-jnp.square(w_z - cmd_wz) / sigma)
 
 
+# Fine tracking (``tracking_lin_vel_fine`` / ``tracking_ang_vel_fine``, not in the paper): the
+# same two kernels at ``rewards.tracking_sigma_fine`` (0.02) besides the paper's sigma 0.25. At
+# 0.25 the kernel pays 0.94-1.0 of its maximum at the errors the policies are left with (a yaw
+# rate 0.02-0.12 rad/s off, i.e. 10-57 deg of heading in 8 s; 0.05-0.15 m/s of sideways drift;
+# a 1.5 m/s command walked at 1.1-1.3 m/s), so almost nothing asks for better
+# (docs/results_notes.md, "Heading drift at zero command: the reward cannot see it"); at 0.02
+# an error of 0.1 pays 0.61, 0.2 pays 0.14. Unlike the integrated-error terms (heading, drift)
+# the quantities are observed (the gyro's yaw rate; the velocity the history shows). The
+# curriculum reads only the paper's two terms.
+
+
 # ----------------------------------------------------------------- augmented auxiliary rewards
 
 
@@ -224,7 +235,7 @@ TERMS = (
     "lin_vel_z", "ang_vel_xy", "orientation", "base_height", "torques", "dof_vel", "dof_acc",
     "action_rate", "collision", "termination", "survival", "dof_pos_limits", "dof_vel_limits",
     "torque_limits", "stand_still", "stumble", "feet_contact_forces", "feet_phase", "heading",
-    "drift", "feet_phase_error",
+    "drift", "feet_phase_error", "tracking_lin_vel_fine", "tracking_ang_vel_fine",
 )
 
 
@@ -237,8 +248,9 @@ def all_terms(q: dict, params: dict, active=None) -> dict:
     foot_forces (4, 3), collision_contact (k,) bool, reset, timeout (bool), foot_z (4),
     foot_z_target (4), heading_error (the integrated yaw-rate error after this step),
     drift_error (2, the integrated body-frame velocity error after this step).
-    ``params`` keys: tracking_sigma, dt, energy_eps, feet_air_time_target, min_command,
-    max_contact_force, gait_sigma, heading_sigma, drift_sigma.
+    ``params`` keys: tracking_sigma, tracking_sigma_fine, dt, energy_eps,
+    feet_air_time_target, min_command, max_contact_force, gait_sigma, heading_sigma,
+    drift_sigma.
     ``active``: the terms to compute (default all of TERMS); the others are left out of the
     traced program (``active_terms``: the env computes only terms with a non-zero scale, and
     always the two tracking terms, which the curriculum reads).
@@ -279,6 +291,11 @@ def all_terms(q: dict, params: dict, active=None) -> dict:
         "drift": lambda: drift(q["drift_error"], params["drift_sigma"]),
         "feet_phase_error": lambda: feet_phase_error(q["foot_z"], q["foot_z_target"],
                                                      params["gait_sigma"]),
+        # the tracking kernels again at a small sigma (not in the paper): see tracking_fine
+        "tracking_lin_vel_fine": lambda: tracking_lin_vel(q["v_base"][:2], cmd_xy,
+                                                          params["tracking_sigma_fine"]),
+        "tracking_ang_vel_fine": lambda: tracking_ang_vel(q["w_base"][2], q["cmd"][2],
+                                                          params["tracking_sigma_fine"]),
     }
     keys = TERMS if active is None else tuple(k for k in TERMS if k in active)
     return {k: fns[k]() for k in keys}
