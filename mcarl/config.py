@@ -219,7 +219,9 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.eval.speeds = tuple(0.5 * i for i in range(13))  # 0.0 .. 6.0 m/s
     elif scale == "long":
         c.ppo.num_envs = 512
-        c.total_env_steps = 16_000_000   # ~3 h on 2 cores (8.3 s an iteration, runs/long_p3)
+        # 1,303 iterations: 49 min on session 30's 2 cores (2.2 s an iteration, runs/long2),
+        # ~3 h on session 14's (8.3 s an iteration, runs/long_p3)
+        c.total_env_steps = 16_000_000
         c.network.actor_hidden = (256, 128, 64)
         c.network.critic_hidden = (256, 128, 64)
         c.run.checkpoint_every = 50
