@@ -3,8 +3,9 @@
 ``mcarl.export.export_policy`` (CLI ``launch/export.py``) writes a *bundle* directory for one
 robot: ``policy.json`` (the manifest below), ``weights.npz`` (the student path's layers and
 the observation normaliser), ``check.npz`` (sensor readings and the actions the JAX policy took
-on them in a MuJoCo C rollout) and ``controller.py`` (a copy of this file). This module imports
-only NumPy and the standard library, so the bundle runs wherever NumPy does::
+on them in a MuJoCo C rollout) and ``controller.py`` (a copy of this file); with ``--onnx``
+also ``policy.onnx``, the same network as an ONNX graph (mcarl/deploy_onnx.py). This module
+imports only NumPy and the standard library, so the bundle runs wherever NumPy does::
 
     import controller as mc                      # or: from mcarl import deploy as mc
     b = mc.load("deploy/go2")
