@@ -212,8 +212,8 @@ def test_all_terms_keys_and_jit_vmap():
         "heading_error": 0.1 * jnp.ones(n), "drift_error": 0.1 * jnp.ones((n, 2)),
     }
     params = dict(tracking_sigma=0.25, tracking_sigma_fine=0.02, dt=0.02, energy_eps=1e-3,
-                  feet_air_time_target=0.5, min_command=0.1, max_contact_force=100.0, gait_sigma=0.01,
-                  heading_sigma=0.05, drift_sigma=0.05)
+                  feet_air_time_target=0.5, min_command=0.1, max_contact_force=100.0,
+                  gait_sigma=0.01, heading_sigma=0.05, drift_sigma=0.05)
     out = jax.jit(jax.vmap(lambda x: rw.all_terms(x, params)))(q)
     assert set(out) == set(rw.TERMS)
     for k, v in out.items():
