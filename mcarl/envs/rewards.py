@@ -49,7 +49,10 @@ def tracking_ang_vel(w_z, cmd_wz, sigma):
 # (docs/results_notes.md, "Heading drift at zero command: the reward cannot see it"); at 0.02
 # an error of 0.1 pays 0.61, 0.2 pays 0.14. Unlike the integrated-error terms (heading, drift)
 # the quantities are observed (the gyro's yaw rate; the velocity the history shows). The
-# curriculum reads only the paper's two terms.
+# curriculum reads only the paper's two terms. Measured at 1.0 each on qs36's two seeds
+# (runs/fine): a steeper speed response (0.80-0.86 against 0.63-0.73), the walking heading
+# tighter, but more heading drift at a zero command (6-39 deg in 8 s against 2-16) and one
+# seed better, one worse on the grid; off by default (docs/results_notes.md).
 
 
 # ----------------------------------------------------------------- augmented auxiliary rewards
@@ -291,7 +294,7 @@ def all_terms(q: dict, params: dict, active=None) -> dict:
         "drift": lambda: drift(q["drift_error"], params["drift_sigma"]),
         "feet_phase_error": lambda: feet_phase_error(q["foot_z"], q["foot_z_target"],
                                                      params["gait_sigma"]),
-        # the tracking kernels again at a small sigma (not in the paper): see tracking_fine
+        # the tracking kernels again at a small sigma (not in the paper): "Fine tracking" above
         "tracking_lin_vel_fine": lambda: tracking_lin_vel(q["v_base"][:2], cmd_xy,
                                                           params["tracking_sigma_fine"]),
         "tracking_ang_vel_fine": lambda: tracking_ang_vel(q["w_base"][2], q["cmd"][2],
