@@ -158,10 +158,10 @@ def build(bundle: deploy.Bundle):
     return model
 
 
-def _replay(bundle: deploy.Bundle, path: str):
+def _replay(bundle: deploy.Bundle, path: str, atol: float):
     """The NumPy controller on the bundle's check.npz: the graph's inputs at every step, the
-    NumPy actions and the JAX policy's recorded actions and PD targets."""
-    deploy.check(path)  # the record's own validation (shapes, arrays): ValueError naming it
+    JAX policy's recorded actions and PD targets, and the NumPy controller's own check."""
+    own = deploy.check(path, atol)  # also the record's validation: ValueError naming it
     with np.load(os.path.join(path, deploy.CHECK)) as c:
         rec = {k: np.asarray(c[k]) for k in deploy.SENSORS + ("action", "q_target")}
     clock = bundle.manifest["observation"].get("clock")
@@ -171,16 +171,15 @@ def _replay(bundle: deploy.Bundle, path: str):
         s = deploy.reset(bundle)
         for t in range(T):
             sensors = [rec[k][e, t] for k in deploy.SENSORS]
-            st = deploy.state_obs(bundle, *sensors, s.last_action)
             if clock:
                 ph = np.mod(s.phase + np.asarray(clock["offsets"], np.float32), np.float32(1))
                 feeds["clock"].append(np.sin(np.float32(2 * np.pi) * ph).astype(np.float32))
             s, _, _ = deploy.step(bundle, s, *sensors)
-            feeds["state"].append(st)
+            feeds["state"].append(s.history[-1])  # the step's state is its history's last
             feeds["history"].append(s.history)
     feeds = {k: np.stack(v).astype(np.float32) for k, v in feeds.items() if v}
     want = {k: rec[k].reshape(E * T, 12) for k in OUTPUTS}
-    return feeds, want
+    return feeds, want, own
 
 
 def check(path: str, atol: float = deploy.CHECK_ATOL) -> Dict[str, Any]:
@@ -192,14 +191,14 @@ def check(path: str, atol: float = deploy.CHECK_ATOL) -> Dict[str, Any]:
     if not os.path.isfile(fpath):
         raise ValueError(f"{path}: no {ONNX_FILE} (write it with python -m mcarl.deploy_onnx "
                          f"{path})")
-    feeds, want = _replay(bundle, path)
+    feeds, want, own = _replay(bundle, path, atol)
     sess = ort.InferenceSession(fpath, providers=["CPUExecutionProvider"])
     names = [i.name for i in sess.get_inputs()]
     got = sess.run(list(OUTPUTS), {k: feeds[k] for k in names})
     d = np.concatenate([np.abs(g - want[k]).ravel() for g, k in zip(got, OUTPUTS)])
     err = float(d.max()) if np.all(np.isfinite(d)) else float("nan")
     return dict(max_abs_error=err, steps=int(feeds["state"].shape[0]), atol=float(atol),
-                ok=bool(math.isfinite(err) and err <= atol), inputs=names)
+                ok=bool(math.isfinite(err) and err <= atol), inputs=names, numpy_check=own)
 
 
 def write(path: str, atol: float = deploy.CHECK_ATOL) -> Dict[str, Any]:
@@ -209,11 +208,6 @@ def write(path: str, atol: float = deploy.CHECK_ATOL) -> Dict[str, Any]:
     require()
     onnx = _need("onnx")
     bundle = deploy.load(path)
-    own = deploy.check(path, atol)
-    if not own["ok"]:
-        raise ValueError(f"{path}: the bundle's NumPy controller itself differs from the JAX "
-                         f"policy's recorded actions by {own['max_abs_error']:.2e} (tolerance "
-                         f"{atol:.0e}): re-export the bundle; no {ONNX_FILE} written")
     model = build(bundle)
     fpath = os.path.join(path, ONNX_FILE)
     fd, tmp = tempfile.mkstemp(prefix=".policy-", suffix=".onnx", dir=path)
@@ -226,10 +220,16 @@ def write(path: str, atol: float = deploy.CHECK_ATOL) -> Dict[str, Any]:
             os.replace(fpath, old)
         os.replace(tmp, fpath)
         res = check(path, atol)
-        if not res["ok"]:
+        own = res["numpy_check"]
+        if not (res["ok"] and own["ok"]):
             os.remove(fpath)
             if had:
                 os.replace(old, fpath)
+            if not own["ok"]:
+                raise ValueError(
+                    f"{path}: the bundle's NumPy controller itself differs from the JAX "
+                    f"policy's recorded actions by {own['max_abs_error']:.2e} (tolerance "
+                    f"{atol:.0e}): re-export the bundle; no {ONNX_FILE} written")
             raise ValueError(f"{path}: the ONNX graph's actions differ from the JAX policy's "
                              f"by {res['max_abs_error']:.2e} (tolerance {atol:.0e}); not "
                              "written")
