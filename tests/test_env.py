@@ -359,7 +359,8 @@ def test_fixed_mode_keeps_system():
     # the per-env leaves are only the factor fields in fixed mode
     assert set(env.sysb.names) == {"geom_friction", "geom_solref", "body_mass", "body_ipos",
                                    "actuator_gainprm", "actuator_biasprm", "dof_damping",
-                                   "dof_frictionloss", "dof_armature", "geom_solimp"}
+                                   "dof_frictionloss", "dof_armature", "geom_solimp",
+                                   "body_inertia"}
 
 
 def test_batch_step_equals_vmapped_step(rand):

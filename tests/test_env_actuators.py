@@ -50,7 +50,8 @@ def _reset_with_scales(env):
         fac[name] = jnp.asarray(v, jnp.float32)
     fields = faclib.apply(env.sysb.base_fields(), fac, trunk=env.trunk_body,
                           contact_geoms=env.contact_param_geoms, actuators=env.actuators,
-                          leg_dofs=env.leg_dofs)
+                          leg_dofs=env.leg_dofs, leg_bodies=env.leg_bodies,
+                          hip_side=env.hip_side)
     info = dict(state.info, factors=fac, sys=fields)
     return jax.device_put(state.replace(info=info), jax.devices()[0])
 

@@ -138,6 +138,15 @@ def default_config() -> ml_collections.ConfigDict:
     # foot-contact softness: 0 = MuJoCo's default solimp (the generated models), 1 = the soft
     # vendor-grade foot of menagerie's Unitree models (factors.py); the whole range
     c.factors.contact_softness = (0.0, 1.0)
+    # The body the morphology vector does not describe (factors.py), off (a point) by default;
+    # a randomised one joins the privileged vector. Ranges that cover the four robots' own
+    # models against the edit of Go1's: trunk inertia x(0.8, 1.25) per axis, leg-link inertia
+    # x(0.5, 2.0), leg-link COM shift +-0.04 m, default pose (front thigh, rear thigh, calf)
+    # +-0.2 rad.
+    c.factors.trunk_inertia = (1.0, 1.0)
+    c.factors.leg_inertia = (1.0, 1.0)
+    c.factors.leg_com = (0.0, 0.0)
+    c.factors.default_pose = (0.0, 0.0)
     # Pushes (not in the paper; off in the env's and the paper scale's defaults, on at the CPU
     # run scales, mcarl/config.py: _cpu_pushes): every `interval_s` of an episode the base's
     # world-frame horizontal velocity gets a uniform random change in [-max_vel_xy, max_vel_xy]
@@ -321,8 +330,12 @@ def validate(c: ml_collections.ConfigDict) -> None:
         raise ValueError(f"factors.friction: must be > 0, got {c.factors.friction!r}")
     if c.factors.restitution[0] < 0 or c.factors.restitution[1] > 1:
         raise ValueError(f"factors.restitution: must lie in [0, 1], got {c.factors.restitution!r}")
-    if c.factors.motor_strength[0] <= 0:
-        raise ValueError(f"factors.motor_strength: must be > 0, got {c.factors.motor_strength!r}")
+    for f in ("motor_strength", "trunk_inertia", "leg_inertia"):
+        if c.factors[f][0] <= 0:
+            raise ValueError(f"factors.{f}: must be > 0, got {c.factors[f]!r}")
+    for f, bound in (("leg_com", 0.1), ("default_pose", 0.5)):
+        if max(abs(c.factors[f][0]), abs(c.factors[f][1])) > bound:
+            raise ValueError(f"factors.{f}: must lie in [-{bound}, {bound}], got {c.factors[f]!r}")
     _number("init.joint_noise", c.init.joint_noise, low=0)
     _number("init.base_vel_noise", c.init.base_vel_noise, low=0)
     allowed_bodies = ("trunk", "hip", "thigh", "calf")

@@ -5,7 +5,9 @@ Factors (walk-these-ways go1_config ``domain_rand``, its priv_observe_* set; NOT
 friction (1), restitution (1), payload (1, kg), COM displacement (3, m), motor strength (12);
 and the actuator / joint model (issue 10): joint damping, dry friction and armature scales
 (3 each: hip, thigh, calf joints, multiplying the model's vendor-grade values, specs.py) and
-the action latency (1, seconds); the foot-contact softness (1, in [0, 1]).
+the action latency (1, seconds); the foot-contact softness (1, in [0, 1]); and the body the
+morphology vector does not describe (``BODY_NAMES``): trunk inertia scales (3), leg-link inertia
+scales (3: hip, thigh, calf), leg-link COM shifts (3, m) and default-pose offsets (3, rad).
 
 How each enters the System (``apply``):
 
@@ -42,6 +44,22 @@ How each enters the System (``apply``):
   (MEN_GO1 / MEN_GO2 / MEN_A1 foot class: 0.015, 1, 0.031) at s = 1 (an impedance that starts
   near 0 and reaches 1 over 3 cm of penetration: soft, sinking feet). The floor has priority
   1, so its solimp is the contact's.
+* trunk inertia scale (x, y, z) -> multiplies the trunk's ``body_inertia`` (principal moments).
+  The morphology edit scales the base's trunk inertia with the mass ratio only; the four
+  robots' own trunks differ from that by 0.91-1.17 per axis (Go2 up to 1.17, Mini Cheetah
+  0.91 about y; measured from the generated models, docs/systems.md).
+* leg inertia scale (hip, thigh, calf; the same on the four legs) -> multiplies those links'
+  ``body_inertia``. The edit's stretch rule (rules.py) misses the robots' own links by 0.5-2.5x
+  (Mini Cheetah's calf 0.5-0.6, A1's calf 2.5 about x / y).
+* leg COM shift (hip, thigh, calf; m) -> added to those links' ``body_ipos``: the hip's along
+  its lateral axis, outward positive (mirrored on the left legs), the thigh's and calf's along
+  the link axis (z, up positive). Mini Cheetah's calf COM sits 0.043 m above, and its hip COM
+  0.042 m outward of, the edit's.
+* default-pose offset (front thigh, rear thigh, calf; rad) -> not a System leaf: added to the
+  env's default pose (joystick.py), which the PD target, the joint-position observation, the
+  stand-still reward and the episode's initial pose are relative to, as a robot whose declared
+  default pose differs (Mini Cheetah's: rear thigh -0.2, calf -0.12 rad from Go1's).
+  The body factors enter the privileged vector only where randomised (observations.py).
 * latency -> not a System leaf: the env holds the previous PD target for the first
   ``round(latency / sim_dt)`` physics steps of each policy step (joystick.py).
 """
@@ -53,18 +71,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-NAMES = ("friction", "restitution", "payload", "com_displacement", "motor_strength",
-         "damping", "frictionloss", "armature", "latency", "contact_softness")
+BASE_NAMES = ("friction", "restitution", "payload", "com_displacement", "motor_strength",
+              "damping", "frictionloss", "armature", "latency", "contact_softness")
+# drawn from their own key (a fold of the episode's factor key), so the draws of BASE_NAMES
+# stay those of runs written before these existed
+BODY_NAMES = ("trunk_inertia", "leg_inertia", "leg_com", "default_pose")
+NAMES = BASE_NAMES + BODY_NAMES
 SHAPES = {"friction": (), "restitution": (), "payload": (), "com_displacement": (3,),
           "motor_strength": (12,), "damping": (3,), "frictionloss": (3,), "armature": (3,),
-          "latency": (), "contact_softness": ()}
+          "latency": (), "contact_softness": (), "trunk_inertia": (3,), "leg_inertia": (3,),
+          "leg_com": (3,), "default_pose": (3,)}
 # nominal value of each factor (no randomisation): the MJCF's own model
 NOMINAL = {"friction": 1.0, "restitution": 0.0, "payload": 0.0, "com_displacement": 0.0,
            "motor_strength": 1.0, "damping": 1.0, "frictionloss": 1.0, "armature": 1.0,
-           "latency": 0.0, "contact_softness": 0.0}
+           "latency": 0.0, "contact_softness": 0.0, "trunk_inertia": 1.0, "leg_inertia": 1.0,
+           "leg_com": 0.0, "default_pose": 0.0}
 # System leaves the factors write (names as sysbatch.leaf_names gives them).
 FIELDS = ("geom_friction", "geom_solref", "body_mass", "body_ipos", "actuator_gainprm",
-          "actuator_biasprm", "dof_damping", "dof_frictionloss", "dof_armature", "geom_solimp")
+          "actuator_biasprm", "dof_damping", "dof_frictionloss", "dof_armature", "geom_solimp",
+          "body_inertia")
 SOLIMP_STIFF = (0.9, 0.95, 0.001)   # MuJoCo's default (dmin, dmax, width)
 SOLIMP_SOFT = (0.015, 1.0, 0.031)   # menagerie's Unitree foot class (MEN_GO1, MEN_GO2, MEN_A1)
 
@@ -90,9 +115,24 @@ def nominal(factor_ranges) -> Dict[str, jax.Array]:
 
 def sample(key, factor_ranges) -> Dict[str, jax.Array]:
     """Every factor uniform in its [low, high] (independently per component)."""
-    keys = jax.random.split(key, len(NAMES))
+    keys = jax.random.split(key, len(BASE_NAMES))
+    keys = list(keys) + list(jax.random.split(jax.random.fold_in(key, 1), len(BODY_NAMES)))
     return {n: jax.random.uniform(k, SHAPES[n], jnp.float32, *factor_ranges[n])
             for n, k in zip(NAMES, keys)}
+
+
+def randomised(factor_ranges, name) -> bool:
+    """Whether a factor's range is more than a point."""
+    lo, hi = factor_ranges[name]
+    return float(hi) > float(lo)
+
+
+def pose_offset(offset):
+    """The 12 joint offsets (FR, FL, RR, RL x hip, thigh, calf) of a default-pose offset
+    (front thigh, rear thigh, calf): no abduction offset."""
+    front, rear, calf = offset[0], offset[1], offset[2]
+    zero = jnp.zeros_like(front)
+    return jnp.stack([zero, front, calf, zero, front, calf, zero, rear, calf, zero, rear, calf])
 
 
 def restitution_to_dampratio(e):
@@ -104,11 +144,13 @@ def restitution_to_dampratio(e):
 
 def apply(fields: Dict[str, jax.Array], factors: Dict[str, jax.Array], *, trunk: int,
           contact_geoms: Sequence[int], actuators: Sequence[int],
-          leg_dofs: Sequence[int]) -> Dict[str, jax.Array]:
+          leg_dofs: Sequence[int], leg_bodies: Sequence[int],
+          hip_side: Sequence[float]) -> Dict[str, jax.Array]:
     """The per-env System leaves ``fields`` (geom_friction, geom_solref, body_mass, body_ipos,
     actuator_gainprm, actuator_biasprm, dof_damping, dof_frictionloss, dof_armature, ...) with
     the factors applied (see module doc). ``leg_dofs``: the 12 leg dof addresses, FR, FL, RR, RL
-    x (hip, thigh, calf)."""
+    x (hip, thigh, calf); ``leg_bodies``: the 12 leg link bodies in the same order and
+    ``hip_side``: +1 / -1 for a left / right leg (4), both needed for the body factors."""
     g = np.asarray(contact_geoms)
     a = np.asarray(actuators)
     d = np.asarray(leg_dofs)
@@ -127,6 +169,15 @@ def apply(fields: Dict[str, jax.Array], factors: Dict[str, jax.Array], *, trunk:
         out[leaf] = fields[leaf].at[d].multiply(jnp.tile(factors[name], 4))
     out["geom_solimp"] = fields["geom_solimp"].at[g, :3].set(
         solimp_of_softness(factors["contact_softness"]))
+    inertia = fields["body_inertia"].at[trunk].multiply(factors["trunk_inertia"])
+    lb = np.asarray(leg_bodies).reshape(4, 3)
+    inertia = inertia.at[lb.reshape(-1)].multiply(
+        jnp.repeat(jnp.tile(factors["leg_inertia"], 4), 3).reshape(12, 3))
+    com = factors["leg_com"]
+    side = jnp.asarray(hip_side, jnp.float32)
+    out["body_inertia"] = inertia
+    out["body_ipos"] = (out["body_ipos"].at[lb[:, 0], 1].add(side * com[0])
+                        .at[lb[:, 1], 2].add(com[1]).at[lb[:, 2], 2].add(com[2]))
     return out
 
 

@@ -181,6 +181,8 @@ class JoystickEnv(Env):
         if tuple(mj.jnt_qposadr[list(self.joint_ids)]) != tuple(range(7, 19)):
             raise ValueError("leg joints must occupy qpos[7:19] in FR, FL, RR, RL order")
         self.leg_dofs = tuple(int(i) for i in mj.jnt_dofadr[list(self.joint_ids)])
+        self.leg_bodies = tuple(bid(f"{leg}_{j}") for leg in legs for j in systems.JOINTS)
+        self.hip_side = tuple(systems.LEG_SIGNS[leg][1] for leg in legs)
 
         def body_geoms(kinds):
             gs = []
@@ -204,6 +206,7 @@ class JoystickEnv(Env):
         self.true_ctrl = jnp.asarray(c0, jnp.float32)
         self.q_default = jnp.asarray(np.asarray(mj.key_qpos[0, 7:19]), jnp.float32)
         self.factor_ranges = faclib.ranges_from_config(cfg.factors)
+        self.priv_layout, self.priv_size = obslib.privileged_layout(self.factor_ranges)
         self.noise_amp = obslib.noise_amplitudes(cfg.obs)
         dvm = np.asarray(cfg.rewards.dof_vel_max, np.float32)
         self.qdot_max = jnp.asarray(np.tile(dvm, 4) * cfg.rewards.soft_dof_vel_limit)
@@ -276,7 +279,7 @@ class JoystickEnv(Env):
     def observation_size(self):
         sizes = {"state": (obslib.STATE_SIZE,),
                  "history": (int(self.cfg.history_len), obslib.STATE_SIZE),
-                 "privileged": (obslib.PRIVILEGED_SIZE,),
+                 "privileged": (self.priv_size,),
                  "morph": (morphology.N_MORPH,), "ctrl": (morphology.N_CTRL,),
                  "robot_id": (len(cfglib.ROBOTS),)}
         if self.gait_on:
@@ -309,8 +312,10 @@ class JoystickEnv(Env):
                else faclib.nominal(self.factor_ranges))
         fields = faclib.apply(fields, fac, trunk=self.trunk_body,
                               contact_geoms=self.contact_param_geoms, actuators=self.actuators,
-                              leg_dofs=self.leg_dofs)
-        qpos = systems.edit.home_qpos(self.base_sys, morph).astype(jnp.float32)
+                              leg_dofs=self.leg_dofs, leg_bodies=self.leg_bodies,
+                              hip_side=self.hip_side)
+        qpos = systems.edit.home_qpos(self.base_sys, morph,
+                                      self.default_pose(fac)).astype(jnp.float32)
         height = qpos[2]
         jn = self.cfg.init.joint_noise
         if jn > 0:
@@ -320,6 +325,11 @@ class JoystickEnv(Env):
         if vn > 0:
             qvel = qvel.at[:6].set(jax.random.uniform(k_v, (6,), minval=-vn, maxval=vn))
         return morph, ctrl, fields, fac, qpos, qvel, height
+
+    def default_pose(self, factors):
+        """The episode's default joint pose [12]: the model's, plus the default-pose factor's
+        offsets (factors.pose_offset; zero unless that factor is randomised)."""
+        return self.q_default + faclib.pose_offset(factors["default_pose"])
 
     def _base_state(self, qpos, qvel):
         R = _quat_to_mat(qpos[3:7])
@@ -332,7 +342,7 @@ class JoystickEnv(Env):
         """(``state``, ``privileged``) observations; ``base_state`` = ``_base_state(qpos,
         qvel)``, computed once by the caller (the step's rewards read it too)."""
         v_base, w_base, gravity = base_state
-        state = obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.q_default,
+        state = obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.default_pose(factors),
                                  qvel[6:18], last_action, self.cfg.obs, self.noise_amp, key)
         priv = obslib.privileged_obs(factors, self.factor_ranges, v_base,
                                      self.cfg.obs.lin_vel_scale)
@@ -493,9 +503,10 @@ class JoystickEnv(Env):
         ctrl_vec = info["ctrl"]
         a = jnp.clip(action.astype(jnp.float32), -cfg.clip_actions, cfg.clip_actions)
         scale = ctrl_vec[2] * (1.0 + HIP_MASK * (ctrl_vec[3] - 1.0))
-        target = self.q_default + scale * a
+        q_default = self.default_pose(info["factors"])
+        target = q_default + scale * a
         # action latency: the previous target holds for the first `hold` physics steps
-        prev_target = self.q_default + scale * info["last_action"]
+        prev_target = q_default + scale * info["last_action"]
         hold = faclib.latency_substeps(info["factors"]["latency"], cfg.sim_dt)
 
         legs = np.asarray(self.leg_dofs)
@@ -565,7 +576,7 @@ class JoystickEnv(Env):
         quant = dict(
             v_base=v_base, w_base=w_base, gravity=gravity, cmd=info["command"], height=height,
             height_target=info["height_target"], tau=tau, qdot=qd, last_qdot=info["last_qvel"],
-            q=q, q_default=self.q_default, q_low=lo, q_high=hi, qdot_max=self.qdot_max,
+            q=q, q_default=q_default, q_low=lo, q_high=hi, qdot_max=self.qdot_max,
             tau_max=tau_max, action=a, last_action=info["last_action"], air_time=air_time,
             first_contact=first_contact.astype(jnp.float32), foot_forces=f_feet,
             collision_contact=coll & ~bad, reset=terminated | timeout, timeout=timeout,

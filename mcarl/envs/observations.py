@@ -33,7 +33,10 @@ episode start.
 displacement (3), motor strength (12), joint damping / frictionloss / armature scales (3 each),
 action latency, foot-contact softness, each mapped to [-1, 1] by its configured range (walk-these-ways'
 get_scale_shift; a factor with an empty range is 0); then the base linear velocity in the base
-frame (m/s) * lin_vel_scale, noiseless (``PRIVILEGED_LAYOUT``).
+frame (m/s) * lin_vel_scale, noiseless (``PRIVILEGED_LAYOUT``); then, each only where its
+range is more than a point, the body factors (factors.BODY_NAMES: trunk / leg inertia scales,
+leg COM shifts, default-pose offsets; ``privileged_layout``), so a run without them keeps the
+32-D layout its networks were built for.
 """
 from __future__ import annotations
 
@@ -68,6 +71,24 @@ PRIVILEGED_LAYOUT = {
 }
 PRIVILEGED_SIZE = 32
 FACTOR_NAMES = tuple(k for k in PRIVILEGED_LAYOUT if k != "lin_vel")
+BODY_SIZES = {"trunk_inertia": 3, "leg_inertia": 3, "leg_com": 3, "default_pose": 3}
+
+
+def body_factors(factor_ranges):
+    """The body factors (in BODY_SIZES order) that enter the privileged vector: the randomised
+    ones (a range wider than a point)."""
+    return tuple(n for n in BODY_SIZES
+                 if n in factor_ranges and factor_ranges[n][1] > factor_ranges[n][0])
+
+
+def privileged_layout(factor_ranges):
+    """(layout name -> slice, size) of the privileged vector of these factor ranges:
+    ``PRIVILEGED_LAYOUT``, then the randomised body factors."""
+    layout, i = dict(PRIVILEGED_LAYOUT), PRIVILEGED_SIZE
+    for n in body_factors(factor_ranges):
+        layout[n] = slice(i, i + BODY_SIZES[n])
+        i += BODY_SIZES[n]
+    return layout, i
 
 
 def noise_amplitudes(obs_cfg) -> np.ndarray:
@@ -109,8 +130,9 @@ def history_push(history, obs):
 
 
 def privileged_obs(factors, factor_ranges, v_base, lin_vel_scale):
-    """The 32-D privileged observation: every env factor normalised to [-1, 1] by its range,
-    then the base-frame linear velocity ``v_base`` (3) * ``lin_vel_scale``.
+    """The privileged observation (32-D, ``privileged_layout``): every env factor normalised to
+    [-1, 1] by its range, then the base-frame linear velocity ``v_base`` (3) *
+    ``lin_vel_scale``, then the randomised body factors normalised the same way.
 
     ``factors``: dict of the env factors (factors.NAMES); ``factor_ranges``: dict name ->
     (low, high).
@@ -120,4 +142,7 @@ def privileged_obs(factors, factor_ranges, v_base, lin_vel_scale):
         lo, hi = factor_ranges[name]
         parts.append(jnp.atleast_1d(morphology.normalise(factors[name], lo, hi)))
     parts.append(jnp.asarray(v_base, jnp.float32) * lin_vel_scale)
+    for name in body_factors(factor_ranges):
+        lo, hi = factor_ranges[name]
+        parts.append(jnp.atleast_1d(morphology.normalise(factors[name], lo, hi)))
     return jnp.concatenate(parts)

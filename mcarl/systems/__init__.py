@@ -18,4 +18,5 @@ from mcarl.systems.morphology import (  # noqa: E402, F401
     CTRL_FIELDS, MORPH_FIELDS, PRESETS, Ranges, make_ranges, normalise, outside_preset, ranges,
     robot_vectors, sample,
 )
-from mcarl.systems.specs import JOINTS, LEGS, ROBOTS, RobotSpec, get_spec  # noqa: E402, F401
+from mcarl.systems.specs import (  # noqa: E402, F401
+    JOINTS, LEG_SIGNS, LEGS, ROBOTS, RobotSpec, get_spec)

@@ -265,14 +265,15 @@ def make_editor(base):
     return edit
 
 
-def home_qpos(base, morph) -> jax.Array:
-    """Standing qpos [19] of ``base`` edited with ``morph``: default joint pose (the base's
-    "home" key) with the trunk level at the FK height where the lowest foot touches z = 0."""
+def home_qpos(base, morph, q12=None) -> jax.Array:
+    """Standing qpos [19] of ``base`` edited with ``morph``: the joint pose ``q12`` (default:
+    the base's "home" key) with the trunk level at the FK height where the lowest foot touches
+    z = 0."""
     mp = index_maps(base)
     key = np.asarray(base.key_qpos)
     if key.shape[0] < 1:
         raise ValueError("base model has no 'home' keyframe; build it with load_system")
-    q12 = jnp.asarray(key[0, 7:19], dtype=base.body_pos.dtype)
+    q12 = jnp.asarray(key[0, 7:19] if q12 is None else q12, dtype=base.body_pos.dtype)
     morph = jnp.asarray(morph, dtype=base.body_pos.dtype)
     r = base.geom_size[mp["foot_geom"][0], 0]
     h = rules.standing_height(q12, morph[0], morph[1], morph[2], r, jnp)
