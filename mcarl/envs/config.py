@@ -140,9 +140,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.factors.contact_softness = (0.0, 1.0)
     # The body the morphology vector does not describe (factors.py), off (a point) by default;
     # a randomised one joins the privileged vector. Ranges that cover the four robots' own
-    # models against the edit of Go1's: trunk inertia x(0.8, 1.25) per axis, leg-link inertia
-    # x(0.5, 2.0), leg-link COM shift +-0.04 m, default pose (front thigh, rear thigh, calf)
-    # +-0.2 rad.
+    # models against the edit of Go1's (bench/body_gap.py): trunk inertia x(0.8, 1.25) per
+    # axis, leg-link inertia x(0.5, 2.0), leg-link COM shift +-0.04 m, default pose (front
+    # thigh, rear thigh, calf) +-0.2 rad.
     c.factors.trunk_inertia = (1.0, 1.0)
     c.factors.leg_inertia = (1.0, 1.0)
     c.factors.leg_com = (0.0, 0.0)

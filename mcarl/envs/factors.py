@@ -47,10 +47,10 @@ How each enters the System (``apply``):
 * trunk inertia scale (x, y, z) -> multiplies the trunk's ``body_inertia`` (principal moments).
   The morphology edit scales the base's trunk inertia with the mass ratio only; the four
   robots' own trunks differ from that by 0.91-1.17 per axis (Go2 up to 1.17, Mini Cheetah
-  0.91 about y; measured from the generated models, docs/systems.md).
+  0.91 about y; ``python bench/body_gap.py``).
 * leg inertia scale (hip, thigh, calf; the same on the four legs) -> multiplies those links'
   ``body_inertia``. The edit's stretch rule (rules.py) misses the robots' own links by 0.5-2.5x
-  (Mini Cheetah's calf 0.5-0.6, A1's calf 2.5 about x / y).
+  (Mini Cheetah's calf 0.5-0.6, A1's calf 2.5 about x / y; bench/body_gap.py).
 * leg COM shift (hip, thigh, calf; m) -> added to those links' ``body_ipos``: the hip's along
   its lateral axis, outward positive (mirrored on the left legs), the thigh's and calf's along
   the link axis (z, up positive). Mini Cheetah's calf COM sits 0.043 m above, and its hip COM
