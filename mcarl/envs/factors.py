@@ -121,12 +121,6 @@ def sample(key, factor_ranges) -> Dict[str, jax.Array]:
             for n, k in zip(NAMES, keys)}
 
 
-def randomised(factor_ranges, name) -> bool:
-    """Whether a factor's range is more than a point."""
-    lo, hi = factor_ranges[name]
-    return float(hi) > float(lo)
-
-
 def pose_offset(offset):
     """The 12 joint offsets (FR, FL, RR, RL x hip, thigh, calf) of a default-pose offset
     (front thigh, rear thigh, calf): no abduction offset."""
