@@ -113,7 +113,7 @@ def _cpu_env(c: ml_collections.ConfigDict) -> None:
     # HACL's lowest bin is [0, 0.3] m/s), but 10 % stand-still episodes (mujoco_playground's
     # Go1 joystick) did not cure it in a quickstart (runs/qs8: 0.11-0.13 m/s at zero command)
     # and tracked worse (0.56-0.70 m/s at 1.5 m/s on Go1 / Go2 / A1, qs7 0.88-0.93); one seed
-    # each, so the field stays for longer runs to try.
+    # each, so the field stays for longer runs to try. At the `long` scale it is on (below).
     c.env.command.zero_prob = 0.0
 
 
@@ -227,6 +227,12 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         c.run.checkpoint_every = 50
         c.run.log_every = 5
         c.eval.speeds = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
+        # 10 % stand-still episodes (mujoco_playground's Go1 joystick). On long2's command and
+        # key (runs/long_zero against runs/long2, docs/results_notes.md): at a zero command
+        # |vx|, |vy| <= 0.01 m/s and 2-6 deg of heading in 8 s on all four robots (long2:
+        # 0.07-0.40 m/s, Go1 18 deg, Mini Cheetah walking backward at 0.4 m/s), and the 28-cell
+        # MuJoCo C grid met in 316 of 336 entries (long2 282; Mini Cheetah 66 of 84, long2 31).
+        c.env.command.zero_prob = 0.1
     elif scale == "quickstart":
         c.ppo.num_envs = 256
         # 3.6M steps (586 iterations), not 3.0M: on the same two seeds (fric_rows' keys, one
