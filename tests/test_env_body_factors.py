@@ -169,3 +169,13 @@ def test_base_factor_draws_unchanged_by_the_body_factors():
     for n in faclib.BASE_NAMES:
         np.testing.assert_array_equal(np.asarray(a[n]), np.asarray(b[n]))
     assert float(jnp.abs(b["leg_com"]).max()) > 0
+
+
+def test_observation_size_without_an_env_counts_the_body_factors(stepped):
+    """load_policy sizes the networks from the config alone (api._obs_sizes): it must see the
+    randomised body factors the env puts in the privileged vector."""
+    from mcarl import api
+
+    env, states, _ = stepped
+    assert api._obs_sizes(env.cfg)["privileged"] == states[0].obs["privileged"].shape == (44,)
+    assert env.observation_size["privileged"] == (44,)

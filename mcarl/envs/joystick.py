@@ -206,7 +206,6 @@ class JoystickEnv(Env):
         self.true_ctrl = jnp.asarray(c0, jnp.float32)
         self.q_default = jnp.asarray(np.asarray(mj.key_qpos[0, 7:19]), jnp.float32)
         self.factor_ranges = faclib.ranges_from_config(cfg.factors)
-        self.priv_size = obslib.privileged_layout(self.factor_ranges)[1]
         self.noise_amp = obslib.noise_amplitudes(cfg.obs)
         dvm = np.asarray(cfg.rewards.dof_vel_max, np.float32)
         self.qdot_max = jnp.asarray(np.tile(dvm, 4) * cfg.rewards.soft_dof_vel_limit)
@@ -279,7 +278,8 @@ class JoystickEnv(Env):
     def observation_size(self):
         sizes = {"state": (obslib.STATE_SIZE,),
                  "history": (int(self.cfg.history_len), obslib.STATE_SIZE),
-                 "privileged": (self.priv_size,),
+                 "privileged": (obslib.privileged_layout(
+                     faclib.ranges_from_config(self.cfg.factors))[1],),
                  "morph": (morphology.N_MORPH,), "ctrl": (morphology.N_CTRL,),
                  "robot_id": (len(cfglib.ROBOTS),)}
         if self.gait_on:
