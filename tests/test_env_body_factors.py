@@ -154,7 +154,8 @@ def test_privileged_layout_grows_only_with_randomised_body_factors():
     assert p.shape == (44,)
     np.testing.assert_allclose(p[layout2["leg_inertia"]], [1.0, -1.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(p[layout2["default_pose"]], [1.0, -1.0, 0.0], atol=1e-6)
-    np.testing.assert_allclose(p[layout2["trunk_inertia"]], 0.0, atol=1e-6)  # nominal 1 in [0.5, 1.5]
+    # nominal 1 in [0.5, 1.5]
+    np.testing.assert_allclose(p[layout2["trunk_inertia"]], 0.0, atol=1e-6)
 
 
 def test_base_factor_draws_unchanged_by_the_body_factors():

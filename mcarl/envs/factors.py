@@ -71,6 +71,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mcarl.systems.specs import LEG_SIGNS, LEGS
+
 BASE_NAMES = ("friction", "restitution", "payload", "com_displacement", "motor_strength",
               "damping", "frictionloss", "armature", "latency", "contact_softness")
 # drawn from their own key (a fold of the episode's factor key), so the draws of BASE_NAMES
@@ -122,11 +124,15 @@ def sample(key, factor_ranges) -> Dict[str, jax.Array]:
 
 
 def pose_offset(offset):
-    """The 12 joint offsets (FR, FL, RR, RL x hip, thigh, calf) of a default-pose offset
-    (front thigh, rear thigh, calf): no abduction offset."""
+    """The 12 joint offsets (specs.LEGS x hip, thigh, calf) of a default-pose offset (front
+    thigh, rear thigh, calf): no abduction offset; the legs as RobotSpec.default_qpos orders
+    them."""
     front, rear, calf = offset[0], offset[1], offset[2]
     zero = jnp.zeros_like(front)
-    return jnp.stack([zero, front, calf, zero, front, calf, zero, rear, calf, zero, rear, calf])
+    out = []
+    for leg in LEGS:
+        out += [zero, front if LEG_SIGNS[leg][0] > 0 else rear, calf]
+    return jnp.stack(out)
 
 
 def restitution_to_dampratio(e):
