@@ -69,7 +69,8 @@ per robot and command: forward speed / fall rate, and at command 0 the mean |vy|
 |heading change| over envs; then the cells where a trunk or hip geom went below the floor, the
 share of envs per robot and command: the grid's fall rule is the issue's height and tilt test,
 so a robot dragging a hip is not a fall here, while the env and launch/evaluate.py end the
-episode there) and ``<out>/grid.png`` (speed / command and fall rate heat maps).
+episode there; then the vibration per cell, robot and walking command: the share of the
+joint-velocity power above 10 Hz, sim2sim's smoothness metric) and ``<out>/grid.png`` (speed / command and fall rate heat maps).
 
     python bench/robustness.py --run=runs/quickstart                    # all cells, 4 robots
     python bench/robustness.py --run=runs/quickstart --robots=go1 --cells=nominal,damping_0
@@ -256,7 +257,38 @@ def grid_markdown(grid: dict, robots, commands) -> str:
                 row.append("-")
         lines.append("| " + " | ".join(row) + " |")
     lines += contact_markdown(grid, robots, commands)
+    lines += vibration_markdown(grid, robots, commands)
     return "\n".join(lines) + "\n"
+
+
+def vibration_markdown(grid: dict, robots, commands) -> list:
+    """Lines of the vibration table (sim2sim ``vibration``: the share of joint-velocity power
+    above 10 Hz, mean over the envs; a clean trot < 0.1, a policy walking by vibrating ~0.9)
+    per cell at the walking commands; [] for grids written before sim2sim recorded it."""
+    walk = [i for i, v in enumerate(commands) if v > 0]
+    rows, seen = [], False
+    for name, cell in grid["cells"].items():
+        vals = [cell["robots"][rb]["commands"][i].get("vibration") for rb in robots
+                for i in walk]
+        seen |= any(v is not None for v in vals)
+        rows.append(_row(name, vals, "{:.2f}"))
+    if not seen:
+        return []
+    return _table("Vibration: the share of the joint-velocity power above 10 Hz (mean over the "
+                  "envs, after the settle and before a fall; a clean 3 Hz trot < 0.1, a gait "
+                  "made of 10-25 Hz shaking ~0.9; sim2sim module docstring):",
+                  ["cell"] + [f"{rb} {commands[i]:g}" for rb in robots for i in walk], rows)
+
+
+def _row(name: str, vals, fmt: str) -> str:
+    """A table row: the cell's name, then each value in ``fmt`` ("-" for None)."""
+    return "| " + " | ".join([name] + ["-" if v is None else fmt.format(v) for v in vals]) + " |"
+
+
+def _table(intro: str, heads, rows) -> list:
+    """Lines of a markdown table after a blank line and its one-line introduction."""
+    return ["", intro, "", "| " + " | ".join(heads) + " |",
+            "|" + "|".join("---" for _ in heads) + "|"] + rows
 
 
 def contact_markdown(grid: dict, robots, commands) -> list:
@@ -269,15 +301,13 @@ def contact_markdown(grid: dict, robots, commands) -> list:
     for name, cell in grid["cells"].items():
         rates = [c.get("touch_rate") for rb in robots for c in cell["robots"][rb]["commands"]]
         if any(r for r in rates if r is not None):
-            rows.append("| " + " | ".join([name] + ["-" if r is None else f"{r:.0%}"
-                                                    for r in rates]) + " |")
+            rows.append(_row(name, rates, "{:.0%}"))
     if not rows:
         return []
-    heads = ["cell"] + [f"{rb} {v:g}" for rb in robots for v in commands]
-    return ["", "Trunk or a hip below the floor (share of envs, at some policy step up to and "
-            "including a fall's step, or to the end; not a fall by the grid's rule, one by the "
-            "env's termination and launch/evaluate.py), the cells with any:", "",
-            "| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"] + rows
+    return _table("Trunk or a hip below the floor (share of envs, at some policy step up to and "
+                  "including a fall's step, or to the end; not a fall by the grid's rule, one by "
+                  "the env's termination and launch/evaluate.py), the cells with any:",
+                  ["cell"] + [f"{rb} {v:g}" for rb in robots for v in commands], rows)
 
 
 def grid_heatmap(grid: dict, robots, commands, path: str) -> None:

@@ -127,6 +127,14 @@ the default ``contact_bodies=()`` a robot dragging a hip or its nose along the f
 fall by the height and tilt rule; the contact rate shows it (bench/robustness.py reports it
 beside the fall rate).
 
+Smoothness, what an operator checks before a policy goes on hardware (per env over the same
+valid steps, None if fewer than ``SMOOTH_MIN_S`` seconds of them): the PD-target rate = RMS
+over steps and the 12 joints of the change of the PD target between policy steps (rad per
+step), and the vibration = the fraction of the joint-velocity power (per joint, mean removed)
+above ``VIBRATION_HZ`` (10 Hz; a 3 Hz trot and its first two harmonics lie below it, the
+policy's 25 Hz Nyquist above). A policy that walks by vibrating scores near 1 (every policy
+of runs/long2 ... long_zero did on Mini Cheetah's model: 0.85-0.93), a clean gait below 0.1.
+
 Pushes (``push=Push(time_s, speed, angle_deg=None)``): at ``time_s`` the base's horizontal
 velocity jumps by ``speed`` m/s, the envs of a command pushed from spread directions (n = 4:
 forward, left, back, right) unless ``angle_deg`` fixes one; the metrics are the same (a fall
@@ -183,6 +191,8 @@ LEG_JOINTS: Tuple[str, ...] = tuple(f"{leg}_{j}_joint" for leg in LEGS for j in 
 DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.5, 0.0, 0.0))
 MIN_HEIGHT = 0.15      # m, base height above the floor below which an env has fallen
 MAX_TILT_DEG = 60.0    # deg between the base z axis and the world z axis
+VIBRATION_HZ = 10.0    # Hz, the joint-velocity power above it is the vibration
+SMOOTH_MIN_S = 1.0     # s of valid steps the smoothness metrics need
 CLEARANCE = 1e-3       # m, lowest robot point above the floor at the start
 OPTION_FIELDS = ("timestep", "iterations", "ls_iterations", "impratio", "cone")
 NOISE_SENSORS = ("ang_vel", "gravity", "dof_pos", "dof_vel")  # ``evaluate(noise_sensors=...)``
@@ -1115,6 +1125,10 @@ class CommandStats:
     #                                  including the fall step), touch_time_s (None: never)
     touch_rate: Optional[float] = None  # fraction of envs with ``touched`` (None: not watched)
     fall_causes: Dict[str, int] = dataclasses.field(default_factory=dict)  # cause -> envs
+    # smoothness (module docstring): means over the envs with enough valid steps (None: none;
+    # results written before these existed); per env in per_env "target_rate", "vibration"
+    target_rate: Optional[float] = None  # rad per policy step, RMS
+    vibration: Optional[float] = None    # fraction of joint-velocity power above VIBRATION_HZ
 
 
 @dataclasses.dataclass
@@ -1138,7 +1152,8 @@ class Sim2SimResult:
         watch = self.settings.get("watch_bodies", WATCH_BODIES)  # older results: the default
         heads = ["cmd (vx, vy, wz)", "vx (m/s)", "vy (m/s)", "yaw-rate err (rad/s)",
                  "heading change (deg)", "fall rate", "time to fall (s)", "fall causes",
-                 (" / ".join(watch) if watch else "body") + " on floor"]
+                 (" / ".join(watch) if watch else "body") + " on floor",
+                 "PD-target rate (rad)", "vibration"]
         lines = []
         if title:
             s = self.settings
@@ -1156,11 +1171,13 @@ class Sim2SimResult:
             cmd = ", ".join(f"{v:g}" for v in c.command)
             ttf = "-" if c.time_to_fall_s is None else f"{c.time_to_fall_s:.2f}"
             touch = "-" if c.touch_rate is None else f"{c.touch_rate:.2f}"
+            rate = "-" if c.target_rate is None else f"{c.target_rate:.3f}"
+            vib = "-" if c.vibration is None else f"{c.vibration:.2f}"
             lines.append(
                 f"| ({cmd}) | {c.speed_mean:.2f} ± {c.speed_std:.2f} | {c.vy_mean:+.2f} ± "
                 f"{c.vy_std:.2f} | {c.yaw_rate_error:.2f} | {c.heading_change_deg:+.1f} ± "
                 f"{c.heading_change_std_deg:.1f} | {c.fall_rate:.2f} | {ttf} | "
-                f"{causes_text(c.fall_causes)} | {touch} |")
+                f"{causes_text(c.fall_causes)} | {touch} | {rate} | {vib} |")
         return "\n".join(lines) + "\n"
 
     __str__ = markdown
@@ -1202,17 +1219,43 @@ def causes_text(causes: Mapping[str, int]) -> str:
     return ", ".join(parts) or "-"
 
 
-def _command_stats(cmd, stats, fall_time, diverged, cause=None, touch_time=None
-                   ) -> CommandStats:
+def smoothness(target, qd, start: int, end, dt: float):
+    """Per env (PD-target rate RMS in rad per step, vibration fraction), None where the valid
+    steps ``[start, end)`` span less than ``SMOOTH_MIN_S``: ``target`` / ``qd`` [T, n, 12]
+    (the target chosen before, the joint velocity after, each policy step), ``end`` [n]."""
+    rate, vib = [], []
+    for i, e in enumerate(np.asarray(end, int)):
+        if (e - start) * dt < SMOOTH_MIN_S:
+            rate.append(None)
+            vib.append(None)
+            continue
+        d = np.diff(target[start:e, i], axis=0)
+        rate.append(float(np.sqrt(np.mean(np.square(d)))))
+        v = qd[start:e, i] - qd[start:e, i].mean(axis=0)
+        power = np.square(np.abs(np.fft.rfft(v, axis=0))).sum(axis=1)
+        freq = np.fft.rfftfreq(len(v), dt)
+        total = float(power.sum())
+        vib.append(float(power[freq > VIBRATION_HZ].sum() / total) if total > 0 else 0.0)
+    return rate, vib
+
+
+def _mean_known(xs):
+    xs = [x for x in xs if x is not None]
+    return float(np.mean(xs)) if xs else None
+
+
+def _command_stats(cmd, stats, fall_time, diverged, cause=None, touch_time=None,
+                   smooth=None) -> CommandStats:
     """``cause``: [n] index into FALL_CAUSES at the fall (-1: none); ``touch_time``: [n] s of
-    the first watched-body floor contact (NaN: none), None where no body was watched."""
+    the first watched-body floor contact (NaN: none), None where no body was watched;
+    ``smooth``: ``smoothness``'s (rates, vibrations) or None."""
     fell = np.asarray(stats["fell"], bool)
     ft = [float(t) if f else None for f, t in zip(fell, fall_time)]
     n = len(fell)
     cause = np.full(n, -1) if cause is None else np.asarray(cause)
     names = [FALL_CAUSES[c] if f and c >= 0 else None for f, c in zip(fell, cause)]
     touched = None if touch_time is None else np.isfinite(np.asarray(touch_time, float))
-    return CommandStats(
+    out = CommandStats(
         command=tuple(float(v) for v in cmd),
         speed_mean=float(np.mean(stats["speed"])), speed_std=float(np.std(stats["speed"])),
         vy_mean=float(np.mean(stats["vy"])), vy_std=float(np.std(stats["vy"])),
@@ -1232,7 +1275,12 @@ def _command_stats(cmd, stats, fall_time, diverged, cause=None, touch_time=None
                      touch_time_s=None if touched is None else [
                          float(t) if h else None for h, t in zip(touched, touch_time)]),
         touch_rate=None if touched is None else float(np.mean(touched)),
-        fall_causes={k: names.count(k) for k in FALL_CAUSES if names.count(k)})
+        fall_causes={k: names.count(k) for k in FALL_CAUSES if names.count(k)},
+        **({} if smooth is None else dict(target_rate=_mean_known(smooth[0]),
+                                          vibration=_mean_known(smooth[1]))))
+    if smooth is not None:
+        out.per_env.update(target_rate=list(smooth[0]), vibration=list(smooth[1]))
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -1423,6 +1471,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
         u = noise_rng.uniform(-1.0, 1.0, (B.C * B.n, io.state_size))
         return (np.tile(u, (len(models), 1)) * noise_amp).astype(np.float32)
     T = int(round(seconds / dt))
+    settle = int(round(settle_seconds / dt))
     cos_tilt = math.cos(math.radians(max_tilt_deg))
     floor_z = np.array([models[k].floor_z for k in B.model_of])
     # pushes: the policy step before which each env's base velocity jumps (-1: never)
@@ -1444,6 +1493,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
 
     rec = {k: np.zeros((T, N)) for k in ("vx", "vy", "wz")}
     rec["quat"] = np.zeros((T, N, 4))
+    rec_target = np.zeros((T, N, 12), np.float32)
+    rec_qd = np.zeros((T, N, 12), np.float32)
     fell_at = np.full(N, -1)
     cause_at = np.full(N, -1)  # index into FALL_CAUSES
     touch_at = np.full(N, -1)  # first policy step with a watched geom below the floor
@@ -1499,6 +1550,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             alive &= ~fall
             rec["vx"][t], rec["vy"][t], rec["wz"][t] = v_base[:, 0], v_base[:, 1], w_base[:, 2]
             rec["quat"][t] = quat
+            rec_target[t], rec_qd[t] = target, B.raw[:, _QD]
             if vid is not None:
                 vid_q.append(B.datas[vid].qpos.copy() if alive[vid] else vid_q[-1])
             if record:
@@ -1509,6 +1561,7 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             if not alive.any():  # everything fell: the rest of the record repeats
                 for k in rec:
                     rec[k][t + 1:] = rec[k][t]
+                rec_target[t + 1:], rec_qd[t + 1:] = rec_target[t], rec_qd[t]
                 if vid is not None:
                     vid_q += [vid_q[-1]] * (T - 1 - t)
                 if record:
@@ -1536,8 +1589,12 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                 settle_seconds, vy=rec["vy"][:, sl], wz=rec["wz"][:, sl],
                 cmd_wz=np.full(B.n, cmds[c, 2]), quat=rec["quat"][:, sl])
             touch_time = np.where(touch_at[sl] >= 0, (touch_at[sl] + 1) * dt, np.nan)
+            # valid steps: from the settle to the fall (excluded) or the end
+            end = np.where(fell_at[sl] >= 0, fell_at[sl], T)
+            smooth = smoothness(rec_target[:, sl], rec_qd[:, sl], settle, end, dt)
             per_cmd.append(_command_stats(cmds[c], stats, fall_time[sl], diverged[sl],
-                                          cause_at[sl], touch_time if watched[k] else None))
+                                          cause_at[sl], touch_time if watched[k] else None,
+                                          smooth))
         settings = dict(mm.options(), substeps=B.substeps[k], policy_dt=dt, num_envs=num_envs,
                         seconds=float(seconds), settle_seconds=float(settle_seconds),
                         seed=int(seed), joint_noise=jn, min_height=float(min_height),

@@ -1,6 +1,6 @@
 """bench/robustness.py's markdown from a hand-made grid (no simulation): the speed / fall table
-and the trunk / hip floor-contact table, which lists only cells with contact and leaves out
-grids written before sim2sim recorded it."""
+the trunk / hip floor-contact table, which lists only cells with contact, and the vibration
+table; both leave out grids written before sim2sim recorded them."""
 import importlib.util
 import os
 
@@ -46,3 +46,14 @@ def test_no_contact_table_without_contact_or_without_the_record():
         assert "Trunk or a hip" not in md, touch
     md = robustness.grid_markdown(_grid((None, 0.5), ("absent", "absent")), ["go1"], (0.0, 1.5))
     assert md.splitlines()[-1] == "| nominal | - | 50% |"
+
+
+def test_vibration_table_only_for_grids_that_recorded_it():
+    g = _grid((0.0, 0.0), (0.0, 0.0))
+    assert "Vibration" not in robustness.grid_markdown(g, ["go1"], (0.0, 1.5))
+    g["cells"]["nominal"]["robots"]["go1"]["commands"][1]["vibration"] = 0.04
+    g["cells"]["damping_2"]["robots"]["go1"]["commands"][1]["vibration"] = None  # fell early
+    lines = robustness.grid_markdown(g, ["go1"], (0.0, 1.5)).splitlines()
+    start = next(i for i, l in enumerate(lines) if l.startswith("Vibration"))
+    assert lines[start + 2:] == ["| cell | go1 1.5 |", "|---|---|", "| nominal | 0.04 |",
+                                 "| damping_2 | - |"]

@@ -485,3 +485,42 @@ def test_trunk_contact_is_a_fall_only_when_asked(policy):
         for bad, msg in ((("foot",), r"unknown \['foot'\]"), ("trunk", "'trunk' is a string")):
             with pytest.raises(ValueError, match=field + ": " + msg + ".*allowed"):
                 s2s.evaluate(policy, [m], COMMANDS[:1], **{field: bad}, **kw)
+
+
+def test_smoothness_of_known_signals():
+    """A 3 Hz trot-like joint motion has no vibration, a 25 Hz alternation (the policy step's
+    Nyquist) is all vibration; the PD-target rate is the RMS step change; fewer valid steps
+    than SMOOTH_MIN_S give None."""
+    T, dt = 300, DT
+    t = np.arange(T) * dt
+    slow = 0.3 * np.sin(2 * np.pi * 3.0 * t)[:, None, None] * np.ones((1, 2, 12))
+    fast = 0.2 * (-1.0) ** np.arange(T)[:, None, None] * np.ones((1, 2, 12))
+    rate, vib = s2s.smoothness(slow, np.gradient(slow, dt, axis=0), 50, [T, T], dt)
+    d = np.diff(slow[50:, 0, 0])
+    assert rate[0] == pytest.approx(float(np.sqrt(np.mean(d ** 2))), rel=1e-6)
+    assert max(vib) < 0.02
+    rate, vib = s2s.smoothness(fast, fast / dt, 50, [T, 50 + int(0.5 / dt)], dt)
+    assert rate[0] == pytest.approx(0.4) and vib[0] > 0.98
+    assert rate[1] is None and vib[1] is None  # 0.5 s of valid steps: too few
+
+
+def test_smoothness_of_a_rollout_matches_its_trace(policy):
+    """``evaluate``'s per-env PD-target rate and vibration are ``smoothness`` of the targets and
+    joint velocities ``trace`` records for the same rollout (seed, joint noise, no latency)."""
+    own = s2s.prepare_model("go1")
+    res, = s2s.evaluate(policy, [own], COMMANDS[1:2], num_envs=1, seconds=SECONDS,
+                        settle_seconds=SETTLE)
+    c = res.commands[0]
+    T = int(round(SECONDS / DT))
+    tr = s2s.trace(policy, own, COMMANDS[1:2], seconds=SECONDS + DT)
+    fall = c.per_env["fall_time_s"][0]
+    end = T if fall is None else int(round(fall / DT)) - 1
+    # trace's qd is read before a step: the one after step t is its row t + 1
+    rate, vib = s2s.smoothness(np.swapaxes(tr["q_target"][:, :T], 0, 1),
+                               np.swapaxes(tr["qd"][:, 1:T + 1], 0, 1),
+                               int(round(SETTLE / DT)), [end], DT)
+    assert rate[0] is not None and rate[0] > 0
+    assert c.per_env["target_rate"][0] == pytest.approx(rate[0], rel=1e-4)
+    assert c.per_env["vibration"][0] == pytest.approx(vib[0], abs=1e-4)
+    assert c.target_rate == c.per_env["target_rate"][0]
+    assert "PD-target rate" in res.markdown()
