@@ -199,3 +199,15 @@ def test_friction_as_damping_matches_mujoco_c_and_has_no_rows():
     # 0.02-0.03 rad apart, measured)
     assert np.max(np.abs(df.qpos[7:] - d.qpos[7:])) > 3e-3, np.abs(df.qpos[7:] - d.qpos[7:]).max()
 
+
+
+def test_damping_zero_prob_reaches_the_system():
+    """The env passes ``factors.damping_zero_prob`` to the draw: at 1 every episode's leg dofs
+    are undamped in the System it steps (and the teacher's factor reads 0)."""
+    c = _config()
+    c.factors.damping = (0.5, 2.0)
+    c.factors.damping_zero_prob = 1.0
+    env = JoystickEnv(c)
+    _, _, fields, fac, *_ = env._episode_params(jax.random.PRNGKey(0))
+    assert float(jnp.abs(fac["damping"]).max()) == 0.0
+    assert float(jnp.abs(fields["dof_damping"][np.asarray(env.leg_dofs)]).max()) == 0.0

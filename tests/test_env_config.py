@@ -21,6 +21,7 @@ from mcarl.envs import factors
     (lambda c: setattr(c.factors, "trunk_inertia", (-1.0, 1.0)), "factors.trunk_inertia"),
     (lambda c: setattr(c.factors, "default_pose", (-0.6, 0.2)), "factors.default_pose"),
     (lambda c: setattr(c.factors, "leg_com", (0.0, 0.2)), "factors.leg_com"),
+    (lambda c: setattr(c.factors, "damping_zero_prob", 1.5), "factors.damping_zero_prob"),
     (lambda c: setattr(c.termination, "contact_bodies", ("tail",)),
      "termination.contact_bodies"),
     (lambda c: c.rewards.scales.update({"moonwalk": 1.0}), "rewards.scales"),
@@ -166,3 +167,28 @@ def test_evaluation_backend_per_scale_and_for_older_runs():
     assert qs.env.push.interval_s > 0
     assert api.env_config_for("go2", qs.env).push.interval_s == 0.0
     assert api.env_config_for("go2", qs.env, noisy=True).push.interval_s == qs.env.push.interval_s
+
+
+def test_damping_zero_prob_zeroes_whole_episodes_and_nothing_else():
+    """``factors.damping_zero_prob`` of the episodes draw damping scales 0 on all three joint
+    types; every other draw (and the damping of the other episodes) is that of p = 0."""
+    r = factors.ranges_from_config(default_config().factors)
+    r["damping"] = (0.5, 2.0)  # never 0 by itself
+    keys = jax.random.split(jax.random.PRNGKey(5), 2000)
+    base = jax.vmap(lambda k: factors.sample(k, r))(keys)
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(
+        lambda a, b: bool(jnp.all(a == b)), base,
+        jax.vmap(lambda k: factors.sample(k, r, 0.0))(keys)))
+    p = 0.3
+    got = jax.vmap(lambda k: factors.sample(k, r, p))(keys)
+    d = np.asarray(got["damping"])
+    zero = np.all(d == 0, axis=1)
+    assert np.all(zero | np.all(d >= 0.5, axis=1))  # whole episodes, never one joint type
+    n = len(keys)
+    assert abs(zero.mean() - p) < 4 * np.sqrt(p * (1 - p) / n), zero.mean()
+    np.testing.assert_array_equal(d[~zero], np.asarray(base["damping"])[~zero])
+    for name in factors.NAMES:
+        if name != "damping":
+            np.testing.assert_array_equal(np.asarray(got[name]), np.asarray(base[name]))
+    ones = jax.vmap(lambda k: factors.sample(k, r, 1.0))(keys[:50])
+    assert float(jnp.abs(ones["damping"]).max()) == 0.0

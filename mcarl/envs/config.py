@@ -129,6 +129,9 @@ def default_config() -> ml_collections.ConfigDict:
     # is below J*N^2 = 0.004 for N = 6; lower leaves the explicit Kd term of the calf,
     # I ~ 1e-3, near Euler's stability bound at dt 0.005; 2.5x = 0.025 covers the grid's x2.5).
     c.factors.damping = (0.0, 2.0)
+    # the fraction of episodes with undamped joints (damping scales 0, as Mini Cheetah's model:
+    # 0.01 N m s/rad); 0 = the uniform draw alone (factors.sample)
+    c.factors.damping_zero_prob = 0.0
     c.factors.frictionloss = (0.0, 2.0)
     c.factors.armature = (0.3, 2.5)
     # action latency (s): the previous PD target is held for round(latency / sim_dt) physics
@@ -316,6 +319,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         if f not in c.factors:
             raise ValueError(f"factors.{f}: missing (every factor needs a (low, high) range)")
         _range(c.factors[f], f"factors.{f}")
+    _number("factors.damping_zero_prob", c.factors.get("damping_zero_prob", 0.0), low=0,
+            high=1)
     for f in ("damping", "frictionloss", "armature"):
         if c.factors[f][0] < 0:
             raise ValueError(f"factors.{f}: scales must be >= 0, got {c.factors[f]!r}")

@@ -32,6 +32,9 @@ How each enters the System (``apply``):
   walk-these-ways scales the PD torque before clipping.
 * damping / frictionloss / armature scale (per joint type, the same on the four legs) ->
   multiply the model's ``dof_damping``, ``dof_frictionloss``, ``dof_armature`` of the leg dofs.
+  ``factors.damping_zero_prob`` of the episodes (``sample``) draw undamped joints (scales 0):
+  the uniform draw alone almost never gives the undamped, low-armature joints of Mini
+  Cheetah's model, on which every policy trained without them vibrated at 10-25 Hz.
   MJX makes friction-loss constraint rows only for dofs whose base-model frictionloss is
   non-zero (static), so the base model carries the spec's frictionloss (mjcf.to_mjcf default)
   and a scale of 0 gives a row with zero bound. Damping is integrated implicitly by MuJoCo's
@@ -115,12 +118,19 @@ def nominal(factor_ranges) -> Dict[str, jax.Array]:
     return out
 
 
-def sample(key, factor_ranges) -> Dict[str, jax.Array]:
-    """Every factor uniform in its [low, high] (independently per component)."""
+def sample(key, factor_ranges, damping_zero_prob: float = 0.0) -> Dict[str, jax.Array]:
+    """Every factor uniform in its [low, high] (independently per component); then, with
+    probability ``damping_zero_prob`` (one draw per episode, from its own fold of the key, so
+    the other draws are unchanged), the damping scales are 0 on all three joint types: the
+    undamped joints of a direct-drive-like leg (Mini Cheetah's model: 0.01 N m s/rad)."""
     keys = jax.random.split(key, len(BASE_NAMES))
     keys = list(keys) + list(jax.random.split(jax.random.fold_in(key, 1), len(BODY_NAMES)))
-    return {n: jax.random.uniform(k, SHAPES[n], jnp.float32, *factor_ranges[n])
-            for n, k in zip(NAMES, keys)}
+    out = {n: jax.random.uniform(k, SHAPES[n], jnp.float32, *factor_ranges[n])
+           for n, k in zip(NAMES, keys)}
+    if damping_zero_prob > 0:
+        undamped = jax.random.uniform(jax.random.fold_in(key, 2)) < damping_zero_prob
+        out["damping"] = jnp.where(undamped, jnp.zeros_like(out["damping"]), out["damping"])
+    return out
 
 
 def pose_offset(offset):

@@ -308,8 +308,9 @@ class JoystickEnv(Env):
         else:
             morph, ctrl = self.true_morph, self.true_ctrl
             fields = self.sysb.base_fields()
-        fac = (faclib.sample(k_fac, self.factor_ranges) if self.cfg.factors.randomize
-               else faclib.nominal(self.factor_ranges))
+        fac = (faclib.sample(k_fac, self.factor_ranges,
+                             float(self.cfg.factors.get("damping_zero_prob", 0.0)))
+               if self.cfg.factors.randomize else faclib.nominal(self.factor_ranges))
         fields = faclib.apply(fields, fac, trunk=self.trunk_body,
                               contact_geoms=self.contact_param_geoms, actuators=self.actuators,
                               leg_dofs=self.leg_dofs, leg_bodies=self.leg_bodies,
