@@ -477,8 +477,9 @@ def test_trunk_contact_is_a_fall_only_when_asked(policy):
     # upside down from the start: the tilt test fires first (no contact yet)
     assert tilt.commands[0].fall_causes == {"tilt": 1}
     assert tilt.commands[0].time_to_fall_s == pytest.approx(DT)
-    assert tilt.markdown().rstrip().endswith("| tilt 1 | 0.00 |")  # fell before touching
-    assert off.markdown().rstrip().endswith("| - | - | 1.00 |")
+    # fell before touching; then the smoothness columns: too few valid steps for them
+    assert tilt.markdown().rstrip().endswith("| tilt 1 | 0.00 | - | - |")
+    assert off.markdown().rstrip().endswith("| - | - | 1.00 | - | - |")
     assert "| trunk / hip on floor |" in off.markdown()  # the column names the watched kinds
     assert "| body on floor |" in blind.markdown() and "trunk / hip" not in blind.markdown()
     for field in ("contact_bodies", "watch_bodies"):
