@@ -70,7 +70,8 @@ per robot and command: forward speed / fall rate, and at command 0 the mean |vy|
 share of envs per robot and command: the grid's fall rule is the issue's height and tilt test,
 so a robot dragging a hip is not a fall here, while the env and launch/evaluate.py end the
 episode there; then the vibration per cell, robot and walking command: the share of the
-joint-velocity power above 10 Hz, sim2sim's smoothness metric) and ``<out>/grid.png`` (speed / command and fall rate heat maps).
+joint-velocity power above 10 Hz, sim2sim's smoothness metric) and ``<out>/grid.png`` (speed /
+command and fall rate heat maps).
 
     python bench/robustness.py --run=runs/quickstart                    # all cells, 4 robots
     python bench/robustness.py --run=runs/quickstart --robots=go1 --cells=nominal,damping_0

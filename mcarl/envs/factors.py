@@ -34,7 +34,8 @@ How each enters the System (``apply``):
   multiply the model's ``dof_damping``, ``dof_frictionloss``, ``dof_armature`` of the leg dofs.
   ``factors.damping_zero_prob`` of the episodes (``sample``) draw undamped joints (scales 0):
   the uniform draw alone almost never gives the undamped, low-armature joints of Mini
-  Cheetah's model, on which every policy trained without them vibrated at 10-25 Hz.
+  Cheetah's model, on which every policy vibrates at 10-25 Hz (drawing them in training did
+  not stop that, docs/results_notes.md; default 0).
   MJX makes friction-loss constraint rows only for dofs whose base-model frictionloss is
   non-zero (static), so the base model carries the spec's frictionloss (mjcf.to_mjcf default)
   and a scale of 0 gives a row with zero bound. Damping is integrated implicitly by MuJoCo's
