@@ -1561,7 +1561,6 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             if not alive.any():  # everything fell: the rest of the record repeats
                 for k in rec:
                     rec[k][t + 1:] = rec[k][t]
-                rec_target[t + 1:], rec_qd[t + 1:] = rec_target[t], rec_qd[t]
                 if vid is not None:
                     vid_q += [vid_q[-1]] * (T - 1 - t)
                 if record:
