@@ -92,7 +92,7 @@ def main():
                        q_rel=rec["q"][i][None].astype(np.float32) - q0,
                        qdot=rec["qd"][i][None].astype(np.float32), last_action=last)
             obs, act = io.fn(policy, raw, hist, t == 0, phase, fixed, zero)
-            last = np.clip(np.asarray(act), -io.clip_actions, io.clip_actions)
+            last = io.applied(np.clip(np.asarray(act), -io.clip_actions, io.clip_actions), last)
             hist = obs["history"]
             phase = np.mod(phase + np.float32(io.gait_frequency * io.dt), np.float32(1.0))
             ts.append(time.perf_counter() - t0)

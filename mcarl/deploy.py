@@ -35,8 +35,10 @@ manifest's ``joints`` spell out)
   ``clamp_command`` moves a command to the nearest point of those cells (not applied unless
   called).
 
-Outputs: ``action`` (12, clipped at +-``clip_actions``) and ``q_target`` = ``q_default +
-action_scale * (hip_scale on hips) * action`` (rad), the PD position target to hold until the
+Outputs: ``action`` (12: the actor's output clipped at +-``clip_actions``, then with the
+manifest's ``control.action_filter`` alpha < 1 the low-pass alpha * clipped + (1 - alpha) *
+the previous step's ``action``, 0 after ``reset``, as training applied it) and ``q_target`` =
+``q_default + action_scale * (hip_scale on hips) * action`` (rad), the PD position target to hold until the
 next policy step. Training applied it through ``tau = clip(Kp ms (q_target - q) - Kd ms qd,
 +-tau_max)`` at every physics step (``sim_dt``; ``pd_torque``; gains, motor strength ``ms``
 and limits in the manifest's ``control``), the new target reaching the motors
@@ -273,6 +275,10 @@ def step(bundle: Bundle, state: ControllerState, gyro, gravity, q, qd, command
         raise ValueError(f"step: the policy's action is not finite: {mu.tolist()}")
     ca = float(man["control"]["clip_actions"])
     a = np.clip(mu, -ca, ca).astype(np.float32)
+    alpha = float(man["control"].get("action_filter", 1.0))  # bundles before it: none
+    if alpha < 1.0:
+        a = (np.float32(alpha) * a + np.float32(1.0 - alpha) * state.last_action
+             ).astype(np.float32)
     q_target = (bundle.q_default + bundle.scale * a).astype(np.float32)
     dphase = np.float32(float(clock["frequency"]) * bundle.dt) if clock else np.float32(0.0)
     new = ControllerState(history=hist, last_action=a,

@@ -15,8 +15,11 @@ The carry stays in the robot's loop, exactly as ``deploy.step`` keeps it:
   (``deploy.step``: H copies of the first state after ``reset``, then shifted by one per
   step); ``clock`` [N, 4]: sin(2 pi ((phase + offset_i) mod 1)), only if the bundle's policy
   has a gait clock (``policy.json`` ``observation.clock``).
-* outputs: ``action`` [N, 12] (clipped at +-``clip_actions``) and ``q_target`` [N, 12] =
-  ``q_default + action_scale_per_joint * action`` (rad), the PD target.
+* outputs: ``action`` [N, 12] (clipped at +-``clip_actions``; with the manifest's
+  ``control.action_filter`` alpha < 1 then alpha * clipped + (1 - alpha) * the last action
+  read from ``state``'s last-action entries, as ``deploy.step``; feed it back as the next
+  state's last action) and ``q_target`` [N, 12] = ``q_default + action_scale_per_joint *
+  action`` (rad), the PD target.
 
 The graph is built from the bundle, not from the JAX policy, so it is the same function as the
 NumPy controller by construction, and ``check`` measures that: it replays the bundle's
@@ -145,7 +148,17 @@ def build(bundle: deploy.Bundle):
     x = g.op("Concat", parts, axis=-1) if len(parts) > 1 else parts[0]
     mu = g.mlp(bundle.layers["actor"], x, net["activation"], "actor")
     ca = float(man["control"]["clip_actions"])
-    a = g.op("Clip", [mu, g.const("alo", -ca), g.const("ahi", ca)], out="action")
+    alpha = float(man["control"].get("action_filter", 1.0))
+    if alpha < 1.0:  # the low-pass on the state's last action (deploy.step)
+        lo, hi = obs["state_layout"]["last_action"]
+        last = g.op("Slice", ["state", g.const("la0", [lo], np.int64),
+                              g.const("la1", [hi], np.int64), g.const("lax", [1], np.int64)])
+        a = g.op("Clip", [mu, g.const("alo", -ca), g.const("ahi", ca)])
+        a = g.op("Add", [g.op("Mul", [a, g.const("alpha", alpha)]),
+                         g.op("Mul", [last, g.const("one_minus_alpha", 1.0 - alpha)])],
+                 out="action")
+    else:
+        a = g.op("Clip", [mu, g.const("alo", -ca), g.const("ahi", ca)], out="action")
     g.op("Add", [g.const("q_default", bundle.q_default),
                  g.op("Mul", [a, g.const("scale", bundle.scale)])], out="q_target")
     outs = [helper.make_tensor_value_info(k, TensorProto.FLOAT, ["N", 12]) for k in OUTPUTS]

@@ -201,7 +201,8 @@ def export_policy(policy, robot: str, out_dir: str, *, morph=None, ctrl=None,
                     "base frame x forward, y left, z up",
         control=dict(
             kp=float(cv[0]), kd=float(cv[1]), motor_strength=float(cv[4]),
-            clip_actions=io.clip_actions, q_default=[float(x) for x in mm.q_default],
+            clip_actions=io.clip_actions, action_filter=io.action_filter,
+            q_default=[float(x) for x in mm.q_default],
             action_scale_per_joint=[float(x) for x in scale], torque_limits_per_joint=taus,
             pd_law="tau = clip(kp * motor_strength * (q_target - q) - kd * motor_strength * "
                    "qd, -torque_limit, torque_limit), at every physics step (sim_dt)"),

@@ -61,8 +61,10 @@ Control and observation (as mcarl/envs/joystick.py, from the policy's env config
 ---------------------------------------------------------------------------------
 One policy step = ``substeps = policy_dt / timestep`` physics steps (ValueError unless an
 integer within 1e-6), policy_dt = ``sim_dt * decimation`` of the training config (0.02 s).
-Action ``a`` -> ``clip(a, +-clip_actions)``; PD target = ``q_default + action_scale *
-(hip_scale on hips) * a`` (float32, as the env), held for the whole policy step (with a
+Action ``a`` -> ``clip(a, +-clip_actions)`` -> the applied action (with the config's
+``action_filter`` alpha < 1 the env's low-pass alpha * a + (1 - alpha) * the previous applied
+action, 0 at the start; the state's last action is the applied one); PD target = ``q_default +
+action_scale * (hip_scale on hips) * applied`` (float32, as the env), held for the whole policy step (with a
 ``latency``, below: from physics step round(latency / timestep) of the policy step, counting
 from 0). Observations are built with the env's own
 functions (``observations.state_obs`` / ``history_init`` / ``history_push``): ``state`` from
@@ -657,6 +659,7 @@ class _PolicyIO:
             raise ValueError(f"policy: config history_len {self.history_len} != the network's "
                              f"{want[0]}")
         self.clip_actions = float(cfg.clip_actions)
+        self.action_filter = float(cfg.get("action_filter", 1.0))
         self.gait_frequency = float(cfg.gait.frequency)
         offsets = (tuple(float(o) for o in cfg.gait.offsets) if self.gait_frequency > 0
                    else None)
@@ -672,9 +675,16 @@ class _PolicyIO:
         self.step = int(policy.step)
         self.label = None
 
+    def applied(self, a, last_a) -> np.ndarray:
+        """The applied actions [N, 12] of the clipped ones: the env's ``action_filter`` low-pass
+        alpha * a + (1 - alpha) * last_a (float32, as joystick.py), ``a`` itself when it is 1."""
+        if self.action_filter >= 1.0:
+            return a
+        return (self.action_filter * a + (1.0 - self.action_filter) * last_a).astype(np.float32)
+
     def targets(self, B: "_Batch", a) -> np.ndarray:
-        """PD targets [N, 12] (policy convention) of the clipped actions: the spec's default pose
-        and action scales of each env's model."""
+        """PD targets [N, 12] (policy convention) of the applied actions: the spec's default
+        pose and action scales of each env's model."""
         return B.q_default + B.scale * a
 
     def fixed_obs(self, morphs, ctrls, robots) -> Dict[str, np.ndarray]:
@@ -803,6 +813,12 @@ class _BundleIO:
 
     def fixed_obs(self, morphs, ctrls, robots) -> Dict[str, np.ndarray]:
         return {}  # the bundle holds its own morph-encoder input
+
+    def applied(self, a, last_a) -> np.ndarray:
+        """The controller's actions as they are: its ``step`` already applied the bundle's
+        action filter."""
+        del last_a
+        return a
 
     def targets(self, B: "_Batch", a) -> np.ndarray:
         """The bundle's PD targets: its own default pose and action scales."""
@@ -1517,7 +1533,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
         obs, act = io.fn(policy, B.raw_obs(last_a, commands_at(0)), history, True, phase,
                          B.fixed, noise())
         for t in range(T):
-            a = np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions)
+            a = io.applied(np.clip(np.asarray(act, np.float32), -io.clip_actions,
+                                   io.clip_actions), last_a)
             bad = alive & ~np.all(np.isfinite(a), axis=1)
             a = np.where(np.isfinite(a), a, 0.0).astype(np.float32)
             target = io.targets(B, a)
@@ -1676,8 +1693,9 @@ def trace(policy, model: Sim2SimModel, commands=DEFAULT_COMMANDS, *, seconds: fl
         _, w_base, gravity, _ = _kinematics(B.raw)
         obs, act = io.fn(policy, B.raw_obs(last_a), history, t == 0, phase, B.fixed,
                          zero_noise)
-        a = np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions)
-        target = B.q_default + B.scale * a
+        a = io.applied(np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions),
+                       last_a)
+        target = io.targets(B, a)
         rec["gyro"].append(w_base.copy())
         rec["gravity"].append(gravity.copy())
         rec["q"].append(B.raw[:, _Q].copy())

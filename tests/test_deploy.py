@@ -44,6 +44,16 @@ def _sensors(mm, d):
             mm.signs * (d.qpos[mm.qpos_adr] - mm.offsets), mm.signs * d.qvel[mm.dof_adr])
 
 
+def _start(mm, b, io):
+    """A closed loop's start: (MjData standing at the model's pose, the controller's carry
+    after ``reset``, the JAX path's empty history and clock phase)."""
+    d = mujoco.MjData(mm.model)
+    d.qpos[:] = mm.standing_qpos
+    mujoco.mj_forward(mm.model, d)
+    return (d, deploy.reset(b), np.zeros((1, io.history_len, io.state_size), np.float32),
+            np.zeros(1, np.float32))
+
+
 def test_closed_loop_in_mujoco_c_matches_the_jax_path(exported):
     """The NumPy controller drives the project's Go2 in MuJoCo C for 1.5 s per command; at
     every step the JAX deployment path (sim2sim's jitted observation + Policy.apply, with its
@@ -60,12 +70,7 @@ def test_closed_loop_in_mujoco_c_matches_the_jax_path(exported):
     scale = _spec_scale("go2")
     worst = worst_target = 0.0
     for cmd in ((0.0, 0.0, 0.0), (1.0, 0.0, 0.5)):
-        d = mujoco.MjData(mm.model)
-        d.qpos[:] = mm.standing_qpos
-        mujoco.mj_forward(mm.model, d)
-        s = deploy.reset(b)
-        hist = np.zeros((1, io.history_len, io.state_size), np.float32)
-        phase = np.zeros(1, np.float32)
+        d, s, hist, phase = _start(mm, b, io)
         last = np.zeros((1, 12), np.float32)
         for t in range(75):
             gyro, quat, q, qd = _sensors(mm, d)
@@ -455,3 +460,74 @@ def test_onnx_graph_is_the_bundles_policy_and_a_wrong_graph_is_refused(exported,
     with pytest.raises(ValueError, match="NumPy controller itself differs"):
         deploy_onnx.write(c)
     assert open(os.path.join(c, "policy.onnx"), "rb").read() == before
+
+
+def _filtered(policy, alpha):
+    """The policy with its training config's ``env.action_filter`` set to ``alpha``."""
+    cfg = policy.config
+    cfg.env.action_filter = alpha
+    return policy.replace(config_json=json.dumps(cfg.to_dict()))
+
+
+def test_action_filter_in_the_controller_the_onnx_graph_and_sim2sim(exported, tmp_path):
+    """With ``env.action_filter`` = 0.5 the bundle's controller applies the low-pass the env
+    trained with: in a MuJoCo C closed loop its action at every step is 0.5 * clip(mu) + 0.5 *
+    its previous action, mu the actor's output (the JAX path with the same last action); the
+    manifest records alpha, the check (controller vs sim2sim.trace's JAX path, each filtering
+    on its own) passes, so does the ONNX graph's, and sim2sim of the bundle is sim2sim of the
+    filtered JAX policy -- which walks another trajectory than the unfiltered one."""
+    policy, _, _ = exported
+    pf = _filtered(policy, 0.5)
+    out = str(tmp_path / "go2f")
+    man = export.export_policy(pf, "go2", out, source=dict(run="tiny"))
+    assert man["control"]["action_filter"] == 0.5 and man["check"]["ok"]
+    b = deploy.load(out)
+    mm = sim2sim.prepare_model("go2")
+    io = sim2sim._PolicyIO(policy)  # the actor's raw output (fn does not filter)
+    fixed = {k: v[None] for k, v in sim2sim.initial_obs(policy, mm).items()
+             if k in ("morph", "ctrl", "robot_id")}
+    d, s, hist, phase = _start(mm, b, io)
+    prev = np.zeros(12, np.float32)
+    worst = moved = 0.0
+    for t in range(50):
+        gyro, quat, q, qd = _sensors(mm, d)
+        grav = deploy.projected_gravity(quat)
+        s, a, q_target = deploy.step(b, s, gyro, grav, q, qd, (1.0, 0.0, 0.0))
+        raw = dict(w_base=gyro[None].astype(np.float32), gravity=grav[None].astype(np.float32),
+                   command=np.asarray([[1.0, 0.0, 0.0]], np.float32),
+                   q_rel=q[None].astype(np.float32) - mm.q_default.astype(np.float32),
+                   qdot=qd[None].astype(np.float32), last_action=prev[None])
+        obs, mu = io.fn(policy, raw, hist, t == 0, phase, fixed,
+                        np.zeros((1, io.state_size), np.float32))
+        mu = np.clip(np.asarray(mu, np.float64)[0], -io.clip_actions, io.clip_actions)
+        want = 0.5 * mu + 0.5 * prev
+        worst = max(worst, float(np.max(np.abs(a - want))))
+        moved = max(moved, float(np.max(np.abs(a - mu))))
+        np.testing.assert_allclose(q_target, b.q_default + b.scale * a, atol=1e-6)
+        hist, prev = np.asarray(obs["history"]), a
+        phase = np.mod(phase + np.float32(io.gait_frequency * io.dt), np.float32(1.0))
+        d.ctrl[mm.actuators] = mm.signs * q_target.astype(np.float64) + mm.offsets
+        mujoco.mj_step(mm.model, d, nstep=mm.substeps(b.dt))
+    assert worst < 1e-5 and moved > 1e-2, (worst, moved)  # filtered, and it mattered
+
+    kw = dict(_S2S, seconds=1.6)  # (the PD-target rate needs >= 1 s after the settle)
+    ref = sim2sim.sim2sim(pf, "go2", **kw)
+    res = sim2sim.sim2sim(out, **kw)
+    assert np.abs(res.qpos - ref.qpos).max() < 1e-4
+    plain = sim2sim.sim2sim(policy, "go2", **kw)
+    apart = np.abs(plain.qpos - ref.qpos).max()
+    assert apart > 2e-3, apart  # (the tiny policy's: 3.7e-3, 37x the bundle's match bound)
+    # the PD-target rate sim2sim reports is the filtered targets'
+    assert ref.commands[1].target_rate < plain.commands[1].target_rate
+
+    if _has("onnx", "onnxruntime"):  # (the test extra installs both)
+        from mcarl import deploy_onnx
+
+        rec = deploy_onnx.write(out)  # refuses a graph that fails its check
+        assert rec["check"]["max_abs_error"] < 1e-5
+
+
+def _has(*mods):
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in mods)

@@ -13,7 +13,8 @@
 * Divergence (exploding PD gains, NaN actions) is a fall, not a crash.
 * Deployment effects: with the env's action latency pinned at 0 or 10 ms, MuJoCo C with the
   same ``latency`` reproduces the MJX trajectory (the comparison above, run for both) and with
-  another of 0 / 10 / 20 ms departs more than twice as far; ``obs_noise`` adds k x the
+  another of 0 / 10 / 20 ms departs more than twice as far; the same for the env's
+  ``action_filter`` (0.5 in both, vs none in MuJoCo C); ``obs_noise`` adds k x the
   training amplitudes to ``state`` (and the history) on the IMU and encoder entries only, the
   same draws for every model of a batch, other draws for another seed; bad values fail before
   any rollout, naming the field.
@@ -45,6 +46,7 @@ COMMANDS = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.3, 0.0], [0.0, 0.
 SECONDS, SETTLE, DT = 2.0, 0.5, 0.02
 HOLD = 1.0  # the MJX vs MuJoCo C comparison runs with an operator's heading loop in both
 LATENCY = 0.01  # ... and with the PD targets 10 ms (2 of 4 physics steps) late in both
+FILTER = 0.5  # ... and (another rollout) with the env's action low-pass in both
 OBS_KEYS = ("state", "history", "clock", "morph", "ctrl", "robot_id", "privileged")
 
 
@@ -88,9 +90,25 @@ def mjx0(policy):
     return _mjx_rollout(policy, 0.0)
 
 
-@pytest.mark.parametrize("rollout, latency", [("mjx0", 0.0), ("mjx", LATENCY)])
+def _filtered(policy, alpha):
+    """The policy with its training config's ``env.action_filter`` (the PD-target low-pass)."""
+    cfg = policy.config
+    cfg.env.action_filter = alpha
+    return policy.replace(config_json=json.dumps(cfg.to_dict()))
+
+
+@pytest.fixture(scope="module")
+def mjxf(policy):
+    """The MJX rollout of the policy with ``env.action_filter`` = FILTER, no latency."""
+    return _mjx_rollout(_filtered(policy, FILTER), 0.0)
+
+
+@pytest.mark.parametrize("rollout, latency", [("mjx0", 0.0), ("mjx", LATENCY), ("mjxf", 0.0)])
 def test_matches_mjx_env(policy, request, rollout, latency):
     tr, qpos0, qvel0 = request.getfixturevalue(rollout)
+    plain = policy
+    if rollout == "mjxf":  # the env's action filter, in sim2sim from the policy's config
+        policy = _filtered(policy, FILTER)
     fl = bool(policy.config.env.get("frictionloss", True))  # the env's joint model
     kw = dict(collisions="feet", frictionloss=fl, commands=COMMANDS, num_envs=1,
               seconds=SECONDS, settle_seconds=SETTLE, joint_noise=0.0, init_qpos=qpos0[:, None],
@@ -124,6 +142,10 @@ def test_matches_mjx_env(policy, request, rollout, latency):
             q_o = s2s.sim2sim(policy, "go1", latency=other, **kw).qpos[1:, :, 0]
             far = np.abs(q_o[..., 7:] - tr.qpos[..., 7:]).max()
             assert far > 2 * matched, (other, far, matched)
+    if plain is not policy:  # ... and so is the filter: without it MuJoCo C departs further
+        q_o = s2s.sim2sim(plain, "go1", latency=latency, **kw).qpos[1:, :, 0]
+        far = np.abs(q_o[..., 7:] - tr.qpos[..., 7:]).max()
+        assert far > 2 * matched, (far, matched)
     d = res.to_dict()
     json.dumps(d, allow_nan=False)
     assert [c["command"] for c in d["commands"]] == COMMANDS.tolist()

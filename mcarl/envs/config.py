@@ -102,6 +102,15 @@ def default_config() -> ml_collections.ConfigDict:
     c.obs.clip = 100.0               # LG normalization.clip_observations
     # Actions.
     c.clip_actions = 100.0           # LG normalization.clip_actions
+    # first-order low-pass on the actions the PD targets are made of (joystick.py "Step"):
+    # applied = action_filter * clip(action) + (1 - action_filter) * the previous applied
+    # action (0 at an episode start: the default pose); the actor's "last action" input, the
+    # action terms of the reward, the latency's held target, sim2sim and the deployed
+    # controller all use the applied action. 1 = off (legged_gym, walk-these-ways). At the
+    # 50 Hz policy step 0.5 puts the -3 dB point at 5.8 Hz and passes 1/3 of a 25 Hz
+    # alternation, 0.3 at 2.9 Hz and 0.18. Opt-in: it acts on Mini Cheetah's 10-25 Hz gait
+    # (docs/results_notes.md).
+    c.action_filter = 1.0
     # Commands (vx, vy, wz) of the shipped uniform sampler; LG commands.ranges.
     c.command = ml_collections.ConfigDict()
     c.command.low = (-1.0, -1.0, -1.0)
@@ -287,6 +296,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
         _number(f"obs.{f}", c.obs[f], low=0)
     if not c.clip_actions > 0:  # +inf allowed: no clipping
         raise ValueError(f"clip_actions: must be > 0, got {c.clip_actions}")
+    _number("action_filter", c.get("action_filter", 1.0), low=0, low_open=True, high=1.0)
     _number("push.interval_s", c.push.interval_s, low=0)
     if 0 < c.push.interval_s < c.decimation * c.sim_dt:
         raise ValueError(f"push.interval_s: must be 0 (off) or at least one policy step "

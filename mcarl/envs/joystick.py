@@ -8,8 +8,11 @@ mode: uniform in the configured preset, systems.morphology.sample; fixed mode: t
 true vector, and the System never changes), new env factors (factors.py) and a new command
 (the command sampler passed in), and its System is rebuilt with systems' pure edit.
 
-Step: PD target = default pose + action_scale * hip_scale(hip joints) * clip(action) (both
-scales from the env's control vector); the MJCF's PD actuators (Kp, Kd x motor strength, from
+Step: PD target = default pose + action_scale * hip_scale(hip joints) * applied action (both
+scales from the env's control vector), the applied action being clip(action), or with
+``action_filter`` alpha < 1 the low-pass alpha * clip(action) + (1 - alpha) * the previous
+applied action (0 at an episode start); the state's last action and the reward's action terms
+are the applied one; the MJCF's PD actuators (Kp, Kd x motor strength, from
 the control vector and the per-joint strength factor) produce the torques, clipped by the
 actuator forcerange (the control vector's torque limits). ``decimation`` mjx.step calls per
 policy step. Then: observations (observations.py), reward terms (rewards.py, scaled by
@@ -230,6 +233,7 @@ class JoystickEnv(Env):
         data0 = mjx.make_data(base)
         self.friction_damping = friction_as_damping(cfg)
         self.friction_delta = float(cfg.get("frictionloss_delta", 0.1))
+        self.action_filter = float(cfg.get("action_filter", 1.0))
         key = (cfg.robot, repr(cfg.collisions), bool(cfg.frictionloss), float(cfg.sim_dt),
                self.random_morph) + (("damping",) if self.friction_damping else ())
         if key not in _MODEL_ANALYSIS:
@@ -503,6 +507,8 @@ class JoystickEnv(Env):
             data = data.replace(qvel=data.qvel.at[0:2].add(dv))
         ctrl_vec = info["ctrl"]
         a = jnp.clip(action.astype(jnp.float32), -cfg.clip_actions, cfg.clip_actions)
+        if self.action_filter < 1.0:  # the low-pass: the applied action (config.action_filter)
+            a = self.action_filter * a + (1.0 - self.action_filter) * info["last_action"]
         scale = ctrl_vec[2] * (1.0 + HIP_MASK * (ctrl_vec[3] - 1.0))
         q_default = self.default_pose(info["factors"])
         target = q_default + scale * a
