@@ -81,11 +81,15 @@ steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0
   drift, 0 deg, errors ``|v|`` and ``|cmd_wz|``;
 * fell = the env terminated (a ``termination.contact_bodies`` floor contact, tilt or low base)
   at any time in the ``seconds`` (time-outs cannot happen: the episode is made longer than the
-  evaluation).
+  evaluation);
+* smoothness over its valid steps (``sim2sim.smoothness``, both backends, None where they span
+  less than ``sim2sim.SMOOTH_MIN_S``): the PD-target rate (RMS change of the 12 joint targets
+  per policy step, rad; MJX: the targets of the env's applied actions, ``smooth_targets``) and
+  the vibration (share of the joint-velocity power above ``sim2sim.VIBRATION_HZ``).
 
 Per (robot, speed) (``sweep.csv``): mean +- std over envs of ``v_env`` and ``vy_env``
 (population std), mean ``e_env``, mean ``ew_env``, mean +- std ``dpsi_env``, fall rate =
-fraction of envs that fell.
+fraction of envs that fell, mean PD-target rate and vibration over the envs that have them.
 
 "Mean forward speed" of Table 3 (the paper does not define it; ``DEFINITION``): the policy's
 limit. Going through the commanded speeds ``v > 0`` in increasing order (the 0.0 standing command
@@ -133,7 +137,8 @@ BACKENDS = ("mjx", "mujoco")
 BACKEND_NAMES = {"mjx": "MJX", "mujoco": "MuJoCo C"}
 SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", "vy_mean",
                 "vy_std", "yaw_rate_error", "heading_change_deg", "heading_change_std_deg",
-                "fall_rate", "time_to_fall_s", "fall_causes", "num_envs")
+                "fall_rate", "time_to_fall_s", "fall_causes", "num_envs", "target_rate",
+                "vibration")
 TABLE_FIELDS = ("variant", "inputs", "curriculum", "train_robot", "robot", "speed_mean",
                 "speed_std", "at_cmd_vx", "fall_rate", "first_fail_cmd_vx", "max_speed_mean")
 
@@ -337,6 +342,10 @@ def sweep_rows(robot: str, speeds: Sequence[float], stats: Dict[str, np.ndarray]
         def agg(key, fn):
             return float(fn(stats[key][sl])) if key in stats else None
 
+        def known_mean(key):  # the envs with a value (smoothness: None on short windows)
+            xs = [x for x in stats.get(key, [])[sl] if x is not None and np.isfinite(x)]
+            return float(np.mean(xs)) if xs else None
+
         rows.append(dict(robot=robot, cmd_vx=float(v), speed_mean=agg("speed", np.mean),
                          speed_std=agg("speed", np.std),
                          tracking_error=agg("error", np.mean),
@@ -346,7 +355,9 @@ def sweep_rows(robot: str, speeds: Sequence[float], stats: Dict[str, np.ndarray]
                          heading_change_std_deg=agg("heading_change_deg", np.std),
                          fall_rate=agg("fell", np.mean),
                          time_to_fall_s=_mean_fall_time(stats, sl),
-                         fall_causes=_causes(stats, sl), num_envs=n))
+                         fall_causes=_causes(stats, sl), num_envs=n,
+                         target_rate=known_mean("target_rate"),
+                         vibration=known_mean("vibration")))
     return rows
 
 
@@ -459,13 +470,46 @@ def sweep_in_calls(settings: Settings, run_call) -> List[Dict[str, Any]]:
     return [row for r in settings.robots for row in out[r]]
 
 
-def _robot_rows(robot, traj, cmd, speeds, settings: Settings) -> List[Dict[str, Any]]:
-    vel, wz, quat, dones, term = jax.device_get(
+def smooth_targets(actions, dones, robot: str, env_config) -> np.ndarray:
+    """[T, N, 12] PD targets (up to the constant default pose) of an MJX rollout's policy
+    outputs ``actions``: clipped, low-passed as the env applies them (``action_filter``,
+    restarting at 0 after each ``dones``) and scaled by the robot's action scales (hip scale on
+    the hips; its true control vector, the fixed-robot evaluation's)."""
+    from mcarl import sim2sim
+    from mcarl.systems import morphology
+
+    ca = float(env_config.clip_actions)
+    alpha = float(env_config.get("action_filter", 1.0))
+    a = np.clip(np.asarray(actions, np.float32), -ca, ca)
+    if alpha < 1.0:
+        out, prev = np.empty_like(a), np.zeros_like(a[0])
+        restart = np.asarray(dones) > 0
+        for t in range(len(a)):
+            prev = (np.float32(alpha) * a[t] + np.float32(1.0 - alpha) * prev).astype(np.float32)
+            out[t] = prev
+            prev = np.where(restart[t][:, None], 0.0, prev).astype(np.float32)
+        a = out
+    scale = sim2sim.action_scales(morphology.robot_vectors(robot)[1][None])[0]
+    return a * scale.astype(np.float32)
+
+
+def _robot_rows(robot, traj, cmd, speeds, settings: Settings, env_config
+                ) -> List[Dict[str, Any]]:
+    from mcarl import sim2sim
+
+    vel, wz, quat, dones, term, actions, qvel = jax.device_get(
         (traj.base_lin_vel[..., :2], traj.base_ang_vel[..., 2], traj.qpos[..., 3:7],
-         traj.dones, traj.terminated))
+         traj.dones, traj.terminated, traj.actions, traj.qvel[..., 6:18]))
     stats = per_env_stats(vel[..., 0], dones, term, cmd[:, 0], traj.dt,
                           settings.settle_seconds, vy=vel[..., 1], wz=wz, cmd_wz=cmd[:, 2],
                           quat=quat)
+    # the valid window t0 .. its first episode end (exclusive), as per_env_stats'
+    t0 = int(round(settings.settle_seconds / traj.dt))
+    ended = np.asarray(dones) > 0
+    end = np.where(ended.any(0), np.argmax(ended, 0), ended.shape[0])
+    stats["target_rate"], stats["vibration"] = sim2sim.smoothness(
+        smooth_targets(actions, dones, robot, env_config), np.asarray(qvel, np.float64), t0,
+        np.maximum(end, t0), traj.dt)
     return sweep_rows(robot, speeds, stats)
 
 
@@ -524,7 +568,7 @@ def evaluate_policy(policy, settings: Settings, *, key=None, env_config=None,
                                        num_envs=len(cmd), steps=steps, key=k, env_config=c0,
                                        noisy=settings.noisy, obs_keys=(),
                                        heading_hold=settings.heading_hold)
-        return {robot: _robot_rows(robot, trajs[robot], cmd, speeds, settings)
+        return {robot: _robot_rows(robot, trajs[robot], cmd, speeds, settings, cfgs[robot])
                 for robot in settings.robots}
 
     return sweep_in_calls(settings, run_call)
@@ -579,7 +623,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
     models = mujoco_models(settings, base_env)
     seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
     fall = mujoco_fall_tests(base_env)
-    keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
+    keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg",
+            "target_rate", "vibration")
 
     def run_call(speeds, index):
         res = sim2sim.evaluate(policy, models, commands=list(speeds),
@@ -592,7 +637,10 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
         out = {}
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
-                     for k in keys}
+                     for k in keys[:6]}
+            for k in keys[6:]:  # None (NaN here) where an env's window is too short
+                stats[k] = np.concatenate([np.asarray(c.per_env.get(k, [None] * c.num_envs),
+                                                      float) for c in r.commands])
             stats["fall_time"] = np.array([np.nan if t is None else t for c in r.commands
                                            for t in c.per_env["fall_time_s"]])
             stats["fall_cause"] = [x for c in r.commands for x in c.per_env["fall_cause"]]
@@ -653,15 +701,18 @@ def _pm(row, mean: str, std: str, fmt: str) -> str:
 def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[str]] = None
                    ) -> str:
     """The sweep as markdown: one line per robot and command (vx, vy, yaw-rate error, heading
-    change, fall rate; then time to fall and fall causes, where a row has them: sweeps
-    written before those columns keep their old table). Cells of statistics a row lacks
+    change, fall rate; then time to fall, fall causes and vibration (the share of the joint-
+    velocity power above 10 Hz), where a row has them: sweeps written before those columns
+    keep their old table). Cells of statistics a row lacks
     (older sweep.csv files) are "-"."""
     robots = list(dict.fromkeys(r["robot"] for r in sweep)) if robots is None else robots
     heads = ["Robot", "cmd vx (m/s)", "vx (m/s)", "vy (m/s)", "yaw-rate error (rad/s)",
              "heading change (deg)", "fall rate"]
     with_ttf = any(r.get("time_to_fall_s") is not None for r in sweep)
     with_causes = any(r.get("fall_causes") for r in sweep)
-    heads += ["time to fall (s)"] * with_ttf + ["fall causes"] * with_causes
+    with_vib = any(r.get("vibration") is not None for r in sweep)
+    heads += (["time to fall (s)"] * with_ttf + ["fall causes"] * with_causes
+              + ["vibration"] * with_vib)
     lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
     for rb in robots:
         for r in sorted((r for r in sweep if r["robot"] == rb), key=lambda r: r["cmd_vx"]):
@@ -673,6 +724,7 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
                      _num(r.get("fall_rate"), ".2f")]
             cells += [_num(r.get("time_to_fall_s"), ".2f")] * with_ttf
             cells += [r.get("fall_causes") or "-"] * with_causes
+            cells += [_num(r.get("vibration"), ".2f")] * with_vib
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -210,6 +210,8 @@ def action_scales(ctrl_vecs) -> np.ndarray:
     action_scale, times hip_scale on the hip joints (the env's PD-target rule)."""
     c = np.asarray(ctrl_vecs, np.float32)
     return c[..., 2:3] * (1.0 + _HIP_MASK * (c[..., 3:4] - 1.0))
+
+
 _BAD_WARNINGS = tuple(int(w) for w in (
     mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL))

@@ -963,3 +963,61 @@ def test_latency_setting(evaluated, tmp_path):
     c.eval.latency = 0.05
     with pytest.raises(ValueError, match="eval.latency"):
         mcfg.validate(c)
+
+
+def test_smoothness_in_both_backends(evaluated):
+    """The sweep's PD-target rate and vibration (over each env's valid window): the MJX rows
+    equal a NumPy recomputation from the evaluation's own rollout (the RMS step change of the
+    clipped actions x the spec's action scales, hip scale on the hips; the share of the
+    joint-velocity FFT power above 10 Hz), the MuJoCo C rows are sim2sim's, and the two
+    simulators agree on this policy; windows under 1 s (TINY's 0.8 s) give None."""
+    from mcarl import sim2sim
+    from mcarl import systems
+
+    run, res = evaluated
+    assert all(r["vibration"] is None and r["target_rate"] is None for r in res.sweep)
+    assert "vibration" not in ev.sweep_markdown(res.sweep)
+    pol = api.load_policy(run["workdir"])
+    s = dataclasses.replace(res.settings, speeds=(0.5,), seconds=1.6, speeds_per_call=0)
+    rows = ev.evaluate_policy(pol, s)
+    base = copy.deepcopy(pol.config.env)
+    base.collisions = "all"
+    env_cfg = api.env_config_for("go1", base, episode_seconds=1.6 + 0.04)
+    cmd = np.zeros((2, 3), np.float32)
+    cmd[:, 0] = 0.5
+    tr = jax.device_get(api.rollout_robots(
+        pol, ROBOTS, commands=cmd, num_envs=2, steps=80,
+        key=jax.random.split(jax.random.PRNGKey(0), 2), env_config=env_cfg, obs_keys=())["go1"])
+    spec = systems.get_spec("go1")
+    scale = np.array([spec.action_scale * (spec.hip_scale if k % 3 == 0 else 1.0)
+                      for k in range(12)])
+    t0, rates, vibs = 10, [], []
+    for i in range(2):
+        ends = np.flatnonzero(tr.dones[:, i])
+        stop = ends[0] if len(ends) else 80
+        assert (stop - t0) * 0.02 >= 1.0
+        target = np.clip(tr.actions[t0:stop, i], -100, 100) * scale
+        rates.append(np.sqrt(np.mean(np.diff(target, axis=0) ** 2)))
+        qd = tr.qvel[t0:stop, i, 6:18]
+        p = (np.abs(np.fft.rfft(qd - qd.mean(0), axis=0)) ** 2).sum(1)
+        vibs.append(p[np.fft.rfftfreq(len(qd), 0.02) > 10.0].sum() / p.sum())
+    row = [r for r in rows if r["robot"] == "go1"][0]
+    assert row["target_rate"] == pytest.approx(np.mean(rates), rel=1e-5)
+    assert row["vibration"] == pytest.approx(np.mean(vibs), rel=1e-5)
+    c_rows = ev.evaluate_policy(pol, dataclasses.replace(s, backend="mujoco"))
+    models = ev.mujoco_models(s, pol.config.env)
+    term = pol.config.env.termination
+    direct = sim2sim.evaluate(pol, models, commands=[0.5], num_envs=2, seconds=1.6,
+                              settle_seconds=s.settle_seconds, seed=0,
+                              min_height=term.min_base_height,
+                              max_tilt_deg=float(np.degrees(term.max_tilt)),
+                              contact_bodies=tuple(term.contact_bodies))
+    for a, b, r in zip(rows, c_rows, direct):
+        assert b["vibration"] == pytest.approx(r.commands[0].vibration, abs=1e-12)
+        assert b["target_rate"] == pytest.approx(r.commands[0].target_rate, abs=1e-12)
+        assert 0.0 <= a["vibration"] <= 1.0 and a["target_rate"] > 0
+        # measured: vibration 0.049-0.090 within 0.007, target rate within 0.6 %
+        assert abs(a["vibration"] - b["vibration"]) < 0.03, (a, b)
+        assert a["target_rate"] == pytest.approx(b["target_rate"], rel=0.05), (a, b)
+    md = ev.sweep_markdown(rows)
+    assert "| vibration |" in md.splitlines()[0]
