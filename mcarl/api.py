@@ -46,8 +46,9 @@ and with a trained policy (a run dir -> its newest checkpoint, or one checkpoint
 
 Trajectory time indexing (``T = steps``): ``obs[t]``, ``commands[t]``, ``actions[t]`` are what the
 policy saw / did at step t (``actions``: its output; an env with ``action_filter`` < 1 applies
-its low-pass to it, and ``obs['state']``'s last action is the applied one); ``qpos[t]``, ``qvel[t]``, ``base_lin_vel[t]``, ``rewards[t]``,
-``dones[t]``, ``terminated[t]`` are the outcome of step t. Where ``dones[t]`` is set the env has
+its low-pass to it, and ``obs['state']``'s last action is the applied one); ``qpos[t]``,
+``qvel[t]``, ``base_lin_vel[t]``, ``rewards[t]``, ``dones[t]``, ``terminated[t]`` are the
+outcome of step t. Where ``dones[t]`` is set the env has
 already been auto-reset, so ``qpos[t]`` / ``qvel[t]`` are the new episode's first state.
 ``qpos0`` holds the state before step 0 (for rendering).
 

@@ -38,10 +38,10 @@ manifest's ``joints`` spell out)
 Outputs: ``action`` (12: the actor's output clipped at +-``clip_actions``, then with the
 manifest's ``control.action_filter`` alpha < 1 the low-pass alpha * clipped + (1 - alpha) *
 the previous step's ``action``, 0 after ``reset``, as training applied it) and ``q_target`` =
-``q_default + action_scale * (hip_scale on hips) * action`` (rad), the PD position target to hold until the
-next policy step. Training applied it through ``tau = clip(Kp ms (q_target - q) - Kd ms qd,
-+-tau_max)`` at every physics step (``sim_dt``; ``pd_torque``; gains, motor strength ``ms``
-and limits in the manifest's ``control``), the new target reaching the motors
+``q_default + action_scale * (hip_scale on hips) * action`` (rad), the PD position target to
+hold until the next policy step. Training applied it through ``tau = clip(Kp ms (q_target -
+q) - Kd ms qd, +-tau_max)`` at every physics step (``sim_dt``; ``pd_torque``; gains, motor
+strength ``ms`` and limits in the manifest's ``control``), the new target reaching the motors
 ``training.latency_s`` after the observation (the previous target held for
 round(latency / sim_dt) physics steps of each policy step, drawn per episode in that range):
 a robot's loop delay should lie inside it.

@@ -703,8 +703,7 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
     """The sweep as markdown: one line per robot and command (vx, vy, yaw-rate error, heading
     change, fall rate; then time to fall, fall causes and vibration (the share of the joint-
     velocity power above 10 Hz), where a row has them: sweeps written before those columns
-    keep their old table). Cells of statistics a row lacks
-    (older sweep.csv files) are "-"."""
+    keep their old table). Cells of statistics a row lacks (older sweep.csv files) are "-"."""
     robots = list(dict.fromkeys(r["robot"] for r in sweep)) if robots is None else robots
     heads = ["Robot", "cmd vx (m/s)", "vx (m/s)", "vy (m/s)", "yaw-rate error (rad/s)",
              "heading change (deg)", "fall rate"]

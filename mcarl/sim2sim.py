@@ -64,11 +64,11 @@ integer within 1e-6), policy_dt = ``sim_dt * decimation`` of the training config
 Action ``a`` -> ``clip(a, +-clip_actions)`` -> the applied action (with the config's
 ``action_filter`` alpha < 1 the env's low-pass alpha * a + (1 - alpha) * the previous applied
 action, 0 at the start; the state's last action is the applied one); PD target = ``q_default +
-action_scale * (hip_scale on hips) * applied`` (float32, as the env), held for the whole policy step (with a
-``latency``, below: from physics step round(latency / timestep) of the policy step, counting
-from 0). Observations are built with the env's own
-functions (``observations.state_obs`` / ``history_init`` / ``history_push``): ``state`` from
-the base quaternion and velocities of the free joint (angular velocity in the base frame,
+action_scale * (hip_scale on hips) * applied`` (float32, as the env), held for the whole
+policy step (with a ``latency``, below: from physics step round(latency / timestep) of the
+policy step, counting from 0). Observations are built with the env's own functions
+(``observations.state_obs`` / ``history_init`` / ``history_push``): ``state`` from the base
+quaternion and velocities of the free joint (angular velocity in the base frame,
 gravity projected into it) and the mapped joints; ``history`` filled with copies of the first
 observation; ``clock`` (gait frequency > 0) sin(2 pi (phase + offset_i)) with the
 phase starting at 0 and advancing by ``frequency * dt`` per step; ``morph`` / ``ctrl`` the

@@ -12,9 +12,9 @@ Step: PD target = default pose + action_scale * hip_scale(hip joints) * applied 
 scales from the env's control vector), the applied action being clip(action), or with
 ``action_filter`` alpha < 1 the low-pass alpha * clip(action) + (1 - alpha) * the previous
 applied action (0 at an episode start); the state's last action and the reward's action terms
-are the applied one; the MJCF's PD actuators (Kp, Kd x motor strength, from
-the control vector and the per-joint strength factor) produce the torques, clipped by the
-actuator forcerange (the control vector's torque limits). ``decimation`` mjx.step calls per
+are the applied one. The MJCF's PD actuators (Kp, Kd x motor strength, from the control
+vector and the per-joint strength factor) produce the torques, clipped by the actuator
+forcerange (the control vector's torque limits). ``decimation`` mjx.step calls per
 policy step. Then: observations (observations.py), reward terms (rewards.py, scaled by
 ``config.rewards.scales`` x dt), termination, and the auto-reset.
 
