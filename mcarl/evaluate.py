@@ -493,16 +493,21 @@ def smooth_targets(actions, dones, robot: str, env_config) -> np.ndarray:
     return a * scale.astype(np.float32)
 
 
-def _robot_rows(robot, traj, cmd, speeds, settings: Settings, env_config
+def _robot_rows(robot, traj, cmd, speeds, settings: Settings, env_config=None
                 ) -> List[Dict[str, Any]]:
+    """Sweep rows of one robot's MJX rollout; with its eval ``env_config`` also the
+    smoothness (``smooth_targets``, ``sim2sim.smoothness``)."""
     from mcarl import sim2sim
 
-    vel, wz, quat, dones, term, actions, qvel = jax.device_get(
+    vel, wz, quat, dones, term = jax.device_get(
         (traj.base_lin_vel[..., :2], traj.base_ang_vel[..., 2], traj.qpos[..., 3:7],
-         traj.dones, traj.terminated, traj.actions, traj.qvel[..., 6:18]))
+         traj.dones, traj.terminated))
     stats = per_env_stats(vel[..., 0], dones, term, cmd[:, 0], traj.dt,
                           settings.settle_seconds, vy=vel[..., 1], wz=wz, cmd_wz=cmd[:, 2],
                           quat=quat)
+    if env_config is None:
+        return sweep_rows(robot, speeds, stats)
+    actions, qvel = jax.device_get((traj.actions, traj.qvel[..., 6:18]))
     # the valid window t0 .. its first episode end (exclusive), as per_env_stats'
     t0 = int(round(settings.settle_seconds / traj.dt))
     ended = np.asarray(dones) > 0
