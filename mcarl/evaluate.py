@@ -485,9 +485,8 @@ def smooth_targets(actions, dones, robot: str, env_config) -> np.ndarray:
         out, prev = np.empty_like(a), np.zeros_like(a[0])
         restart = np.asarray(dones) > 0
         for t in range(len(a)):
-            prev = (np.float32(alpha) * a[t] + np.float32(1.0 - alpha) * prev).astype(np.float32)
-            out[t] = prev
-            prev = np.where(restart[t][:, None], 0.0, prev).astype(np.float32)
+            out[t] = prev = sim2sim.low_pass(a[t], prev, alpha)
+            prev = np.where(restart[t][:, None], np.float32(0.0), prev)
         a = out
     scale = sim2sim.action_scales(morphology.robot_vectors(robot)[1][None])[0]
     return a * scale.astype(np.float32)
@@ -628,8 +627,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
     models = mujoco_models(settings, base_env)
     seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
     fall = mujoco_fall_tests(base_env)
-    keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg",
-            "target_rate", "vibration")
+    keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
+    smooth_keys = ("target_rate", "vibration")  # None (NaN here) on a too short window
 
     def run_call(speeds, index):
         res = sim2sim.evaluate(policy, models, commands=list(speeds),
@@ -642,8 +641,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
         out = {}
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
-                     for k in keys[:6]}
-            for k in keys[6:]:  # None (NaN here) where an env's window is too short
+                     for k in keys}
+            for k in smooth_keys:
                 stats[k] = np.concatenate([np.asarray(c.per_env.get(k, [None] * c.num_envs),
                                                       float) for c in r.commands])
             stats["fall_time"] = np.array([np.nan if t is None else t for c in r.commands

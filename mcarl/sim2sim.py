@@ -212,6 +212,15 @@ def action_scales(ctrl_vecs) -> np.ndarray:
     return c[..., 2:3] * (1.0 + _HIP_MASK * (c[..., 3:4] - 1.0))
 
 
+def low_pass(a, last_a, alpha: float) -> np.ndarray:
+    """The env's action filter (joystick.py, ``action_filter``): alpha * a + (1 - alpha) *
+    last_a in float32, ``a`` itself when alpha is 1."""
+    if alpha >= 1.0:
+        return a
+    return (alpha * np.asarray(a, np.float32) + (1.0 - alpha) * np.asarray(last_a, np.float32)
+            ).astype(np.float32)
+
+
 _BAD_WARNINGS = tuple(int(w) for w in (
     mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL))
@@ -678,11 +687,9 @@ class _PolicyIO:
         self.label = None
 
     def applied(self, a, last_a) -> np.ndarray:
-        """The applied actions [N, 12] of the clipped ones: the env's ``action_filter`` low-pass
-        alpha * a + (1 - alpha) * last_a (float32, as joystick.py), ``a`` itself when it is 1."""
-        if self.action_filter >= 1.0:
-            return a
-        return (self.action_filter * a + (1.0 - self.action_filter) * last_a).astype(np.float32)
+        """The applied actions [N, 12] of the clipped ones (``low_pass`` with the env config's
+        ``action_filter``)."""
+        return low_pass(a, last_a, self.action_filter)
 
     def targets(self, B: "_Batch", a) -> np.ndarray:
         """PD targets [N, 12] (policy convention) of the applied actions: the spec's default

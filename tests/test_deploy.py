@@ -15,6 +15,7 @@ import pytest
 from mcarl import api, deploy, export, sim2sim, systems
 
 from test_api import tiny_workdir  # noqa: E402  (shared 3-iteration training run)
+from test_sim2sim import _filtered  # noqa: E402  (the policy with env.action_filter set)
 
 # three open curriculum cells (vx, vy, wz): their union is not their bounding box
 CELLS = dict(cell_centers=[[0.15, 0.0, 0.0], [0.45, 0.0, 0.0], [0.45, 0.0, 0.25]],
@@ -460,13 +461,6 @@ def test_onnx_graph_is_the_bundles_policy_and_a_wrong_graph_is_refused(exported,
     with pytest.raises(ValueError, match="NumPy controller itself differs"):
         deploy_onnx.write(c)
     assert open(os.path.join(c, "policy.onnx"), "rb").read() == before
-
-
-def _filtered(policy, alpha):
-    """The policy with its training config's ``env.action_filter`` set to ``alpha``."""
-    cfg = policy.config
-    cfg.env.action_filter = alpha
-    return policy.replace(config_json=json.dumps(cfg.to_dict()))
 
 
 def test_action_filter_in_the_controller_the_onnx_graph_and_sim2sim(exported, tmp_path):
