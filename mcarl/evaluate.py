@@ -507,13 +507,11 @@ def _robot_rows(robot, traj, cmd, speeds, settings: Settings, env_config=None
     if env_config is None:
         return sweep_rows(robot, speeds, stats)
     actions, qvel = jax.device_get((traj.actions, traj.qvel[..., 6:18]))
-    # the valid window t0 .. its first episode end (exclusive), as per_env_stats'
+    # the valid window of per_env_stats (valid_steps): t0 .. t0 + its count
     t0 = int(round(settings.settle_seconds / traj.dt))
-    ended = np.asarray(dones) > 0
-    end = np.where(ended.any(0), np.argmax(ended, 0), ended.shape[0])
     stats["target_rate"], stats["vibration"] = sim2sim.smoothness(
         smooth_targets(actions, dones, robot, env_config), np.asarray(qvel, np.float64), t0,
-        np.maximum(end, t0), traj.dt)
+        t0 + np.asarray(stats["valid_steps"]), traj.dt)
     return sweep_rows(robot, speeds, stats)
 
 
