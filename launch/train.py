@@ -6,6 +6,8 @@
     python launch/train.py --config=configs/p3.py --workdir=runs/p3 --resume   # continue a run
     python launch/train.py --config=configs/p3.py --workdir=runs/p3 --overwrite  # start over
     python launch/train.py --config=configs/p3.py:long --config.ppo.num_envs=7 --validate_only
+    python launch/train.py --config=configs/p3.py:long --workdir=runs/p3_ft \
+        --config.run.init_from=runs/p3 --config.env.action_filter=0.5  # warm start: fine-tune
 
 Writes ``<workdir>/config.json``, ``metrics.csv``, TensorBoard events under ``tb/`` and orbax
 checkpoints of the whole train state under ``checkpoints/``. Invalid configs fail before any

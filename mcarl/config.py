@@ -298,6 +298,11 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
         keep_checkpoints=3,
         log_every=2,                     # iterations between log lines / CSV rows
         iterations_per_call=1,           # iterations scanned inside one jitted call
+        # warm start (mcarl/run.py, "Warm start"): a run dir or checkpoint step dir whose
+        # policy (params + observation normaliser) a fresh run starts from, with its curriculum
+        # carry if init_curriculum; optimisers, env, rng and counters start afresh. "" = none
+        init_from="",
+        init_curriculum=True,
     ))
     c.eval = ml_collections.ConfigDict(dict(
         robots=("go1", "go2", "mini_cheetah", "a1"),
@@ -378,6 +383,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
     _int_at_least(c, "total_env_steps")
     for name in ("checkpoint_every", "keep_checkpoints", "log_every", "iterations_per_call"):
         _int_at_least(c, f"run.{name}")
+    _require(isinstance(c.run.get("init_from", ""), str), "run.init_from",
+             f"must be a path (str; '' = no warm start), got {c.run.get('init_from')!r}")
+    _require(isinstance(c.run.get("init_curriculum", True), bool), "run.init_curriculum",
+             f"must be a bool, got {c.run.get('init_curriculum')!r}")
     # ppo_config divides total_env_steps by num_envs * rollout_length before PPOConfig.validate
     # sees them (num_envs = 0 was a ZeroDivisionError there): check both first.
     for name in ("num_envs", "rollout_length"):

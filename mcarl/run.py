@@ -400,13 +400,18 @@ def check_workdir(config, workdir: str, *, resume: bool = False,
                   overwrite: bool = False) -> str:
     """``prepare_workdir``'s checks, touching nothing (launch/train.py --validate_only runs
     them): raises ValueError where the launch would be refused, else returns what it would do:
-    "resume" (the config checked by :func:`check_resume_config`), "fresh" or "overwrite"."""
+    "resume" (the config checked by :func:`check_resume_config`), "fresh" or "overwrite".
+    A fresh start (or overwrite) with ``run.init_from`` also checks that path
+    (:func:`check_init_from`)."""
     if resume and overwrite:
         raise ValueError("resume and overwrite: choose one (continue the run in the workdir, or "
                          "move it aside and start over)")
     if resume:
         check_resume_config(config, workdir)
+        if not _checkpoint_steps(workdir):  # nothing to resume: starts fresh, warm if asked
+            check_init_from(config, workdir)
         return "resume"
+    check_init_from(config, workdir)
     if overwrite:
         return "overwrite"
     steps = _checkpoint_steps(workdir)
@@ -418,6 +423,83 @@ def check_workdir(config, workdir: str, *, resume: bool = False,
             f"aside (to {os.path.join(workdir, '.replaced')}/) and start over, or another "
             "--workdir.")
     return "fresh"
+
+
+# --------------------------------------------------------------------------------------------
+# Warm start
+#
+# ``run.init_from`` names a run dir (its newest readable checkpoint), its checkpoints dir or one
+# step dir. A fresh run then starts from that checkpoint's policy: the params (actor, critic,
+# encoders, adaptation module) and the observation normaliser, and with ``run.init_curriculum``
+# (default) the curriculum carry (bin weights, open mask, visits, the HACL model), so that a
+# fine-tuning run keeps training where the curriculum had got to instead of re-opening it from
+# ``curriculum.vx_init``. Everything else starts as in a fresh run: the optimiser states and the
+# adaptive learning rate, the env states, the rng (``seed``), the iteration and env-step counters
+# (so the exploration-std cap ``ppo.max_std`` and the total steps are the new run's own). The
+# shapes must match the new config's (same networks, observation layout, privileged factors,
+# curriculum bins): a mismatch fails before the iteration compiles, naming the leaves. A source
+# with one seed warm-starts every seed of a ``num_seeds = S`` run; a source with S seeds, seed
+# by seed. A resumed run restores its own checkpoint; ``init_from`` only matters at its start.
+# Examples: fine-tuning with an action filter, a smoothness penalty, another robot's spec.
+
+
+def _warm_parts(config) -> tuple:
+    return ("params", "normalizer") + (("curriculum_state",) if config.run.init_curriculum
+                                       else ())
+
+
+def _check_seeds(src: str, n_src: int, n: int) -> None:
+    if n_src not in (1, n):
+        raise ValueError(f"run.init_from={src!r}: the source run has num_seeds={n_src}; a run "
+                         f"with num_seeds={n} starts from a 1-seed run or one with {n} seeds")
+
+
+def check_init_from(config, workdir: str) -> None:
+    """Refuse a ``run.init_from`` that is not a readable run / checkpoint path or that lies in
+    ``workdir`` (an overwrite would move it aside), and a seed count that cannot map; nothing
+    is read beyond the source's config and step list. ValueError names ``run.init_from``."""
+    src = config.run.init_from
+    if not src:
+        return
+    try:
+        run_dir, ck_dir, step = api.resolve_checkpoint(src)
+    except FileNotFoundError as e:
+        raise ValueError(f"run.init_from={src!r}: {str(e).split(': ', 1)[-1]}") from None
+    steps = sorted(int(d) for d in os.listdir(ck_dir) if d.isdigit())
+    if not steps or (step is not None and step not in steps):
+        raise ValueError(f"run.init_from={src!r}: no checkpoint to start from in {ck_dir}")
+    here, there = os.path.abspath(workdir), os.path.abspath(ck_dir)
+    if there == here or there.startswith(here + os.sep):
+        raise ValueError(f"run.init_from={src!r} lies inside the workdir {workdir}: warm-start "
+                         "from another run's directory")
+    if run_dir is not None:
+        _check_seeds(src, int(api.read_config(run_dir).num_seeds), int(config.num_seeds))
+
+
+def load_warm_start(config, ts_like) -> tuple:
+    """({part: arrays}, source step): the :func:`_warm_parts` of ``run.init_from``'s checkpoint
+    shaped as ``ts_like`` (the new run's abstract TrainState, ``jax.eval_shape`` of its init);
+    a 1-seed source is broadcast over the new run's seed axis."""
+    src, n = config.run.init_from, int(config.num_seeds)
+    parts = _warm_parts(config)
+    with api._checkpoint_of(src, None, 0, "run.init_from") as (manager, src_config, _, step):
+        n_src = int(src_config.num_seeds)
+        _check_seeds(src, n_src, n)
+        like = {p: getattr(ts_like, p) for p in parts}
+        if n > 1 and n_src == 1:  # the source has no seed axis
+            like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), like)
+        try:
+            got, meta = ckpt.restore_partial(manager, like, step=step)
+        except ckpt.TemplateMismatchError as e:
+            hint = (" (or --config.run.init_curriculum=False to start the curriculum afresh)"
+                    if "curriculum_state" in parts else "")
+            raise ValueError(
+                f"run.init_from={src!r}: its checkpoint does not fit this config's "
+                f"{', '.join(parts)}: {e}. Warm starts need the same networks, observation "
+                f"layout, privileged factors and curriculum bins{hint}") from None
+    if n > 1 and n_src == 1:
+        got = jax.tree.map(lambda x: np.broadcast_to(np.asarray(x), (n,) + np.shape(x)), got)
+    return got, int(meta.get("step", -1))
 
 
 def prepare_workdir(config, workdir: str, *, resume: bool = False,
@@ -474,8 +556,17 @@ def train(config, workdir: Optional[str] = None, *, resume: bool = False,
     policy_spec = api.policy_spec_json(config, trainer, env)
 
     t0 = time.time()
+    warm = None
+    if config.run.init_from and not (resume and _checkpoint_steps(workdir)):
+        # read (and shape-checked) before the init compiles: eval_shape only traces it
+        warm, warm_step = load_warm_start(config, jax.eval_shape(init, _keys(config)))
     ts = init(_keys(config))
     placement = jax.tree.map(lambda x: x.sharding, ts)
+    if warm is not None:  # placed as init's own leaves below (device_put)
+        ts = ts.replace(**warm)
+        if progress:
+            print(f"warm start: {', '.join(warm)} from {config.run.init_from} "
+                  f"(step {warm_step})")
     manager = ckpt.make_manager(os.path.join(workdir, "checkpoints"),
                                 keep=config.run.keep_checkpoints)
     done = 0

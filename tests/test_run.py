@@ -278,3 +278,76 @@ def test_overwrite_moves_any_earlier_run_aside(tmp_path):
         first.append(run.prepare_workdir(_config(), wd, overwrite=True))
     assert first[0] != first[1] and all(os.listdir(m) == ["metrics.csv"] for m in first)
     assert run.prepare_workdir(_config(), wd, overwrite=True) is None  # empty: nothing to move
+
+
+def test_warm_start_carries_the_policy_and_the_curriculum_only(uninterrupted, tmp_path):
+    """``run.init_from``: a fresh run starts from another run's params, observation normaliser
+    and (``run.init_curriculum``) curriculum carry; its optimiser, adaptive lr, env states, rng
+    and counters are a fresh run's. Then it trains (the tiny run's compiled programs)."""
+    src, a = uninterrupted["workdir"], uninterrupted["state"]
+    c = _config()
+    fresh = run.make_trainer(c)[4](run._keys(c))  # the tiny run's compiled init
+    c.run.init_from = src
+    b = run.train(c, str(tmp_path / "warm"), max_iterations=0, progress=False)["state"]
+    _assert_same_leaves(a.params, b.params)
+    _assert_same_leaves(a.normalizer, b.normalizer)
+    _assert_same_leaves(a.curriculum_state, b.curriculum_state)  # the HACL carry
+    assert not np.array_equal(np.asarray(jax.tree.leaves(a.params)[0]),
+                              np.asarray(jax.tree.leaves(fresh.params)[0]))
+    for name in ("opt_state", "adapt_opt_state", "rng", "iteration", "env_steps"):
+        _assert_same_leaves(getattr(fresh, name), getattr(b, name))
+    np.testing.assert_array_equal(np.asarray(fresh.env_state.pipeline_state.qpos),
+                                  np.asarray(b.env_state.pipeline_state.qpos))
+    c.run.init_curriculum = False
+    b = run.train(c, str(tmp_path / "policy_only"), max_iterations=0, progress=False)["state"]
+    _assert_same_leaves(a.params, b.params)
+    _assert_same_leaves(fresh.curriculum_state, b.curriculum_state)
+    c.run.init_curriculum = True
+    wd = str(tmp_path / "trained")
+    out = run.train(c, wd, max_iterations=1, progress=False)
+    assert out["iterations"] == 1 and int(out["state"].iteration) == 1
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(out["state"].params))
+    with open(os.path.join(wd, "config.json")) as f:
+        assert json.load(f)["run"]["init_from"] == src  # the provenance of the warm start
+
+
+def test_warm_start_seeds_and_refusals(uninterrupted, uninterrupted_seeds, toy, tmp_path):
+    """Seed mapping (S seeds from S, seed by seed; S seeds from 1, broadcast) on the toy env,
+    and the refusals, each naming run.init_from before anything compiles: a path that is no
+    run, a source inside the workdir, a seed count that cannot map, another network layout."""
+    two = _seeds_config()
+    two.run.init_from = uninterrupted_seeds["workdir"]
+    b = run.train(two, str(tmp_path / "s2"), max_iterations=0, progress=False)["state"]
+    _assert_same_leaves(uninterrupted_seeds["state"].params, b.params)
+    one = run.train(_config(), str(tmp_path / "one"), max_iterations=1, progress=False)["state"]
+    two.run.init_from = str(tmp_path / "one")
+    b = run.train(two, str(tmp_path / "s2b"), max_iterations=0, progress=False)["state"]
+    for s in range(2):
+        _assert_same_leaves(one.params, jax.tree.map(lambda x: x[s], b.params))
+        _assert_same_leaves(one.normalizer, jax.tree.map(lambda x: x[s], b.normalizer))
+
+    def refused(config, match, wd=str(tmp_path / "new"), paths=True):
+        if paths:  # what --validate_only runs (the paths and seeds; shapes need the trainer)
+            with pytest.raises(ValueError, match=match):
+                run.check_workdir(config, wd)
+        with pytest.raises(ValueError, match=match):
+            run.train(config, wd, progress=False)
+        assert not os.path.exists(os.path.join(wd, "checkpoints"))
+
+    c = _config()
+    c.run.init_from = str(tmp_path / "no_such_run")
+    refused(c, r"run.init_from=.*no_such_run.*is not a directory")
+    c.run.init_from = str(tmp_path)
+    refused(c, r"run.init_from=.*neither a run directory")
+    c.run.init_from = str(tmp_path / "one")
+    refused(c, r"run.init_from=.*inside the workdir", wd=str(tmp_path))
+    three = _config()
+    three.num_seeds = 3
+    three.run.init_from = uninterrupted_seeds["workdir"]
+    refused(three, r"run.init_from=.*num_seeds=2; a run with num_seeds=3")
+    c.run.init_from = uninterrupted["workdir"]  # the joystick run's networks, a toy config
+    refused(c, r"run.init_from=.*does not fit this config's params, normalizer, "
+            r"curriculum_state.*init_curriculum=False", paths=False)
+    c.run.init_from = None  # (ConfigDict refuses non-str values; a config.json may not)
+    with pytest.raises(ValueError, match=r"run.init_from: must be a path"):
+        mcfg.validate(c)
