@@ -25,12 +25,14 @@ the default pose plus the config's initial joint noise, draw ``j`` of noise seed
 the run's seed, so the seeds of an ablation are measured from the same initial states.
 
 Per robot and open bin: the curriculum's sampling probability, the fall rate, the mean
-forward speed, the mean body-frame yaw rate's error ``|w_z - cmd w_z|`` and the lateral drift
+forward speed, the mean body-frame yaw rate's error ``|w_z - cmd w_z|``, the lateral drift and
+the smoothness (``SMOOTH``: PD-target rate and vibration, as the evaluation sweep reports them)
 (the 'hacl' and 'grid' kinds; 'range' and 'uniform' draw from a box and are refused by name
 before any checkpoint is read). Summary: the fall
 rate averaged over the open bins, the same weighted by the curriculum's sampling probabilities
 (what training draws), the worst bin, how many bins reach 10 % falls, and PASS / FAIL against
-``MAX_FALL_RATE`` for the weighted and the worst-bin reading.
+``MAX_FALL_RATE`` for the weighted and the worst-bin reading; the vibration weighted the same
+way and its worst bin (a curriculum can open bins a policy reaches only by shaking its legs).
 
 Backends (``backend``)
 ---------------------
@@ -47,8 +49,8 @@ Backends (``backend``)
 Files (``<run>/curriculum_eval/``, ``<run>/curriculum_eval_mjx/`` for ``mjx``, unless
 ``out_dir``): ``curriculum_eval.json`` (settings, the bin grid, every bin's numbers, the
 summary; ``markdown(json.load(...))`` re-makes the report) and ``curriculum_eval.md`` (per
-robot the summary, then vx x wz maps of the fall rate, the forward speed and the yaw-rate
-error; closed bins are ``.``).
+robot the summary, then vx x wz maps of the fall rate, the forward speed, the yaw-rate
+error and the vibration; closed bins are ``.``).
 """
 from __future__ import annotations
 
@@ -68,6 +70,10 @@ _WHERE = {"mujoco": "in MuJoCo C on the project's model (full-body collisions)",
                  "nominal env factors)"}
 BIN_KINDS = ("hacl", "grid")  # the curricula that open bins one by one
 FILE = "curriculum_eval.json"
+# smoothness per bin (sim2sim.smoothness: PD-target rate, rad per policy step RMS; vibration,
+# the share of joint-velocity power above sim2sim.VIBRATION_HZ), both backends; None in rows
+# written before they were measured
+SMOOTH = ("target_rate", "vibration")
 
 
 def opened_commands(grid, cstate) -> Dict[str, np.ndarray]:
@@ -94,18 +100,26 @@ def summarise(rows: Sequence[Dict[str, Any]], max_fall_rate: float = MAX_FALL_RA
     prob = np.array([r["prob"] for r in rows], np.float64)
     worst = int(np.argmax(falls))
     weighted = float(np.dot(prob, falls) / prob.sum())
-    return dict(
+    out = dict(
         open_bins=len(rows), fall_rate_mean=float(falls.mean()), fall_rate_weighted=weighted,
         worst_fall_rate=float(falls[worst]), worst_command=list(rows[worst]["command"]),
         bins_at_or_above=int((falls >= max_fall_rate).sum()), max_fall_rate=max_fall_rate,
         weighted_pass=bool(weighted < max_fall_rate),
         worst_pass=bool(falls[worst] < max_fall_rate))
+    vib = [r.get("vibration") for r in rows]
+    if all(v is not None for v in vib):  # the vibration as training draws the bins, and its max
+        vib = np.array(vib, np.float64)
+        out.update(vibration_weighted=float(np.dot(prob, vib) / prob.sum()),
+                   vibration_max=float(vib.max()),
+                   vibration_max_command=list(rows[int(np.argmax(vib))]["command"]))
+    return out
 
 
 MAPS = (("fall_rate", "Fall rate (vx rows in m/s, wz columns in rad/s):", ".2f"),
         ("speed_mean", "Forward speed (m/s, body frame, mean over envs after the settle "
          "time):", ".2f"),
-        ("yaw_rate_error", "Yaw-rate error |w_z - cmd w_z| (rad/s):", ".2f"))
+        ("yaw_rate_error", "Yaw-rate error |w_z - cmd w_z| (rad/s):", ".2f"),
+        ("vibration", "Vibration (share of the joint-velocity power above 10 Hz):", ".2f"))
 
 
 def _map(rows, grid: Dict[str, Any], key: str, fmt: str) -> List[str]:
@@ -159,8 +173,16 @@ def markdown(res: Dict[str, Any], all_maps: str = "every") -> str:
             f"- worst bin: {s['worst_fall_rate']:.0%} at (vx, vy, wz) = ("
             + ", ".join(f"{v:g}" for v in s["worst_command"]) + f"); {s['bins_at_or_above']} "
             f"of {s['open_bins']} bins at >= {s['max_fall_rate']:.0%}: "
-            f"{verdict(s['worst_pass'])}", ""]
+            f"{verdict(s['worst_pass'])}"]
+        if "vibration_weighted" in s:
+            out.append(f"- vibration (share of the joint-velocity power above 10 Hz): weighted "
+                       f"{s['vibration_weighted']:.2f}, worst {s['vibration_max']:.2f} at "
+                       "(vx, vy, wz) = (" + ", ".join(f"{v:g}" for v in
+                                                      s["vibration_max_command"]) + ")")
+        out.append("")
         for key, title, fmt in MAPS:
+            if key == "vibration" and "vibration_weighted" not in s:
+                continue
             if key == "fall_rate" or all_maps == "every" or train:
                 out += [title, ""] + _map(rr["bins"], res["grid"], key, fmt) + [""]
     return "\n".join(out)
@@ -193,7 +215,9 @@ def _run_mjx(policy, settings, commands, num_envs: int):
                                key=keys[np.tile(np.arange(num_envs), len(commands))],
                                env_config=c0, obs_keys=())
     vxs = [float(c[0]) for c in commands]
-    out = [ev._robot_rows(robot, trajs[robot], cmd, vxs, settings) for robot in settings.robots]
+    out = [ev._robot_rows(robot, trajs[robot], cmd, vxs, settings,
+                          ev.eval_env_config(robot, policy.config.env, settings))
+           for robot in settings.robots]
     return out, time.time() - t
 
 
@@ -229,20 +253,22 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     opened = opened_commands(cur.grid, cstate)
     commands = [tuple(float(x) for x in c) for c in opened["commands"]]
     keys = ("fall_rate", "speed_mean", "vy_mean", "yaw_rate_error", "heading_change_deg")
+    keys += SMOOTH
     if backend == "mujoco":
         # every seed of a run is measured from the same initial states (noise draw 0)
         results = sim2sim.evaluate(
             policy, ev.mujoco_models(settings, env_cfg), commands,
             num_envs=num_envs, seconds=seconds, settle_seconds=settle_seconds, seed=0,
             threads=threads or ev.default_threads(), **ev.mujoco_fall_tests(env_cfg))
-        per_cmd = [[{k: getattr(c, k) for k in keys} for c in r.commands] for r in results]
+        per_cmd = [[{k: getattr(c, k, None) for k in keys} for c in r.commands]
+                   for r in results]
         wall = results[0].settings.get("wall_s")
     else:
         per_cmd, wall = _run_mjx(policy, settings, commands, num_envs)
     per_robot = {}
     for robot, rows in zip(settings.robots, per_cmd):
         bins = [dict(bin_id=int(b), command=list(c), prob=float(p),
-                     **{k: float(row[k]) for k in keys})
+                     **{k: None if row.get(k) is None else float(row[k]) for k in keys})
                 for b, p, c, row in zip(opened["bin_ids"], opened["prob"], commands, rows)]
         per_robot[robot] = dict(bins=bins, summary=summarise(bins))
     res = dict(run=os.path.abspath(run), seed=seed, checkpoint_step=ck_step,

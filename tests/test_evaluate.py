@@ -679,7 +679,8 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
 
     run, _ = evaluated
     out = str(tmp_path / "ce")
-    res = ce.evaluate(run["workdir"], robots=("go1", "a1"), num_envs=2, seconds=1.0,
+    # (1.2 s after the settle time: the smoothness needs sim2sim.SMOOTH_MIN_S)
+    res = ce.evaluate(run["workdir"], robots=("go1", "a1"), num_envs=2, seconds=1.4,
                       settle_seconds=0.2, out_dir=out)
     cur, cs, step = api.load_curriculum(run["workdir"])
     assert res["checkpoint_step"] == step and res["train_robot"] == "go1"
@@ -696,8 +697,8 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
     md = open(os.path.join(out, "curriculum_eval.md")).read()
     assert md == res["markdown"] == ce.markdown(stored)  # the JSON re-makes the report
     assert "**go1** (the training robot)" in md and "**a1**" in md
-    assert md.count("| vx \\ wz |") == 6  # 3 maps per robot
-    assert ce.markdown(stored, all_maps="train").count("| vx \\ wz |") == 4  # a1: falls only
+    assert md.count("| vx \\ wz |") == 8  # 4 maps per robot
+    assert ce.markdown(stored, all_maps="train").count("| vx \\ wz |") == 5  # a1: falls only
     # the maps show the open cells only: as many rows as open vx cells, '.' in closed ones
     n_vx = len({b["command"][0] for b in res["robots"]["go1"]["bins"]})
     fall_map = md.split("Fall rate (vx rows")[1].split("\n\n")[1].splitlines()
@@ -706,17 +707,31 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
     # the policy's float32 batch is another size, so its actions differ in the last bits)
     policy = api.load_policy(run["workdir"])
     term = policy.config.env.termination
-    settings = ev.Settings(robots=("a1",), speeds=(0.0,), num_envs=2, seconds=1.0,
+    settings = ev.Settings(robots=("a1",), speeds=(0.0,), num_envs=2, seconds=1.4,
                            settle_seconds=0.2, backend="mujoco")
     (direct,) = sim2sim.evaluate(
         policy, ev.mujoco_models(settings, policy.config.env),
-        [tuple(cur.grid.centers()[ids[-1]])], num_envs=2, seconds=1.0, settle_seconds=0.2,
+        [tuple(cur.grid.centers()[ids[-1]])], num_envs=2, seconds=1.4, settle_seconds=0.2,
         seed=0, min_height=term.min_base_height, max_tilt_deg=float(np.degrees(term.max_tilt)),
         contact_bodies=tuple(term.contact_bodies))
     last = res["robots"]["a1"]["bins"][-1]
     assert last["speed_mean"] == pytest.approx(direct.commands[0].speed_mean, abs=1e-6)
     assert last["yaw_rate_error"] == pytest.approx(direct.commands[0].yaw_rate_error, abs=1e-6)
     assert last["fall_rate"] == direct.commands[0].fall_rate
+    assert last["vibration"] == pytest.approx(direct.commands[0].vibration, abs=1e-6)
+    assert last["target_rate"] == pytest.approx(direct.commands[0].target_rate, abs=1e-6)
+    s = res["robots"]["a1"]["summary"]
+    vib = [b["vibration"] for b in res["robots"]["a1"]["bins"]]
+    assert s["vibration_max"] == max(vib) and min(vib) <= s["vibration_weighted"] <= max(vib)
+    assert "- vibration (share of the joint-velocity power above 10 Hz): weighted" in md
+    # a report written before the smoothness was measured still renders, without it
+    for rr in stored["robots"].values():
+        for b in rr["bins"]:
+            del b["target_rate"], b["vibration"]
+        rr["summary"] = ce.summarise(rr["bins"])
+    assert "vibration" not in ce.summarise(stored["robots"]["a1"]["bins"])
+    assert ce.markdown(stored).count("| vx \\ wz |") == 6 and "Vibration" not in ce.markdown(
+        stored)
     # bad numbers and robots fail before any path is read; a curriculum without bins to open
     # before any checkpoint is
     with pytest.raises(ValueError, match="eval.robots: unknown robot 'b2'"):
@@ -738,7 +753,8 @@ def test_curriculum_eval_mjx_backend_wiring(evaluated, tmp_path, monkeypatch):
     made-up trajectory (the rollout itself is tests/test_api.py's): one call for all robots,
     commands bin-major (num_envs rows per open bin, the bin's centre), env j of every bin
     reset from key j of PRNGKey(0), and each bin's numbers those of its own rows (a fall in
-    env 1 of every other bin, speeds and yaw rates the rows' own); mjx-only bad input."""
+    env 1 of every other bin, speeds and yaw rates the rows' own, joints shaking at 20 Hz in
+    every other bin and swinging at 2 Hz in the rest); mjx-only bad input."""
     from types import SimpleNamespace
 
     from mcarl import curriculum_eval as ce
@@ -746,7 +762,7 @@ def test_curriculum_eval_mjx_backend_wiring(evaluated, tmp_path, monkeypatch):
     run, _ = evaluated
     cur, cs, _ = api.load_curriculum(run["workdir"])
     ids = np.flatnonzero(cs.open)
-    n, T, dt = 3, 50, 0.02
+    n, T, dt = 3, 70, 0.02  # 1.2 s after the settle time: smoothness measured
     calls = []
 
     def fake(policy, robots, *, commands, num_envs, steps, key, env_config, obs_keys):
@@ -766,9 +782,14 @@ def test_curriculum_eval_mjx_backend_wiring(evaluated, tmp_path, monkeypatch):
                 term[30, b * n + 1] = dones[30, b * n + 1] = 1
             quat = np.zeros((T, N, 4))
             quat[..., 0] = 1.0
+            hz = np.where(np.arange(N) // n % 2 == 1, 20.0, 2.0)  # odd bins shake
+            qvel = np.zeros((T, N, 18))
+            qvel[..., 6:] = np.sin(2 * np.pi * hz[None, :, None] * dt * np.arange(T)[
+                :, None, None])
             out[robot] = SimpleNamespace(base_lin_vel=lin, base_ang_vel=ang, dones=dones,
                                          terminated=term, qpos=np.concatenate(
-                                             [np.zeros((T, N, 3)), quat], -1), dt=dt)
+                                             [np.zeros((T, N, 3)), quat], -1), dt=dt,
+                                         qvel=qvel, actions=np.zeros((T, N, 12)))
         return out
 
     monkeypatch.setattr(api, "rollout_robots", fake)
@@ -791,6 +812,8 @@ def test_curriculum_eval_mjx_backend_wiring(evaluated, tmp_path, monkeypatch):
             assert row["speed_mean"] == pytest.approx(0.5 * vx + 0.1 * r_i, abs=1e-6)
             assert row["vy_mean"] == pytest.approx(0.02)
             assert row["yaw_rate_error"] == pytest.approx(0.3, abs=1e-6)
+            assert row["target_rate"] == pytest.approx(0.0)  # zero actions
+            assert (row["vibration"] > 0.9) if b % 2 else (row["vibration"] < 0.1)
     assert os.path.isfile(tmp_path / "mjx" / "curriculum_eval.json")
     with pytest.raises(ValueError, match="backend: 'brax'; allowed"):
         ce.evaluate(run["workdir"], backend="brax")
