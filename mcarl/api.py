@@ -617,9 +617,9 @@ def _scan_rollout(e, spec: Optional[PolicySpec], n: int, obs_keys: Tuple[str, ..
     """The rollout of ``n`` envs of env ``e`` (traceable): reset from the per-env keys ``key``
     [n, 2] (``_env_keys``), then one ``lax.scan`` over ``commands`` [T, n, 3] (written into the
     state before every step). ``heading_hold``: the gain of an operator's heading loop
-    (``sim2sim.heading_hold_commands`` with ``xp=jnp``): the command written before step t has the correction
-    for the heading after t steps against the start heading plus cmd_wz t dt; the trajectory
-    keeps the commands given."""
+    (``sim2sim.heading_hold_commands`` with ``xp=jnp``): the command written before step t
+    has the correction for the heading after t steps against the start heading plus
+    cmd_wz t dt; the trajectory keeps the commands given."""
     has_policy = spec is not None
     policy = Policy(params=params, normalizer=normalizer, spec=spec) if has_policy else None
     reset = jax.vmap(e.reset)

@@ -664,7 +664,8 @@ def _nonfinite_error(bad: int, done: int, k: int, ts, m, last_saved: Optional[in
 
 def _postfix(sc: Dict[str, np.ndarray]) -> Dict[str, str]:
     keys = [("episode_return", "ret"), ("r_lin", "lin"), ("r_ang", "ang"),
-            ("env/forward_speed", "vx"), ("curriculum/vx_max", "vx_max"), ("env_steps_per_s", "sps")]
+            ("env/forward_speed", "vx"), ("curriculum/vx_max", "vx_max"),
+            ("env_steps_per_s", "sps")]
     out = {}
     for k, short in keys:
         if k in sc:

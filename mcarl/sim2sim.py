@@ -1751,8 +1751,8 @@ def sim2sim(policy, robot: Optional[str] = None, *, mjcf=None, joint_map=None, m
         policy = load_bundle(policy)
     vectors = (policy.model_kwargs(robot, morph, ctrl) if isinstance(policy, BundlePolicy)
                else dict(robot="go1" if robot is None else robot, morph=morph, ctrl=ctrl))
-    mm = prepare_model(**vectors, mjcf=mjcf, joint_map=joint_map, options=options, collisions=collisions, frictionloss=frictionloss,
-                       model_edit=model_edit)
+    mm = prepare_model(**vectors, mjcf=mjcf, joint_map=joint_map, options=options,
+                       collisions=collisions, frictionloss=frictionloss, model_edit=model_edit)
     return evaluate(policy, [mm], commands, num_envs=num_envs, seconds=seconds,
                     settle_seconds=settle_seconds, seed=seed, threads=threads,
                     joint_noise=joint_noise, init_qpos=init_qpos, init_qvel=init_qvel,
