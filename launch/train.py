@@ -52,6 +52,8 @@ def main(argv):
                                  overwrite=_OVERWRITE.value)
         said = {"fresh": "a fresh start", "resume": "resumes with this config",
                 "overwrite": "the earlier run would be moved aside"}[what]
+        if config.run.init_from and what != "resume":
+            said += f", warm-started from {config.run.init_from}"
         print(f"config valid: variant {config.variant}, scale {config.scale}; {workdir}: {said}")
         return
 
