@@ -30,6 +30,10 @@ Scales:
   plot; 27-36 min measured and projected on the 2-core machines used, runs/qs18, runs/qs19).
 * ``long``: CPU, 512 envs and 16M steps (~3 h on 2 cores: 8.3 s per 12,288-step iteration, runs/long_p3).
 * ``paper``: the paper's 4000 envs (4096 here: a power of two shards evenly) and 400M steps.
+
+Fine-tuning (:func:`finetune`, ``configs/finetune.py``): a trained run's policy, normaliser and
+curriculum carry (``run.init_from``, required) trained 3M more env steps with the actions
+low-passed (``env.action_filter`` 0.5) and the integrated heading error rewarded.
 """
 from __future__ import annotations
 
@@ -333,6 +337,29 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
     return c
 
 
+def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """The fine-tuning recipe on ``c`` (the trained run's variant and scale, so that the
+    networks match): a warm start from ``run.init_from`` (a placeholder: a config without it
+    fails validation naming the field), 3M env steps with ``env.action_filter = 0.5`` (the
+    deploy bundle applies the same filter) and ``rewards.scales.heading = 1.0``, the
+    exploration-std cap held at the scale's final value.
+
+    Measured (docs/results_notes.md, "Fine-tuning long_zero's policy"; one seed): from
+    runs/long_zero, Mini Cheetah's share of joint-velocity power above 10 Hz fell from 0.87 to
+    0.27 on its nominal model, the 28-cell MuJoCo C grid went from 316 to 324 of 336 entries
+    met (Mini Cheetah 66 -> 74), Go1 / Go2 / A1 stand at a zero command within 10 deg and
+    0.05 m/s in every cell, and the 1.0 m/s overshoot went (Go1 1.19 -> 1.05 m/s). Not
+    adopted from scratch: at 0.3 the filter stopped Mini Cheetah learning to walk (long_f03).
+    """
+    c.run.init_from = placeholder(str)
+    c.total_env_steps = 3_000_000
+    c.env.action_filter = 0.5
+    c.env.rewards.scales.heading = 1.0
+    if c.ppo.max_std:
+        c.ppo.max_std = (c.ppo.max_std[1], c.ppo.max_std[1])
+    return c
+
+
 def _require(cond: bool, field: str, msg: str) -> None:
     if not cond:
         raise ValueError(f"{field}: {msg}")
@@ -383,6 +410,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
     _int_at_least(c, "total_env_steps")
     for name in ("checkpoint_every", "keep_checkpoints", "log_every", "iterations_per_call"):
         _int_at_least(c, f"run.{name}")
+    _require(c.run.get("init_from", "") is not None, "run.init_from",
+             "this config fine-tunes a trained run (a warm start): pass "
+             "--config.run.init_from=<its run dir or checkpoint step dir>")
     _require(isinstance(c.run.get("init_from", ""), str), "run.init_from",
              f"must be a path (str; '' = no warm start), got {c.run.get('init_from')!r}")
     _require(isinstance(c.run.get("init_curriculum", True), bool), "run.init_curriculum",

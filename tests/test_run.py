@@ -13,6 +13,7 @@ import json
 import os
 
 import jax
+import ml_collections
 import numpy as np
 import pytest
 
@@ -348,6 +349,44 @@ def test_warm_start_seeds_and_refusals(uninterrupted, uninterrupted_seeds, toy, 
     c.run.init_from = uninterrupted["workdir"]  # the joystick run's networks, a toy config
     refused(c, r"run.init_from=.*does not fit this config's params, normalizer, "
             r"curriculum_state.*init_curriculum=False", paths=False)
-    c.run.init_from = None  # (ConfigDict refuses non-str values; a config.json may not)
+    c.run = ml_collections.ConfigDict(dict(c.run.to_dict(), init_from=3))  # as a JSON may say
     with pytest.raises(ValueError, match=r"run.init_from: must be a path"):
         mcfg.validate(c)
+
+
+def test_finetune_config_needs_its_source(uninterrupted, tmp_path):
+    """configs/finetune.py (mcarl.config.finetune): the recipe's fields on the source's variant
+    and scale; without --config.run.init_from the launch fails naming the field, with it
+    --validate_only accepts a warm start (the CLI path of the placeholder)."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location(
+        "finetune_cfg", os.path.join(repo, "configs", "finetune.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    c = mod.get_config("p4,quickstart")
+    base = mcfg.make("p4", "quickstart")
+    assert (c.variant, c.scale, c.total_env_steps) == ("p4", "quickstart", 3_000_000)
+    assert c.env.action_filter == 0.5 and c.env.rewards.scales.heading == 1.0
+    assert tuple(c.ppo.max_std) == (base.ppo.max_std[1],) * 2
+    assert c.network.to_dict() == base.network.to_dict()  # the source's networks
+    with pytest.raises(ValueError, match=r"run.init_from: this config fine-tunes a trained run"):
+        mcfg.validate(c)
+    c.run.init_from = uninterrupted["workdir"]
+    mcfg.validate(c)
+
+    def launch(*extra):
+        return subprocess.run(
+            [sys.executable, os.path.join(repo, "launch", "train.py"),
+             f"--config={os.path.join(repo, 'configs', 'finetune.py')}:p3,test",
+             f"--workdir={tmp_path / 'ft'}", "--validate_only", *extra],
+            capture_output=True, text=True, timeout=300)
+
+    out = launch()
+    assert out.returncode != 0 and "run.init_from: this config fine-tunes" in out.stderr
+    out = launch(f"--config.run.init_from={uninterrupted['workdir']}")
+    assert out.returncode == 0, out.stderr
+    assert "a fresh start, warm-started from" in out.stdout
