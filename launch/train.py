@@ -6,8 +6,8 @@
     python launch/train.py --config=configs/p3.py --workdir=runs/p3 --resume   # continue a run
     python launch/train.py --config=configs/p3.py --workdir=runs/p3 --overwrite  # start over
     python launch/train.py --config=configs/p3.py:long --config.ppo.num_envs=7 --validate_only
-    python launch/train.py --config=configs/p3.py:long --workdir=runs/p3_ft \
-        --config.run.init_from=runs/p3 --config.env.action_filter=0.5  # warm start: fine-tune
+    python launch/train.py --config=configs/finetune.py --workdir=runs/p3_ft \
+        --config.run.init_from=runs/p3_long  # fine-tune a trained run (a warm start)
 
 Writes ``<workdir>/config.json``, ``metrics.csv``, TensorBoard events under ``tb/`` and orbax
 checkpoints of the whole train state under ``checkpoints/``. Invalid configs fail before any
