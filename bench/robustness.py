@@ -70,8 +70,9 @@ per robot and command: forward speed / fall rate, and at command 0 the mean |vy|
 share of envs per robot and command: the grid's fall rule is the issue's height and tilt test,
 so a robot dragging a hip is not a fall here, while the env and launch/evaluate.py end the
 episode there; then the vibration per cell, robot and walking command: the share of the
-joint-velocity power above 10 Hz, sim2sim's smoothness metric) and ``<out>/grid.png`` (speed /
-command and fall rate heat maps).
+joint-velocity power above 10 Hz, sim2sim's smoothness metric; then the torque saturation:
+the share of the time the most saturated motor holds its torque limit) and ``<out>/grid.png``
+(speed / command and fall rate heat maps).
 
     python bench/robustness.py --run=runs/quickstart                    # all cells, 4 robots
     python bench/robustness.py --run=runs/quickstart --robots=go1 --cells=nominal,damping_0
@@ -259,6 +260,7 @@ def grid_markdown(grid: dict, robots, commands) -> str:
         lines.append("| " + " | ".join(row) + " |")
     lines += contact_markdown(grid, robots, commands)
     lines += vibration_markdown(grid, robots, commands)
+    lines += saturation_markdown(grid, robots, commands)
     return "\n".join(lines) + "\n"
 
 
@@ -266,19 +268,37 @@ def vibration_markdown(grid: dict, robots, commands) -> list:
     """Lines of the vibration table (sim2sim ``vibration``: the share of joint-velocity power
     above 10 Hz, mean over the envs; a clean trot < 0.1, a policy walking by vibrating ~0.9)
     per cell at the walking commands; [] for grids written before sim2sim recorded it."""
+    return _walking_table(
+        grid, robots, commands, "vibration",
+        "Vibration: the share of the joint-velocity power above 10 Hz (mean over the envs, "
+        "after the settle and before a fall; a clean 3 Hz trot < 0.1, a gait made of 10-25 Hz "
+        "shaking ~0.9; sim2sim module docstring):")
+
+
+def saturation_markdown(grid: dict, robots, commands) -> list:
+    """Lines of the torque-saturation table (sim2sim ``torque_saturation``: the share of the
+    time the most saturated motor holds its torque limit, mean over the envs) per cell at the
+    walking commands; [] for grids written before sim2sim recorded it."""
+    return _walking_table(
+        grid, robots, commands, "torque_saturation",
+        "Torque saturation: the share of the time the most saturated of the 12 motors holds "
+        "its torque limit (counted per physics step, mean over the envs, after the settle and "
+        "before a fall; sim2sim module docstring):")
+
+
+def _walking_table(grid: dict, robots, commands, key: str, intro: str) -> list:
+    """Lines of a table of the sim2sim per-command metric ``key`` per cell, robot and walking
+    command; [] if no cell recorded it."""
     walk = [i for i, v in enumerate(commands) if v > 0]
     rows, seen = [], False
     for name, cell in grid["cells"].items():
-        vals = [cell["robots"][rb]["commands"][i].get("vibration") for rb in robots
-                for i in walk]
+        vals = [cell["robots"][rb]["commands"][i].get(key) for rb in robots for i in walk]
         seen |= any(v is not None for v in vals)
         rows.append(_row(name, vals, "{:.2f}"))
     if not seen:
         return []
-    return _table("Vibration: the share of the joint-velocity power above 10 Hz (mean over the "
-                  "envs, after the settle and before a fall; a clean 3 Hz trot < 0.1, a gait "
-                  "made of 10-25 Hz shaking ~0.9; sim2sim module docstring):",
-                  ["cell"] + [f"{rb} {commands[i]:g}" for rb in robots for i in walk], rows)
+    return _table(intro, ["cell"] + [f"{rb} {commands[i]:g}" for rb in robots for i in walk],
+                  rows)
 
 
 def _row(name: str, vals, fmt: str) -> str:

@@ -136,6 +136,10 @@ step), and the vibration = the fraction of the joint-velocity power (per joint, 
 above ``VIBRATION_HZ`` (10 Hz; a 3 Hz trot and its first two harmonics lie below it, the
 policy's 25 Hz Nyquist above). A policy that walks by vibrating scores near 1 (every policy
 of runs/long2 ... long_zero did on Mini Cheetah's model: 0.85-0.93), a clean gait below 0.1.
+And the torque saturation: the share of the valid time (counted per physics step) that the
+most saturated of the 12 motors spends at its torque limit (the PD actuator's forcerange), and
+which joint that is: a gait that needs more than the motors give, as on a robot whose joints
+are damped beyond its torque budget, shows here before it shows as slow walking or a fall.
 
 Pushes (``push=Push(time_s, speed, angle_deg=None)``): at ``time_s`` the base's horizontal
 velocity jumps by ``speed`` m/s, the envs of a command pushed from spread directions (n = 4:
@@ -952,6 +956,12 @@ class _Batch:
         self.offsets = np.stack([self.models[k].offsets for k in self.model_of])
         self.fixed = io.fixed_obs([self.models[k].morph for k in self.model_of], ctrl_vecs,
                                   [self.models[k].robot for k in self.model_of])
+        # torque saturation: each model's 12 force limits (the PD actuators' forcerange), and
+        # per env and motor the physics steps of its last policy step spent at that limit
+        self.limits = [np.minimum(-mm.model.actuator_forcerange[mm.actuators, 0],
+                                  mm.model.actuator_forcerange[mm.actuators, 1])
+                       for mm in self.models]
+        self.at_limit = np.zeros((self.N, 12))
 
     def raw_obs(self, last_action, commands=None) -> Dict[str, np.ndarray]:
         """The policy's state inputs of every env (float32) from the raw rows; ``commands``
@@ -991,18 +1001,23 @@ class _Batch:
     def step_envs(self, idx, targets, bad) -> None:
         """Advance envs ``idx`` one policy step with the model's actuator inputs ``targets``
         [N, 12] (PD position targets, written to ``data.ctrl`` after the model's ``hold``
-        latency steps); marks divergence in ``bad`` (runs in worker threads: mj_step releases
+        latency steps); marks divergence in ``bad``; counts in ``at_limit`` the physics steps
+        at which each motor's force sat at its limit (runs in worker threads: mj_step releases
         the GIL)."""
         for i in idx:
             k = self.model_of[i]
             mm = self.models[k]
-            d = self.datas[i]
-            hold = self.hold[k]
-            if hold > 0:  # data.ctrl still holds the previous policy step's targets
-                mujoco.mj_step(mm.model, d, nstep=hold)
-            d.ctrl[mm.actuators] = targets[i]
-            if self.substeps[k] > hold:
-                mujoco.mj_step(mm.model, d, nstep=self.substeps[k] - hold)
+            m, d, acts, limit = mm.model, self.datas[i], mm.actuators, self.limits[k]
+            hold, n = self.hold[k], self.substeps[k]
+            sat = self.at_limit[i]
+            sat[:] = 0.0
+            for s in range(n):  # one physics step at a time: the force of each is counted
+                if s == hold:  # until then data.ctrl holds the previous policy step's targets
+                    d.ctrl[acts] = targets[i]
+                mujoco.mj_step(m, d)
+                sat += np.abs(d.actuator_force[acts]) >= limit
+            if hold >= n:
+                d.ctrl[acts] = targets[i]
             if any(d.warning[w].number for w in _BAD_WARNINGS) or not _read(mm, d, self.raw[i]):
                 bad[i] = True
 
@@ -1154,6 +1169,9 @@ class CommandStats:
     # results written before these existed); per env in per_env "target_rate", "vibration"
     target_rate: Optional[float] = None  # rad per policy step, RMS
     vibration: Optional[float] = None    # fraction of joint-velocity power above VIBRATION_HZ
+    # share of the valid time the most saturated motor held its torque limit (mean over envs
+    # with enough valid steps; per env in per_env "torque_saturation", its "saturated_joint")
+    torque_saturation: Optional[float] = None
 
 
 @dataclasses.dataclass
@@ -1178,7 +1196,7 @@ class Sim2SimResult:
         heads = ["cmd (vx, vy, wz)", "vx (m/s)", "vy (m/s)", "yaw-rate err (rad/s)",
                  "heading change (deg)", "fall rate", "time to fall (s)", "fall causes",
                  (" / ".join(watch) if watch else "body") + " on floor",
-                 "PD-target rate (rad)", "vibration"]
+                 "PD-target rate (rad)", "vibration", "torque at limit (worst motor)"]
         lines = []
         if title:
             s = self.settings
@@ -1198,11 +1216,12 @@ class Sim2SimResult:
             touch = "-" if c.touch_rate is None else f"{c.touch_rate:.2f}"
             rate = "-" if c.target_rate is None else f"{c.target_rate:.3f}"
             vib = "-" if c.vibration is None else f"{c.vibration:.2f}"
+            sat = "-" if c.torque_saturation is None else f"{c.torque_saturation:.2f}"
             lines.append(
                 f"| ({cmd}) | {c.speed_mean:.2f} ± {c.speed_std:.2f} | {c.vy_mean:+.2f} ± "
                 f"{c.vy_std:.2f} | {c.yaw_rate_error:.2f} | {c.heading_change_deg:+.1f} ± "
                 f"{c.heading_change_std_deg:.1f} | {c.fall_rate:.2f} | {ttf} | "
-                f"{causes_text(c.fall_causes)} | {touch} | {rate} | {vib} |")
+                f"{causes_text(c.fall_causes)} | {touch} | {rate} | {vib} | {sat} |")
         return "\n".join(lines) + "\n"
 
     __str__ = markdown
@@ -1264,16 +1283,34 @@ def smoothness(target, qd, start: int, end, dt: float):
     return rate, vib
 
 
+def torque_saturation(at_limit, valid_steps, dt: float):
+    """Per env (the share of the valid time its most saturated motor spent at its torque
+    limit, that motor's joint name or None if none reached it), (None, None) where fewer than ``SMOOTH_MIN_S`` seconds are
+    valid: ``at_limit`` [n, 12] the per-step shares of physics steps at the limit summed over
+    the ``valid_steps`` [n] valid policy steps (``evaluate``)."""
+    share, joint = [], []
+    for row, v in zip(np.asarray(at_limit, np.float64), np.asarray(valid_steps, int)):
+        if v * dt < SMOOTH_MIN_S:
+            share.append(None)
+            joint.append(None)
+            continue
+        j = int(np.argmax(row))
+        share.append(float(row[j] / v))
+        joint.append(LEG_JOINTS[j] if row[j] > 0 else None)  # None: no motor saturated
+    return share, joint
+
+
 def _mean_known(xs):
     xs = [x for x in xs if x is not None]
     return float(np.mean(xs)) if xs else None
 
 
 def _command_stats(cmd, stats, fall_time, diverged, cause=None, touch_time=None,
-                   smooth=None) -> CommandStats:
+                   smooth=None, saturation=None) -> CommandStats:
     """``cause``: [n] index into FALL_CAUSES at the fall (-1: none); ``touch_time``: [n] s of
     the first watched-body floor contact (NaN: none), None where no body was watched;
-    ``smooth``: ``smoothness``'s (rates, vibrations) or None."""
+    ``smooth``: ``smoothness``'s (rates, vibrations) or None; ``saturation``:
+    ``torque_saturation``'s (shares, joints) or None."""
     fell = np.asarray(stats["fell"], bool)
     ft = [float(t) if f else None for f, t in zip(fell, fall_time)]
     n = len(fell)
@@ -1305,6 +1342,10 @@ def _command_stats(cmd, stats, fall_time, diverged, cause=None, touch_time=None,
                                           vibration=_mean_known(smooth[1]))))
     if smooth is not None:
         out.per_env.update(target_rate=list(smooth[0]), vibration=list(smooth[1]))
+    if saturation is not None:
+        out.torque_saturation = _mean_known(saturation[0])
+        out.per_env.update(torque_saturation=list(saturation[0]),
+                           saturated_joint=list(saturation[1]))
     return out
 
 
@@ -1520,6 +1561,10 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
     rec["quat"] = np.zeros((T, N, 4))
     rec_target = np.zeros((T, N, 12), np.float32)
     rec_qd = np.zeros((T, N, 12), np.float32)
+    # per env and motor, the share of each valid policy step's physics steps at the torque
+    # limit, summed over the valid steps (from the settle to the fall, excluded, or the end)
+    sat_sum = np.zeros((N, 12))
+    substeps = np.array([B.substeps[k] for k in B.model_of], np.float64)[:, None]
     fell_at = np.full(N, -1)
     cause_at = np.full(N, -1)  # index into FALL_CAUSES
     touch_at = np.full(N, -1)  # first policy step with a watched geom below the floor
@@ -1574,6 +1619,8 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
                 cause_at[fall & test] = i  # the first test in FALL_CAUSES order wins
             fell_at[fall] = t
             alive &= ~fall
+            if t >= settle:
+                sat_sum[alive] += B.at_limit[alive] / substeps[alive]
             rec["vx"][t], rec["vy"][t], rec["wz"][t] = v_base[:, 0], v_base[:, 1], w_base[:, 2]
             rec["quat"][t] = quat
             rec_target[t], rec_qd[t] = target, B.raw[:, _QD]
@@ -1617,9 +1664,10 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             # valid steps: from the settle to the fall (excluded) or the end
             end = np.where(fell_at[sl] >= 0, fell_at[sl], T)
             smooth = smoothness(rec_target[:, sl], rec_qd[:, sl], settle, end, dt)
+            sat = torque_saturation(sat_sum[sl], end - settle, dt)
             per_cmd.append(_command_stats(cmds[c], stats, fall_time[sl], diverged[sl],
                                           cause_at[sl], touch_time if watched[k] else None,
-                                          smooth))
+                                          smooth, sat))
         settings = dict(mm.options(), substeps=B.substeps[k], policy_dt=dt, num_envs=num_envs,
                         seconds=float(seconds), settle_seconds=float(settle_seconds),
                         seed=int(seed), joint_noise=jn, min_height=float(min_height),

@@ -57,3 +57,15 @@ def test_vibration_table_only_for_grids_that_recorded_it():
     start = next(i for i, l in enumerate(lines) if l.startswith("Vibration"))
     assert lines[start + 2:] == ["| cell | go1 1.5 |", "|---|---|", "| nominal | 0.04 |",
                                  "| damping_2 | - |"]
+
+
+def test_saturation_table_after_the_vibration_table():
+    g = _grid((0.0, 0.0), (0.0, 0.0))
+    assert "Torque saturation" not in robustness.grid_markdown(g, ["go1"], (0.0, 1.5))
+    go1 = g["cells"]["nominal"]["robots"]["go1"]["commands"][1]
+    go1["vibration"], go1["torque_saturation"] = 0.04, 0.31
+    lines = robustness.grid_markdown(g, ["go1"], (0.0, 1.5)).splitlines()
+    start = next(i for i, l in enumerate(lines) if l.startswith("Torque saturation"))
+    assert start > next(i for i, l in enumerate(lines) if l.startswith("Vibration"))
+    assert lines[start + 2:] == ["| cell | go1 1.5 |", "|---|---|", "| nominal | 0.31 |",
+                                 "| damping_2 | - |"]

@@ -22,6 +22,8 @@
   ``mj_geomDistance`` < 0 per env; a robot started upside down falls with it, not without;
   without it the default ``watch_bodies`` still record the touch (time, rate) and the tilt
   test names itself as the fall's cause.
+* Smoothness and torque saturation: known signals, and a rollout's readings against its
+  ``trace`` (the saturation counted again by replaying the targets one ``mj_step`` at a time).
 
 One MJX rollout and batches of 4 envs (one jitted policy step) are shared by all tests.
 """
@@ -499,9 +501,9 @@ def test_trunk_contact_is_a_fall_only_when_asked(policy):
     # upside down from the start: the tilt test fires first (no contact yet)
     assert tilt.commands[0].fall_causes == {"tilt": 1}
     assert tilt.commands[0].time_to_fall_s == pytest.approx(DT)
-    # fell before touching; then the smoothness columns: too few valid steps for them
-    assert tilt.markdown().rstrip().endswith("| tilt 1 | 0.00 | - | - |")
-    assert off.markdown().rstrip().endswith("| - | - | 1.00 | - | - |")
+    # fell before touching; then the smoothness and saturation columns: too few valid steps
+    assert tilt.markdown().rstrip().endswith("| tilt 1 | 0.00 | - | - | - |")
+    assert off.markdown().rstrip().endswith("| - | - | 1.00 | - | - | - |")
     assert "| trunk / hip on floor |" in off.markdown()  # the column names the watched kinds
     assert "| body on floor |" in blind.markdown() and "trunk / hip" not in blind.markdown()
     for field in ("contact_bodies", "watch_bodies"):
@@ -547,3 +549,55 @@ def test_smoothness_of_a_rollout_matches_its_trace(policy):
     assert c.per_env["vibration"][0] == pytest.approx(vib[0], abs=1e-4)
     assert c.target_rate == c.per_env["target_rate"][0]
     assert "PD-target rate" in res.markdown()
+
+
+def _replay(mm, q_target, end):
+    """The actuator forces [steps, 12] of every physics step of replaying the PD targets
+    ``q_target`` [T, 12] (policy convention) on a fresh MjData of ``mm`` for ``end`` policy
+    steps from its standing state (``evaluate``'s start with no joint noise)."""
+    m, d = mm.model, mujoco.MjData(mm.model)
+    d.qpos[:] = mm.standing_qpos
+    d.ctrl[mm.actuators] = mm.joint_qpos(mm.q_default)
+    mujoco.mj_forward(m, d)
+    forces = []
+    for t in range(end):
+        d.ctrl[mm.actuators] = mm.joint_qpos(q_target[t])
+        for _ in range(mm.substeps(DT)):
+            mujoco.mj_step(m, d)
+            forces.append(d.actuator_force[mm.actuators].copy())
+    return np.array(forces)
+
+
+def test_torque_saturation_counts_every_physics_step(policy):
+    """``evaluate``'s torque saturation (the worst motor's share of the valid time at its
+    force limit, and which joint) equals a count made by replaying the rollout's PD targets
+    (``trace``: the same rollout) one ``mj_step`` at a time on a fresh MjData, reading
+    ``actuator_force`` against ``actuator_forcerange``. The torque limits are cut to the 60th
+    percentile of the forces the policy uses on the model's own limits, so some motor saturates
+    part of the time; on the own limits none does."""
+    kw = dict(num_envs=1, seconds=SECONDS, settle_seconds=SETTLE, joint_noise=0.0)
+    T, settle = int(round(SECONDS / DT)), int(round(SETTLE / DT))
+    own = s2s.prepare_model("go1")
+    tr = s2s.trace(policy, own, COMMANDS[1:2], seconds=SECONDS, joint_noise=0.0)
+    n = own.substeps(DT)
+    used = np.abs(_replay(own, tr["q_target"][0], T)[settle * n:]).reshape(-1, 4, 3)
+    ctrl = systems.robot_vectors("go1")[1].copy()
+    ctrl[5:8] = np.percentile(used, 60, axis=(0, 1))  # hip, thigh, calf (LEG_JOINTS order)
+    weak = s2s.prepare_model("go1", ctrl=ctrl)
+    res_weak, res_own = s2s.evaluate(policy, [weak, own], COMMANDS[1:2], **kw)
+    c = res_weak.commands[0]
+    fall = c.per_env["fall_time_s"][0]
+    end = T if fall is None else int(round(fall / DT)) - 1
+    assert (end - settle) * DT >= s2s.SMOOTH_MIN_S, "the weak Go1 fell too early to measure"
+    tr = s2s.trace(policy, weak, COMMANDS[1:2], seconds=SECONDS, joint_noise=0.0)
+    forces = _replay(weak, tr["q_target"][0], end)[settle * n:]
+    share = np.mean(np.abs(forces) >= weak.model.actuator_forcerange[weak.actuators, 1], axis=0)
+    assert share.max() > 0.02
+    assert c.per_env["torque_saturation"][0] == pytest.approx(share.max(), abs=1e-9)
+    assert c.per_env["saturated_joint"][0] == s2s.LEG_JOINTS[int(np.argmax(share))]
+    assert c.torque_saturation == c.per_env["torque_saturation"][0]
+    assert res_own.commands[0].torque_saturation == 0.0
+    assert res_own.commands[0].per_env["saturated_joint"] == [None]
+    assert "torque at limit" in res_weak.markdown()
+    # too few valid steps: no reading
+    assert s2s.torque_saturation(np.ones((1, 12)), [10], DT) == ([None], [None])
