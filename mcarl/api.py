@@ -76,7 +76,7 @@ import numpy as np
 
 __all__ = ["Policy", "PolicySpec", "Trajectory", "load_curriculum", "load_policy", "rollout",
            "rollout_robots", "make_env", "make_train", "env_config_for", "resolve_checkpoint",
-           "read_config"]
+           "read_config", "open_checkpoint"]
 
 # --------------------------------------------------------------------------------------------
 # Policy
@@ -343,9 +343,11 @@ def _policy_templates(spec_json: Dict[str, Any], n_seeds: int):
 
 
 @contextlib.contextmanager
-def _checkpoint_of(path: str, step: Optional[int], seed: int, who: str):
-    """(manager, config, metadata, step or None = newest readable) of a run / step dir, with
-    ``seed`` checked against the run's ``num_seeds``; the manager is read-only and closed after."""
+def open_checkpoint(path: str, step: Optional[int], seed: int, who: str):
+    """Context manager: (manager, config, metadata, step or None = newest readable) of a run or
+    checkpoint step dir ``path``, with ``seed`` checked against the run's ``num_seeds``; the
+    manager is read-only and closed after; errors name ``who`` (the caller, e.g.
+    "load_policy", "run.init_from"). What load_policy, load_curriculum and warm starts read."""
     from mcarl import checkpoint as ckpt
     from mcarl import config as mcfg
 
@@ -403,7 +405,7 @@ def load_policy(path: str, *, seed: int = 0, step: Optional[int] = None,
         raise ValueError(f"load_policy: policy_path={policy_path!r}; allowed {POLICY_PATHS}")
     from mcarl import checkpoint as ckpt
 
-    with _checkpoint_of(path, step, seed, "load_policy") as (manager, config, meta, step):
+    with open_checkpoint(path, step, seed, "load_policy") as (manager, config, meta, step):
         n_seeds = int(config.num_seeds)
         spec_json = meta.get(POLICY_SPEC_KEY) or policy_spec_json(config)
         like = _policy_templates(spec_json, n_seeds)
@@ -429,7 +431,7 @@ def load_curriculum(path: str, *, seed: int = 0, step: Optional[int] = None):
     from mcarl import checkpoint as ckpt
     from mcarl.curriculum import make_curriculum
 
-    with _checkpoint_of(path, step, seed, "load_curriculum") as (manager, config, _, step):
+    with open_checkpoint(path, step, seed, "load_curriculum") as (manager, config, _, step):
         n_seeds = int(config.num_seeds)
         cur = make_curriculum(config.curriculum)
         like = _seed_axis(jax.eval_shape(cur.init, jax.random.PRNGKey(0)), n_seeds)

@@ -485,7 +485,7 @@ def load_warm_start(config, ts_like) -> tuple:
     a 1-seed source is broadcast over the new run's seed axis."""
     src, n = config.run.init_from, int(config.num_seeds)
     parts = _warm_parts(config)
-    with api._checkpoint_of(src, None, 0, "run.init_from") as (manager, src_config, _, step):
+    with api.open_checkpoint(src, None, 0, "run.init_from") as (manager, src_config, _, step):
         n_src = int(src_config.num_seeds)
         _check_seeds(src, n_src, n)
         like = {p: getattr(ts_like, p) for p in parts}
