@@ -826,6 +826,8 @@ def main(argv=None):
     ap.add_argument("--bench_friction", default=None,
                     help="markdown printed by bench/friction_model.py (dry friction as rows vs "
                          "as damping, MuJoCo C)")
+    ap.add_argument("--bench_series", action="append", default=[],
+                    help="TITLE=PATH: a bench/checkpoint_series.py table (repeatable)")
     ap.add_argument("--notes", default=None, help="a markdown file appended verbatim (analysis)")
     ap.add_argument("--out", default="docs/results.md")
     ap.add_argument("--archive", default="results/runs",
@@ -920,6 +922,13 @@ def main(argv=None):
                   "MFLOP/step = dense-layer arithmetic per env step from the parameter "
                   "shapes, GFLOP/s = that x steps/s)", "",
                   "```", table, "```", ""]
+    for spec in args.bench_series:  # the table's first line is the command that made it
+        title, _, path = spec.rpartition("=")
+        if not (title and path):
+            ap.error(f"--bench_series: need TITLE=PATH, got {spec!r}")
+        path = kept_file(path)
+        if path and os.path.isfile(path):
+            lines += [f"## {title}", "", _read(path).strip(), ""]
     if args.notes and os.path.isfile(args.notes):
         lines += [_read(args.notes).strip(), ""]
     with open(args.out, "w") as f:

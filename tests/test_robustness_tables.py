@@ -1,7 +1,9 @@
 """bench/robustness.py's markdown from a hand-made grid (no simulation): the speed / fall table
 the trunk / hip floor-contact table, which lists only cells with contact, and the vibration
-table; both leave out grids written before sim2sim recorded them."""
+table and the torque-saturation table; they leave out grids written before sim2sim recorded
+them; bench/checkpoint_series.py's counts and table."""
 import importlib.util
+import json
 import os
 
 _PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bench",
@@ -69,3 +71,40 @@ def test_saturation_table_after_the_vibration_table():
     assert start > next(i for i, l in enumerate(lines) if l.startswith("Vibration"))
     assert lines[start + 2:] == ["| cell | go1 1.5 |", "|---|---|", "| nominal | 0.31 |",
                                  "| damping_2 | - |"]
+
+
+def _bench(name):
+    path = os.path.join(os.path.dirname(_PATH), name + ".py")
+    spec = importlib.util.spec_from_file_location("bench_" + name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_checkpoint_series_counts_and_table(tmp_path):
+    """bench/checkpoint_series.py: per robot the entries meeting the targets (1.3 of 1.5 m/s
+    with no falls: met; 0.33 with 50 % falls: not, and over the fall target), the largest
+    zero-command |heading change|; the kept steps oldest first; a step dir without a grid,
+    or one of other cells, is not reused."""
+    series = _bench("checkpoint_series")
+    g = _grid((0.0, 0.0), (0.0, 0.0))
+    g["robots"] = ["go1"]
+    g["cells"]["nominal"]["robots"]["go1"]["commands"][1]["speed_mean"] = 1.3
+    counts = series.grid_counts(g)
+    assert counts == {"go1": dict(met=1, falls=1, n=2, heading=4.0)}
+    md = series.series_markdown("python bench/checkpoint_series.py --run=runs/x/p3",
+                                [(25, 307200.0, counts), (50, None, counts)], ["go1"])
+    assert md.splitlines()[0] == "`python bench/checkpoint_series.py --run=runs/x/p3`"
+    assert md.splitlines()[-2:] == ["| 25 | 307,200 | 1 / 1 / 4 deg |",
+                                    "| 50 | - | 1 / 1 / 4 deg |"]
+    ck = tmp_path / "checkpoints"
+    for s in ("100", "25", "50", "tmp"):
+        (ck / s).mkdir(parents=True)
+    assert series.checkpoint_steps(str(tmp_path)) == [25, 50, 100]
+    want = dict(cells=["nominal", "damping_2"], robots=["go1"], num_envs=4, seconds=8.0,
+                commands=[0.0, 1.5])
+    path = tmp_path / "grid.json"
+    assert not series._same_grid(str(path), want)
+    path.write_text(json.dumps(dict(g, commands=[0.0, 1.5], num_envs=4, seconds=8.0)))
+    assert series._same_grid(str(path), want)
+    assert not series._same_grid(str(path), dict(want, cells=["nominal"]))

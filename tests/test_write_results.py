@@ -242,6 +242,28 @@ def test_friction_benchmark_section(tmp_path, monkeypatch):
     assert (tmp_path / "docs" / "results" / "runs" / "bench_friction.md").is_file()
 
 
+def test_checkpoint_series_sections(tmp_path, monkeypatch):
+    """--bench_series (repeatable): each bench/checkpoint_series.py table under its title, in
+    order, a copy kept beside the runs' summaries; a malformed spec is refused."""
+    monkeypatch.chdir(tmp_path)
+    _fake_run(tmp_path / "runs" / "qs")
+    for name, row in (("a", "| 25 | 307,200 | 60 / 2 / 19 deg |"),
+                      ("b", "| 50 | 614,400 | 70 / 1 / 12 deg |")):
+        (tmp_path / "runs" / f"bench_series_{name}.md").write_text(
+            f"`python bench/checkpoint_series.py --run=runs/{name}/p3`\n\n| step |\n{row}\n")
+    out = tmp_path / "docs" / "results.md"
+    wr.main(["--quickstart=runs/qs", "--bench_series=Run a=runs/bench_series_a.md",
+             "--bench_series=Run b=runs/bench_series_b.md", f"--out={out}"])
+    doc = out.read_text()
+    a, b = doc.index("## Run a"), doc.index("## Run b")
+    assert a < doc.index("| 60 / 2 / 19 deg |") < b < doc.index("| 70 / 1 / 12 deg |")
+    assert "--run=runs/b/p3`" in doc[b:]
+    assert (tmp_path / "docs" / "results" / "runs" / "bench_series_b.md").is_file()
+    with pytest.raises(SystemExit):
+        wr.main(["--quickstart=runs/qs", "--bench_series=runs/bench_series_a.md",
+                 f"--out={out}"])
+
+
 def _policy(path, speeds, fall=0.0, heading=3.0, backend="mujoco"):
     """A trained policy's eval.json (sweep at 0 / 0.5 / 1 / 1.5 m/s: ``speeds``) and a one-cell
     grid.json (the same speeds and falls), in ``path``."""
