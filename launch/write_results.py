@@ -255,7 +255,9 @@ ARCHIVE_FILES = frozenset((
     "config.json", "code.json", "metrics.csv", "timings.json", "train_done.json",
     "table.json", "table.md", "eval.json", "sweep.csv", "grid.json", "grid.md", "grid.png",
     "training.png", "curriculum_eval.json"))
-ARCHIVE_SKIP_DIRS = frozenset(("checkpoints", "tb"))
+# (robustness_checkpoints: bench/checkpoint_series.py's grids, one per checkpoint; its table is
+# kept instead, as a benchmark's: --bench_series)
+ARCHIVE_SKIP_DIRS = frozenset(("checkpoints", "tb", "robustness_checkpoints"))
 ARCHIVE_SOURCE = "archived_from.json"
 
 

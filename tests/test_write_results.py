@@ -95,6 +95,7 @@ def test_archive_keeps_the_summaries_not_the_checkpoints(tmp_path):
     for rel in ("config.json", "code.json", "metrics.csv", "eval/table.md", "eval/sweep.csv",
                 "eval_heading_hold/eval.json", "robustness/grid.json", "v/p0/eval_seed1/eval.json",
                 "checkpoints/10/state.bin", "tb/seed0/events", "eval/notes.txt",
+                "robustness_checkpoints/10/grid.json",  # checkpoint_series: its table is kept
                 ".replaced/20261217T000000/config.json"):  # a run moved aside: not kept
         (run / rel).parent.mkdir(parents=True, exist_ok=True)
         (run / rel).write_text(rel)
