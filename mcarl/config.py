@@ -348,8 +348,12 @@ def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     runs/long_zero, Mini Cheetah's share of joint-velocity power above 10 Hz fell from 0.87 to
     0.27 on its nominal model, the 28-cell MuJoCo C grid went from 316 to 324 of 336 entries
     met (Mini Cheetah 66 -> 74), Go1 / Go2 / A1 stand at a zero command within 10 deg and
-    0.05 m/s in every cell, and the 1.0 m/s overshoot went (Go1 1.19 -> 1.05 m/s). 3M is the
-    length measured, not a tuned one: 3M more (runs/ft_f05h2) lost Mini Cheetah (6 of 84).
+    0.05 m/s in every cell, and the 1.0 m/s overshoot went (Go1 1.19 -> 1.05 m/s). A second
+    seed (runs/ft_f05h_s1): 325 of 336 (Mini Cheetah 73), the Unitree robots 252 of 252 but
+    overshooting (Go1 0.76 m/s at 0.5) and turning up to 22 deg at a zero command. 3M is the
+    length measured, not a tuned one: Mini Cheetah's count moves between 53 and 80 from one
+    checkpoint to the next (bench/checkpoint_series.py), and 3M more (runs/ft_f05h2) lost it
+    (6 of 84).
     Not adopted from scratch: at 0.3 the filter stopped Mini Cheetah learning to walk
     (long_f03).
     """
