@@ -9,8 +9,9 @@ checkpoint is one draw of a moving policy:
 
 For each kept checkpoint step (``<run>/checkpoints/<step>``, oldest first) it runs
 bench/robustness.py (the same cells, 4 envs, 8 s) into
-``<run>/robustness_checkpoints/<step>/``, skipping a step whose grid there already has the
-same robots, cells, commands, envs and seconds (so an interrupted series resumes), and
+``<run>/robustness_checkpoints/<robot+robot...>/<step>/`` (one series per set of robots),
+skipping a step whose grid there already has the same robots, cells, commands, envs and
+seconds (so an interrupted series resumes; other cells or settings replace it), and
 writes a markdown table: the step, its env steps (metrics.csv), and per robot the (cell,
 speed) entries at 0.5 / 1.0 / 1.5 m/s that meet issue 10's targets (>= 85 % of the command,
 <= 5 % falls; model and deployment cells alike, as the ablation table counts them), the
@@ -120,7 +121,7 @@ def main(argv=None):
     ap.add_argument("--steps", default=None, help="comma separated checkpoint steps "
                     "(default: every kept one)")
     ap.add_argument("--out", default=None, help="markdown file (default "
-                    "<run>/robustness_checkpoints/series.md)")
+                    "<run>/robustness_checkpoints/<robot+robot...>/series.md)")
     args = ap.parse_args(argv)
     all_cells = robustness.cells()
     cells = list(all_cells) if args.cells is None else [c.strip() for c in args.cells.split(",")]
@@ -138,7 +139,7 @@ def main(argv=None):
         ap.error(f"--steps: {missing} not kept in {args.run}/checkpoints (kept: {kept})")
     want = dict(cells=cells, robots=robots, num_envs=args.num_envs, seconds=args.seconds,
                 commands=[float(v) for v in args.commands.split(",")])
-    base = os.path.join(args.run, "robustness_checkpoints")
+    base = os.path.join(args.run, "robustness_checkpoints", "+".join(robots))
     env_steps = env_steps_of(args.run)
     rows = []
     for step in steps:
