@@ -137,9 +137,12 @@ above ``VIBRATION_HZ`` (10 Hz; a 3 Hz trot and its first two harmonics lie below
 policy's 25 Hz Nyquist above). A policy that walks by vibrating scores near 1 (every policy
 of runs/long2 ... long_zero did on Mini Cheetah's model: 0.85-0.93), a clean gait below 0.1.
 And the torque saturation: the share of the valid time (counted per physics step) that the
-most saturated of the 12 motors spends at its torque limit (the PD actuator's forcerange), and
-which joint that is: a gait that needs more than the motors give, as on a robot whose joints
-are damped beyond its torque budget, shows here before it shows as slow walking or a fall.
+most saturated of the 12 motors spends at a bound of its PD actuator's forcerange (the torque
+limit sim2sim gives it; a limit a user MJCF sets on the joint, ``actuatorfrcrange``, clamps
+after ``actuator_force`` and is not seen), and which joint that is: a gait that asks more than
+the motors give, as on a robot whose joints are damped beyond its torque budget. Stepping one
+physics step at a time for the count cost nothing measurable (4 robots x 4 commands x 4 envs,
+4 s: median 3.62 s against 3.71 s for ``mj_step(nstep=...)``, the same speeds to 1e-4).
 
 Pushes (``push=Push(time_s, speed, angle_deg=None)``): at ``time_s`` the base's horizontal
 velocity jumps by ``speed`` m/s, the envs of a command pushed from spread directions (n = 4:
@@ -198,7 +201,7 @@ DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.5, 0.0
 MIN_HEIGHT = 0.15      # m, base height above the floor below which an env has fallen
 MAX_TILT_DEG = 60.0    # deg between the base z axis and the world z axis
 VIBRATION_HZ = 10.0    # Hz, the joint-velocity power above it is the vibration
-SMOOTH_MIN_S = 1.0     # s of valid steps the smoothness metrics need
+SMOOTH_MIN_S = 1.0     # s of valid steps the smoothness and saturation metrics need
 CLEARANCE = 1e-3       # m, lowest robot point above the floor at the start
 OPTION_FIELDS = ("timestep", "iterations", "ls_iterations", "impratio", "cone")
 NOISE_SENSORS = ("ang_vel", "gravity", "dof_pos", "dof_vel")  # ``evaluate(noise_sensors=...)``
@@ -956,11 +959,15 @@ class _Batch:
         self.offsets = np.stack([self.models[k].offsets for k in self.model_of])
         self.fixed = io.fixed_obs([self.models[k].morph for k in self.model_of], ctrl_vecs,
                                   [self.models[k].robot for k in self.model_of])
-        # torque saturation: each model's 12 force limits (the PD actuators' forcerange), and
-        # per env and motor the physics steps of its last policy step spent at that limit
-        self.limits = [np.minimum(-mm.model.actuator_forcerange[mm.actuators, 0],
-                                  mm.model.actuator_forcerange[mm.actuators, 1])
-                       for mm in self.models]
+        # torque saturation: each model's 12 force ranges (the PD actuators' forcerange; +-inf
+        # where an actuator is not force-limited), and per env and motor the physics steps of
+        # its last policy step spent at a bound of that range
+        self.limits = []
+        for mm in self.models:
+            fr = mm.model.actuator_forcerange[mm.actuators].astype(np.float64)
+            limited = mm.model.actuator_forcelimited[mm.actuators].astype(bool)
+            self.limits.append((np.where(limited, fr[:, 0], -np.inf),
+                                np.where(limited, fr[:, 1], np.inf)))
         self.at_limit = np.zeros((self.N, 12))
 
     def raw_obs(self, last_action, commands=None) -> Dict[str, np.ndarray]:
@@ -1007,7 +1014,7 @@ class _Batch:
         for i in idx:
             k = self.model_of[i]
             mm = self.models[k]
-            m, d, acts, limit = mm.model, self.datas[i], mm.actuators, self.limits[k]
+            m, d, acts, (lo, hi) = mm.model, self.datas[i], mm.actuators, self.limits[k]
             hold, n = self.hold[k], self.substeps[k]
             sat = self.at_limit[i]
             sat[:] = 0.0
@@ -1015,7 +1022,8 @@ class _Batch:
                 if s == hold:  # until then data.ctrl holds the previous policy step's targets
                     d.ctrl[acts] = targets[i]
                 mujoco.mj_step(m, d)
-                sat += np.abs(d.actuator_force[acts]) >= limit
+                f = d.actuator_force[acts]
+                sat += (f <= lo) | (f >= hi)
             if hold >= n:
                 d.ctrl[acts] = targets[i]
             if any(d.warning[w].number for w in _BAD_WARNINGS) or not _read(mm, d, self.raw[i]):
@@ -1285,9 +1293,9 @@ def smoothness(target, qd, start: int, end, dt: float):
 
 def torque_saturation(at_limit, valid_steps, dt: float):
     """Per env (the share of the valid time its most saturated motor spent at its torque
-    limit, that motor's joint name or None if none reached it), (None, None) where fewer than ``SMOOTH_MIN_S`` seconds are
-    valid: ``at_limit`` [n, 12] the per-step shares of physics steps at the limit summed over
-    the ``valid_steps`` [n] valid policy steps (``evaluate``)."""
+    limit, that motor's joint name or None if none reached it), (None, None) where fewer than
+    ``SMOOTH_MIN_S`` seconds are valid: ``at_limit`` [n, 12] the per-step shares of physics
+    steps at the limit summed over the ``valid_steps`` [n] valid policy steps (``evaluate``)."""
     share, joint = [], []
     for row, v in zip(np.asarray(at_limit, np.float64), np.asarray(valid_steps, int)):
         if v * dt < SMOOTH_MIN_S:

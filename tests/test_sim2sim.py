@@ -573,8 +573,10 @@ def test_torque_saturation_counts_every_physics_step(policy):
     force limit, and which joint) equals a count made by replaying the rollout's PD targets
     (``trace``: the same rollout) one ``mj_step`` at a time on a fresh MjData, reading
     ``actuator_force`` against ``actuator_forcerange``. The torque limits are cut to the 60th
-    percentile of the forces the policy uses on the model's own limits, so some motor saturates
-    part of the time; on the own limits none does."""
+    percentile of the forces the policy uses on the model's own limits, and made asymmetric
+    (twice that upward, by ``model_edit``: a force past the low bound's magnitude but below the
+    high bound is not saturated), so some motor saturates part of the time; on the own limits
+    none does."""
     kw = dict(num_envs=1, seconds=SECONDS, settle_seconds=SETTLE, joint_noise=0.0)
     T, settle = int(round(SECONDS / DT)), int(round(SETTLE / DT))
     own = s2s.prepare_model("go1")
@@ -583,7 +585,15 @@ def test_torque_saturation_counts_every_physics_step(policy):
     used = np.abs(_replay(own, tr["q_target"][0], T)[settle * n:]).reshape(-1, 4, 3)
     ctrl = systems.robot_vectors("go1")[1].copy()
     ctrl[5:8] = np.percentile(used, 60, axis=(0, 1))  # hip, thigh, calf (LEG_JOINTS order)
-    weak = s2s.prepare_model("go1", ctrl=ctrl)
+
+    def asymmetric(spec):
+        for a in spec.actuators:
+            if a.name.startswith(s2s.PD_PREFIX):
+                a.forcerange = [a.forcerange[0], -2.0 * a.forcerange[0]]
+
+    weak = s2s.prepare_model("go1", ctrl=ctrl, model_edit=asymmetric)
+    lo, hi = weak.model.actuator_forcerange[weak.actuators].T
+    np.testing.assert_allclose(hi, -2.0 * lo)
     res_weak, res_own = s2s.evaluate(policy, [weak, own], COMMANDS[1:2], **kw)
     c = res_weak.commands[0]
     fall = c.per_env["fall_time_s"][0]
@@ -591,8 +601,10 @@ def test_torque_saturation_counts_every_physics_step(policy):
     assert (end - settle) * DT >= s2s.SMOOTH_MIN_S, "the weak Go1 fell too early to measure"
     tr = s2s.trace(policy, weak, COMMANDS[1:2], seconds=SECONDS, joint_noise=0.0)
     forces = _replay(weak, tr["q_target"][0], end)[settle * n:]
-    share = np.mean(np.abs(forces) >= weak.model.actuator_forcerange[weak.actuators, 1], axis=0)
+    share = np.mean((forces <= lo) | (forces >= hi), axis=0)
     assert share.max() > 0.02
+    # the bounds are read apart: |f| against the low bound's magnitude would count more
+    assert np.mean(np.abs(forces) >= -lo, axis=0).sum() > share.sum()
     assert c.per_env["torque_saturation"][0] == pytest.approx(share.max(), abs=1e-9)
     assert c.per_env["saturated_joint"][0] == s2s.LEG_JOINTS[int(np.argmax(share))]
     assert c.torque_saturation == c.per_env["torque_saturation"][0]
