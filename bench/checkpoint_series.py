@@ -10,8 +10,10 @@ checkpoint is one draw of a moving policy:
 For each kept checkpoint step (``<run>/checkpoints/<step>``, oldest first) it runs
 bench/robustness.py (the same cells, 4 envs, 8 s) into
 ``<run>/robustness_checkpoints/<robot+robot...>/<step>/`` (one series per set of robots),
-skipping a step whose grid there already has the same robots, cells, commands, envs and
-seconds (so an interrupted series resumes; other cells or settings replace it), and
+skipping a step whose grid there already has the same robots, cells, commands, envs,
+seconds, settle and seed (so an interrupted series resumes; other cells or settings replace
+it; a grid kept from before a metric existed is reused as it is: the counts read only speeds,
+falls and headings), and
 writes a markdown table: the step, its env steps (metrics.csv), and per robot the (cell,
 speed) entries at 0.5 / 1.0 / 1.5 m/s that meet issue 10's targets (>= 85 % of the command,
 <= 5 % falls; model and deployment cells alike, as the ablation table counts them), the
@@ -64,39 +66,41 @@ def _same_grid(path: str, want: dict) -> bool:
         g = json.load(f)
     return (list(g["cells"]) == want["cells"] and g["robots"] == want["robots"]
             and [float(v) for v in g["commands"]] == want["commands"]
-            and g["num_envs"] == want["num_envs"] and g["seconds"] == want["seconds"])
+            and all(g[k] == want[k] for k in ("num_envs", "seconds", "settle_seconds", "seed")))
 
 
 def grid_counts(grid: dict) -> Dict[str, dict]:
-    """Per robot: entries met, entries over the fall target, of how many; the largest
-    |heading change| (deg, any env) at a zero command over the cells (None without one)."""
+    """Per robot: entries met, entries over the fall target, of how many (the target speeds of
+    every cell: write_results.target_entries); the largest |heading change| (deg, any env) at
+    a zero command over the cells (None without one)."""
+    wr = write_results
     out = {}
     for rb in grid["robots"]:
-        met = falls = n = 0
-        heading = None
-        for cell in grid["cells"].values():
-            for c in cell["robots"][rb]["commands"]:
-                v = float(c["command"][0])
-                if v in write_results.TARGET_SPEEDS:
-                    n += 1
-                    met += write_results.meets_target(c["speed_mean"], v, c["fall_rate"])
-                    falls += c["fall_rate"] > write_results.MAX_FALL
-                elif v == 0.0:
-                    h = max(abs(x) for x in c["per_env"]["heading_change_deg"])
-                    heading = h if heading is None else max(heading, h)
-        out[rb] = dict(met=met, falls=falls, n=n, heading=heading)
+        entries = [c for _, c in wr.target_entries(dict(grid, robots=[rb]))]
+        zero = [h for cell in grid["cells"].values() for c in cell["robots"][rb]["commands"]
+                if float(c["command"][0]) == 0.0 for h in c["per_env"]["heading_change_deg"]]
+        out[rb] = dict(
+            met=sum(wr.meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"])
+                    for c in entries),
+            falls=sum(c["fall_rate"] > wr.MAX_FALL for c in entries), n=len(entries),
+            heading=max(map(abs, zero)) if zero else None)
     return out
 
 
-def series_markdown(command: str, rows: List[tuple], robots: List[str]) -> str:
+def series_markdown(command: str, rows: List[tuple], robots: List[str],
+                    seconds: float) -> str:
     """``command``: the command line that made it; ``rows``: (step, env steps or None,
-    grid_counts) per checkpoint."""
+    grid_counts) per checkpoint; ``seconds``: the grid's episode length."""
+    wr = write_results
     n = rows[0][2][robots[0]]["n"]
-    head = ["step", "env steps"] + [f"{rb} met (of {n}) / > 5 % falls / max zero-cmd heading"
+    fall = f"{wr.MAX_FALL:.0%}"
+    head = ["step", "env steps"] + [f"{rb} met (of {n}) / > {fall} falls / max zero-cmd heading"
                                     for rb in robots]
+    speeds = " / ".join(f"{v:g}" for v in wr.TARGET_SPEEDS)
     lines = [f"`{command}`", "",
-             "The robustness grid at each kept checkpoint (met: >= 85 % of 0.5 / 1.0 / 1.5 m/s "
-             "with <= 5 % falls, every cell; the heading over 8 s at a zero command, any env):",
+             f"The robustness grid at each kept checkpoint (met: >= {wr.MIN_SPEED_RATIO:.0%} of "
+             f"{speeds} m/s with <= {fall} falls, every cell; the heading change over "
+             f"{seconds:g} s at a zero command, any env):",
              "", "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for step, env_steps, counts in rows:
         cells = []
@@ -117,6 +121,8 @@ def main(argv=None):
     ap.add_argument("--commands", default=",".join(f"{v:g}" for v in robustness.COMMANDS))
     ap.add_argument("--num_envs", type=int, default=4)
     ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--settle_seconds", type=float, default=2.0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the initial-state draws")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", default=None, help="comma separated checkpoint steps "
                     "(default: every kept one)")
@@ -138,6 +144,7 @@ def main(argv=None):
     if missing:
         ap.error(f"--steps: {missing} not kept in {args.run}/checkpoints (kept: {kept})")
     want = dict(cells=cells, robots=robots, num_envs=args.num_envs, seconds=args.seconds,
+                settle_seconds=args.settle_seconds, seed=args.seed,
                 commands=[float(v) for v in args.commands.split(",")])
     base = os.path.join(args.run, "robustness_checkpoints", "+".join(robots))
     env_steps = env_steps_of(args.run)
@@ -149,11 +156,13 @@ def main(argv=None):
                              f"--robots={','.join(robots)}", f"--cells={','.join(cells)}",
                              f"--commands={args.commands}", f"--num_envs={args.num_envs}",
                              f"--seconds={args.seconds}", f"--threads={args.threads}",
+                             f"--settle_seconds={args.settle_seconds}", f"--seed={args.seed}",
                              f"--out={out}"])
         with open(os.path.join(out, "grid.json")) as f:
             rows.append((step, env_steps.get(step), grid_counts(json.load(f))))
     argv = sys.argv[1:] if argv is None else list(argv)
-    md = series_markdown(" ".join(["python bench/checkpoint_series.py"] + argv), rows, robots)
+    md = series_markdown(" ".join(["python bench/checkpoint_series.py"] + argv), rows, robots,
+                         args.seconds)
     path = args.out or os.path.join(base, "series.md")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w") as f:

@@ -343,7 +343,8 @@ def _policy_templates(spec_json: Dict[str, Any], n_seeds: int):
 
 
 @contextlib.contextmanager
-def open_checkpoint(path: str, step: Optional[int], seed: int, who: str):
+def open_checkpoint(path: str, step: Optional[int] = None, seed: int = 0,
+                    who: str = "open_checkpoint"):
     """Context manager: (manager, config, metadata, step or None = newest readable) of a run or
     checkpoint step dir ``path``, with ``seed`` checked against the run's ``num_seeds``; the
     manager is read-only and closed after; errors name ``who`` (the caller, e.g.

@@ -93,7 +93,8 @@ def test_checkpoint_series_counts_and_table(tmp_path):
     counts = series.grid_counts(g)
     assert counts == {"go1": dict(met=1, falls=1, n=2, heading=4.0)}
     md = series.series_markdown("python bench/checkpoint_series.py --run=runs/x/p3",
-                                [(25, 307200.0, counts), (50, None, counts)], ["go1"])
+                                [(25, 307200.0, counts), (50, None, counts)], ["go1"], 8.0)
+    assert "over 8 s at a zero command" in md and "85% of 0.5 / 1 / 1.5 m/s" in md
     assert md.splitlines()[0] == "`python bench/checkpoint_series.py --run=runs/x/p3`"
     assert md.splitlines()[-2:] == ["| 25 | 307,200 | 1 / 1 / 4 deg |",
                                     "| 50 | - | 1 / 1 / 4 deg |"]
@@ -102,9 +103,11 @@ def test_checkpoint_series_counts_and_table(tmp_path):
         (ck / s).mkdir(parents=True)
     assert series.checkpoint_steps(str(tmp_path)) == [25, 50, 100]
     want = dict(cells=["nominal", "damping_2"], robots=["go1"], num_envs=4, seconds=8.0,
-                commands=[0.0, 1.5])
+                settle_seconds=2.0, seed=0, commands=[0.0, 1.5])
     path = tmp_path / "grid.json"
     assert not series._same_grid(str(path), want)
-    path.write_text(json.dumps(dict(g, commands=[0.0, 1.5], num_envs=4, seconds=8.0)))
+    path.write_text(json.dumps(dict(g, commands=[0.0, 1.5], num_envs=4, seconds=8.0,
+                                    settle_seconds=2.0, seed=0)))
     assert series._same_grid(str(path), want)
-    assert not series._same_grid(str(path), dict(want, cells=["nominal"]))
+    for other in (dict(cells=["nominal"]), dict(seed=1), dict(settle_seconds=1.0)):
+        assert not series._same_grid(str(path), dict(want, **other))
