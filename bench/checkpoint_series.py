@@ -41,10 +41,12 @@ import write_results  # noqa: E402  (launch/write_results.py: the targets, NumPy
 
 def checkpoint_steps(run: str) -> List[int]:
     """The kept checkpoint steps of ``run`` (numeric dirs of <run>/checkpoints), oldest first."""
+    from mcarl.run import checkpoint_steps_in
+
     ck = os.path.join(run, "checkpoints")
     if not os.path.isdir(ck):
         raise SystemExit(f"--run: {run!r} has no checkpoints/ directory")
-    steps = sorted(int(d) for d in os.listdir(ck) if d.isdigit())
+    steps = checkpoint_steps_in(ck)
     if not steps:
         raise SystemExit(f"--run: {ck!r} holds no checkpoint step")
     return steps

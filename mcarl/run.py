@@ -357,13 +357,13 @@ def _flat(d: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
     return out
 
 
-def _steps_in(ck: str) -> List[int]:
-    """The checkpoint steps saved in a checkpoints dir ([] if there is none)."""
+def checkpoint_steps_in(ck: str) -> List[int]:
+    """The checkpoint steps saved in a checkpoints dir, oldest first ([] if there is none)."""
     return sorted(int(d) for d in os.listdir(ck) if d.isdigit()) if os.path.isdir(ck) else []
 
 
 def _checkpoint_steps(workdir: str) -> List[int]:
-    return _steps_in(os.path.join(workdir, "checkpoints"))
+    return checkpoint_steps_in(os.path.join(workdir, "checkpoints"))
 
 
 def check_resume_config(config, workdir: str) -> None:
@@ -469,7 +469,7 @@ def check_init_from(config, workdir: str) -> None:
         run_dir, ck_dir, step = api.resolve_checkpoint(src)
     except FileNotFoundError as e:
         raise ValueError(f"run.init_from={src!r}: {str(e).split(': ', 1)[-1]}") from None
-    if step is None and not _steps_in(ck_dir):  # (a step dir exists: resolve_checkpoint)
+    if step is None and not checkpoint_steps_in(ck_dir):  # a step dir: resolve_checkpoint
         raise ValueError(f"run.init_from={src!r}: no checkpoint to start from in {ck_dir}")
     here, there = os.path.abspath(workdir), os.path.abspath(ck_dir)
     if there == here or there.startswith(here + os.sep):
