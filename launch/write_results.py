@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import hashlib
 import json
 import os
 import shutil
@@ -270,6 +271,7 @@ def archive(run: str, dst: str) -> str:
         return run
     if not os.path.isdir(run):
         raise FileNotFoundError(f"{run}: no such run directory")
+    before, old_source = _tree_digest(dst), _read(os.path.join(dst, ARCHIVE_SOURCE))
     if os.path.isdir(dst):
         shutil.rmtree(dst)
     for dirpath, dirnames, filenames in os.walk(run):
@@ -283,10 +285,29 @@ def archive(run: str, dst: str) -> str:
                 shutil.copyfile(os.path.join(dirpath, name), os.path.join(dst, rel))
     os.makedirs(dst, exist_ok=True)
     rel = os.path.relpath(run)  # as typed from the current directory where it is below it
+    source = dict(run=os.path.abspath(run) if rel.startswith("..") else rel,
+                  archived=datetime.date.today().isoformat())
+    if old_source and before == _tree_digest(dst):
+        old = json.loads(old_source)
+        if old.get("run") == source["run"]:  # the same files from the same run: its old date
+            source["archived"] = old.get("archived", source["archived"])
     with open(os.path.join(dst, ARCHIVE_SOURCE), "w") as f:
-        json.dump(dict(run=os.path.abspath(run) if rel.startswith("..") else rel,
-                       archived=datetime.date.today().isoformat()), f, indent=1)
+        json.dump(source, f, indent=1)
     return dst
+
+
+def _tree_digest(root: str) -> Dict[str, str]:
+    """{relative path: sha256} of the files under ``root`` but its ``ARCHIVE_SOURCE`` ({} if
+    there is no such dir): what an archive holds, to tell a re-made one from a changed one."""
+    out = {}
+    for dirpath, _, filenames in os.walk(root):
+        for name in filenames:
+            path = os.path.join(dirpath, name)
+            rel = os.path.relpath(path, root)
+            if rel != ARCHIVE_SOURCE:
+                with open(path, "rb") as f:
+                    out[rel] = hashlib.sha256(f.read()).hexdigest()
+    return out
 
 
 def shown_path(run: str) -> str:

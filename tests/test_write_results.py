@@ -117,6 +117,40 @@ def test_archive_keeps_the_summaries_not_the_checkpoints(tmp_path):
     assert wr.archive(str(run), str(run)) == str(run) and (run / "checkpoints").is_dir()
 
 
+def test_archive_keeps_its_date_while_its_files_do_not_change(tmp_path, monkeypatch):
+    """A re-made archive of unchanged files keeps the date it was first archived on (no
+    date-only churn in docs/results/); a changed file or another source run dates it anew."""
+    import datetime
+    import json
+
+    run, dst = tmp_path / "qs", tmp_path / "archive"
+    (run / "eval").mkdir(parents=True)
+    (run / "eval" / "table.md").write_text("a")
+    day = [datetime.date(2026, 12, 1)]
+
+    class _Date(datetime.date):
+        @classmethod
+        def today(cls):
+            return day[0]
+
+    monkeypatch.setattr(wr.datetime, "date", _Date)
+
+    def archived():
+        return json.loads((dst / "archived_from.json").read_text())["archived"]
+
+    wr.archive(str(run), str(dst))
+    day[0] = datetime.date(2026, 12, 9)
+    wr.archive(str(run), str(dst))
+    assert archived() == "2026-12-01"
+    (run / "eval" / "table.md").write_text("b")
+    wr.archive(str(run), str(dst))
+    assert archived() == "2026-12-09"
+    day[0] = datetime.date(2026, 12, 10)
+    (run / "metrics.csv").write_text("it")  # a new file
+    wr.archive(str(run), str(dst))
+    assert archived() == "2026-12-10"
+
+
 def test_code_line_names_each_commit_once(tmp_path):
     (tmp_path / "code.json").write_text(
         '[{"commit": "74495e1aaaa", "dirty": false}, {"commit": "74495e1aaaa", "dirty": false},'
