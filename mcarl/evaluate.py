@@ -85,11 +85,16 @@ steps = steps ``t >= t0`` before its first episode end (a contiguous window ``t0
 * smoothness over its valid steps (``sim2sim.smoothness``, both backends, None where they span
   less than ``sim2sim.SMOOTH_MIN_S``): the PD-target rate (RMS change of the 12 joint targets
   per policy step, rad; MJX: the targets of the env's applied actions, ``smooth_targets``) and
-  the vibration (share of the joint-velocity power above ``sim2sim.VIBRATION_HZ``).
+  the vibration (share of the joint-velocity power above ``sim2sim.VIBRATION_HZ``);
+* torque saturation over the same window (MuJoCo C backend only, ``sim2sim.torque_saturation``):
+  the share of the valid time its most saturated motor sat at a bound of its torque limit,
+  counted per physics step, and that motor's joint.
 
 Per (robot, speed) (``sweep.csv``): mean +- std over envs of ``v_env`` and ``vy_env``
 (population std), mean ``e_env``, mean ``ew_env``, mean +- std ``dpsi_env``, fall rate =
-fraction of envs that fell, mean PD-target rate and vibration over the envs that have them.
+fraction of envs that fell, mean PD-target rate, vibration and torque saturation over the envs
+that have them, and the saturated joint of the env with the largest saturation (None where no
+motor reached its limit, and in MJX).
 
 "Mean forward speed" of Table 3 (the paper does not define it; ``DEFINITION``): the policy's
 limit. Going through the commanded speeds ``v > 0`` in increasing order (the 0.0 standing command
@@ -138,7 +143,7 @@ BACKEND_NAMES = {"mjx": "MJX", "mujoco": "MuJoCo C"}
 SWEEP_FIELDS = ("robot", "cmd_vx", "speed_mean", "speed_std", "tracking_error", "vy_mean",
                 "vy_std", "yaw_rate_error", "heading_change_deg", "heading_change_std_deg",
                 "fall_rate", "time_to_fall_s", "fall_causes", "num_envs", "target_rate",
-                "vibration")
+                "vibration", "torque_saturation", "saturated_joint")
 TABLE_FIELDS = ("variant", "inputs", "curriculum", "train_robot", "robot", "speed_mean",
                 "speed_std", "at_cmd_vx", "fall_rate", "first_fail_cmd_vx", "max_speed_mean")
 
@@ -357,8 +362,21 @@ def sweep_rows(robot: str, speeds: Sequence[float], stats: Dict[str, np.ndarray]
                          time_to_fall_s=_mean_fall_time(stats, sl),
                          fall_causes=_causes(stats, sl), num_envs=n,
                          target_rate=known_mean("target_rate"),
-                         vibration=known_mean("vibration")))
+                         vibration=known_mean("vibration"),
+                         torque_saturation=known_mean("torque_saturation"),
+                         saturated_joint=_worst_joint(stats, sl)))
     return rows
+
+
+def _worst_joint(stats, sl) -> Optional[str]:
+    """The saturated joint (``stats["saturated_joint"]``) of the env with the largest torque
+    saturation in ``sl``; None without those statistics or where no motor reached its limit."""
+    if "torque_saturation" not in stats or "saturated_joint" not in stats:
+        return None
+    share = np.asarray(stats["torque_saturation"][sl], np.float64)
+    if not np.isfinite(share).any():
+        return None
+    return stats["saturated_joint"][sl][int(np.nanargmax(share))]
 
 
 def _mean_fall_time(stats, sl) -> Optional[float]:
@@ -626,7 +644,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
     seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
     fall = mujoco_fall_tests(base_env)
     keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
-    smooth_keys = ("target_rate", "vibration")  # None (NaN here) on a too short window
+    # None (NaN here) on a too short window
+    smooth_keys = ("target_rate", "vibration", "torque_saturation")
 
     def run_call(speeds, index):
         res = sim2sim.evaluate(policy, models, commands=list(speeds),
@@ -646,6 +665,9 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
             stats["fall_time"] = np.array([np.nan if t is None else t for c in r.commands
                                            for t in c.per_env["fall_time_s"]])
             stats["fall_cause"] = [x for c in r.commands for x in c.per_env["fall_cause"]]
+            stats["saturated_joint"] = [x for c in r.commands
+                                        for x in c.per_env.get("saturated_joint",
+                                                               [None] * c.num_envs)]
             out[robot] = sweep_rows(robot, speeds, stats)
         return out
 
@@ -703,17 +725,20 @@ def _pm(row, mean: str, std: str, fmt: str) -> str:
 def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[str]] = None
                    ) -> str:
     """The sweep as markdown: one line per robot and command (vx, vy, yaw-rate error, heading
-    change, fall rate; then time to fall, fall causes and vibration (the share of the joint-
-    velocity power above 10 Hz), where a row has them: sweeps written before those columns
-    keep their old table). Cells of statistics a row lacks (older sweep.csv files) are "-"."""
+    change, fall rate; then time to fall, fall causes, vibration (the share of the joint-
+    velocity power above 10 Hz) and torque saturation (the share of the time the most saturated
+    motor held its limit, with the joint of the worst env), where a row has them: sweeps
+    written before those columns keep their old table). Cells of statistics a row lacks (older
+    sweep.csv files) are "-"."""
     robots = list(dict.fromkeys(r["robot"] for r in sweep)) if robots is None else robots
     heads = ["Robot", "cmd vx (m/s)", "vx (m/s)", "vy (m/s)", "yaw-rate error (rad/s)",
              "heading change (deg)", "fall rate"]
     with_ttf = any(r.get("time_to_fall_s") is not None for r in sweep)
     with_causes = any(r.get("fall_causes") for r in sweep)
     with_vib = any(r.get("vibration") is not None for r in sweep)
+    with_sat = any(r.get("torque_saturation") is not None for r in sweep)
     heads += (["time to fall (s)"] * with_ttf + ["fall causes"] * with_causes
-              + ["vibration"] * with_vib)
+              + ["vibration"] * with_vib + ["torque at limit (worst motor)"] * with_sat)
     lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
     for rb in robots:
         for r in sorted((r for r in sweep if r["robot"] == rb), key=lambda r: r["cmd_vx"]):
@@ -726,8 +751,19 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
             cells += [_num(r.get("time_to_fall_s"), ".2f")] * with_ttf
             cells += [r.get("fall_causes") or "-"] * with_causes
             cells += [_num(r.get("vibration"), ".2f")] * with_vib
+            cells += [_saturation_cell(r)] * with_sat
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _saturation_cell(row) -> str:
+    """The cell "0.37 (FL_calf)": the torque saturation and the worst env's joint ("-": none).
+    """
+    sat = row.get("torque_saturation")
+    if sat is None:
+        return "-"
+    joint = row.get("saturated_joint")
+    return f"{sat:.2f}" + (f" ({joint})" if joint else "")
 
 
 def response_markdown(sweep: Sequence[Dict[str, Any]]) -> str:

@@ -369,6 +369,31 @@ def test_sweep_markdown():
     md = ev.sweep_markdown(rows).splitlines()
     assert md[0].endswith("| fall rate | time to fall (s) | fall causes |")
     assert md[2].endswith("| 0.00 | - | - |") and md[3].endswith("| 0.25 | 3.46 | contact 1 |")
+    # torque saturation: the worst env's joint beside the share; "-" where none was measured
+    rows[0].update(torque_saturation=0.371, saturated_joint="FL_calf")
+    md = ev.sweep_markdown(rows).splitlines()
+    assert md[0].endswith("| fall causes | torque at limit (worst motor) |")
+    assert md[2].endswith("| - |") and md[3].endswith("| contact 1 | 0.37 (FL_calf) |")
+    rows[0].update(torque_saturation=0.0, saturated_joint=None)
+    assert ev.sweep_markdown(rows).splitlines()[3].endswith("| contact 1 | 0.00 |")
+
+
+def test_sweep_rows_torque_saturation():
+    """Per command the mean share over the envs that have one (None: too short a window) and
+    the joint of the env with the largest share; None without the statistics (MJX)."""
+    n = 3
+    stats = {k: np.zeros(2 * n) for k in ("speed", "error", "vy", "yaw_rate_error",
+                                           "heading_change_deg", "fell")}
+    rows = ev.sweep_rows("go1", (0.5, 1.0), stats)
+    assert all(r["torque_saturation"] is None and r["saturated_joint"] is None for r in rows)
+    stats["torque_saturation"] = np.array([0.1, np.nan, 0.5, 0.0, 0.0, np.nan])
+    stats["saturated_joint"] = ["FR_hip", None, "RL_calf", None, None, None]
+    rows = ev.sweep_rows("go1", (0.5, 1.0), stats)
+    assert rows[0]["torque_saturation"] == pytest.approx(0.3)
+    assert rows[0]["saturated_joint"] == "RL_calf"
+    assert rows[1]["torque_saturation"] == 0.0 and rows[1]["saturated_joint"] is None
+    stats["torque_saturation"][:n] = np.nan
+    assert ev.sweep_rows("go1", (0.5, 1.0), stats)[0]["torque_saturation"] is None
 
 
 def test_sweep_stops_after_every_robot_failed():
@@ -1042,5 +1067,12 @@ def test_smoothness_in_both_backends(evaluated):
         # measured: vibration 0.049-0.090 within 0.007, target rate within 0.6 %
         assert abs(a["vibration"] - b["vibration"]) < 0.03, (a, b)
         assert a["target_rate"] == pytest.approx(b["target_rate"], rel=0.05), (a, b)
+        # torque saturation: MuJoCo C only (sim2sim's per-env shares; MJX has none)
+        assert a["torque_saturation"] is None and a["saturated_joint"] is None
+        c = r.commands[0]
+        assert b["torque_saturation"] == pytest.approx(c.torque_saturation, abs=1e-12)
+        shares = c.per_env["torque_saturation"]
+        assert b["saturated_joint"] == c.per_env["saturated_joint"][int(np.argmax(shares))]
     md = ev.sweep_markdown(rows)
     assert "| vibration |" in md.splitlines()[0]
+    assert "torque at limit" not in md and "torque at limit" in ev.sweep_markdown(c_rows)
