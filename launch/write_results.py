@@ -271,7 +271,7 @@ def archive(run: str, dst: str) -> str:
         return run
     if not os.path.isdir(run):
         raise FileNotFoundError(f"{run}: no such run directory")
-    before, old_source = _tree_digest(dst), _read(os.path.join(dst, ARCHIVE_SOURCE))
+    before, old_source = _tree_digest(dst), _archive_source(dst)
     if os.path.isdir(dst):
         shutil.rmtree(dst)
     for dirpath, dirnames, filenames in os.walk(run):
@@ -287,13 +287,22 @@ def archive(run: str, dst: str) -> str:
     rel = os.path.relpath(run)  # as typed from the current directory where it is below it
     source = dict(run=os.path.abspath(run) if rel.startswith("..") else rel,
                   archived=datetime.date.today().isoformat())
-    if old_source and before == _tree_digest(dst):
-        old = json.loads(old_source)
-        if old.get("run") == source["run"]:  # the same files from the same run: its old date
-            source["archived"] = old.get("archived", source["archived"])
+    if old_source.get("run") == source["run"] and before == _tree_digest(dst):
+        # the same files from the same run: the date it was first archived on
+        source["archived"] = old_source.get("archived", source["archived"])
     with open(os.path.join(dst, ARCHIVE_SOURCE), "w") as f:
         json.dump(source, f, indent=1)
     return dst
+
+
+def _archive_source(root: str) -> dict:
+    """``root``'s archived_from.json as a dict ({} where it is missing or unreadable)."""
+    try:
+        with open(os.path.join(root, ARCHIVE_SOURCE)) as f:
+            rec = json.load(f)
+    except (OSError, ValueError):
+        return {}
+    return rec if isinstance(rec, dict) else {}
 
 
 def _tree_digest(root: str) -> Dict[str, str]:

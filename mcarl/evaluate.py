@@ -738,7 +738,7 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
     with_vib = any(r.get("vibration") is not None for r in sweep)
     with_sat = any(r.get("torque_saturation") is not None for r in sweep)
     heads += (["time to fall (s)"] * with_ttf + ["fall causes"] * with_causes
-              + ["vibration"] * with_vib + ["torque at limit (worst motor)"] * with_sat)
+              + ["vibration"] * with_vib + ["torque at limit (worst motor; worst env's joint)"] * with_sat)
     lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
     for rb in robots:
         for r in sorted((r for r in sweep if r["robot"] == rb), key=lambda r: r["cmd_vx"]):
@@ -757,8 +757,8 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
 
 
 def _saturation_cell(row) -> str:
-    """The cell "0.37 (FL_calf)": the torque saturation and the worst env's joint ("-": none).
-    """
+    """The cell "0.37 (FL_calf_joint)": the torque saturation (mean over envs of each env's
+    most saturated motor) and the joint of the env with the most ("-": none measured)."""
     sat = row.get("torque_saturation")
     if sat is None:
         return "-"

@@ -370,10 +370,10 @@ def test_sweep_markdown():
     assert md[0].endswith("| fall rate | time to fall (s) | fall causes |")
     assert md[2].endswith("| 0.00 | - | - |") and md[3].endswith("| 0.25 | 3.46 | contact 1 |")
     # torque saturation: the worst env's joint beside the share; "-" where none was measured
-    rows[0].update(torque_saturation=0.371, saturated_joint="FL_calf")
+    rows[0].update(torque_saturation=0.371, saturated_joint="FL_calf_joint")
     md = ev.sweep_markdown(rows).splitlines()
-    assert md[0].endswith("| fall causes | torque at limit (worst motor) |")
-    assert md[2].endswith("| - |") and md[3].endswith("| contact 1 | 0.37 (FL_calf) |")
+    assert md[0].endswith("| fall causes | torque at limit (worst motor; worst env's joint) |")
+    assert md[2].endswith("| - |") and md[3].endswith("| contact 1 | 0.37 (FL_calf_joint) |")
     rows[0].update(torque_saturation=0.0, saturated_joint=None)
     assert ev.sweep_markdown(rows).splitlines()[3].endswith("| contact 1 | 0.00 |")
 
@@ -387,10 +387,10 @@ def test_sweep_rows_torque_saturation():
     rows = ev.sweep_rows("go1", (0.5, 1.0), stats)
     assert all(r["torque_saturation"] is None and r["saturated_joint"] is None for r in rows)
     stats["torque_saturation"] = np.array([0.1, np.nan, 0.5, 0.0, 0.0, np.nan])
-    stats["saturated_joint"] = ["FR_hip", None, "RL_calf", None, None, None]
+    stats["saturated_joint"] = ["FR_hip_joint", None, "RL_calf_joint", None, None, None]
     rows = ev.sweep_rows("go1", (0.5, 1.0), stats)
     assert rows[0]["torque_saturation"] == pytest.approx(0.3)
-    assert rows[0]["saturated_joint"] == "RL_calf"
+    assert rows[0]["saturated_joint"] == "RL_calf_joint"
     assert rows[1]["torque_saturation"] == 0.0 and rows[1]["saturated_joint"] is None
     stats["torque_saturation"][:n] = np.nan
     assert ev.sweep_rows("go1", (0.5, 1.0), stats)[0]["torque_saturation"] is None
@@ -1072,7 +1072,8 @@ def test_smoothness_in_both_backends(evaluated):
         c = r.commands[0]
         assert b["torque_saturation"] == pytest.approx(c.torque_saturation, abs=1e-12)
         shares = c.per_env["torque_saturation"]
-        assert b["saturated_joint"] == c.per_env["saturated_joint"][int(np.argmax(shares))]
+        worst = int(np.nanargmax(np.asarray(shares, np.float64)))
+        assert b["saturated_joint"] == c.per_env["saturated_joint"][worst]
     md = ev.sweep_markdown(rows)
     assert "| vibration |" in md.splitlines()[0]
     assert "torque at limit" not in md and "torque at limit" in ev.sweep_markdown(c_rows)

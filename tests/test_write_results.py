@@ -122,6 +122,7 @@ def test_archive_keeps_its_date_while_its_files_do_not_change(tmp_path, monkeypa
     date-only churn in docs/results/); a changed file or another source run dates it anew."""
     import datetime
     import json
+    import shutil
 
     run, dst = tmp_path / "qs", tmp_path / "archive"
     (run / "eval").mkdir(parents=True)
@@ -149,6 +150,15 @@ def test_archive_keeps_its_date_while_its_files_do_not_change(tmp_path, monkeypa
     (run / "metrics.csv").write_text("it")  # a new file
     wr.archive(str(run), str(dst))
     assert archived() == "2026-12-10"
+    day[0] = datetime.date(2026, 12, 11)
+    other = tmp_path / "other"  # the same files from another run
+    shutil.copytree(run, other)
+    wr.archive(str(other), str(dst))
+    assert archived() == "2026-12-11"
+    day[0] = datetime.date(2026, 12, 12)
+    (dst / "archived_from.json").write_text("<<<<<<< a merge conflict")  # unreadable: new date
+    wr.archive(str(other), str(dst))
+    assert archived() == "2026-12-12"
 
 
 def test_code_line_names_each_commit_once(tmp_path):
