@@ -32,7 +32,7 @@ Scales:
 * ``paper``: the paper's 4000 envs (4096 here: a power of two shards evenly) and 400M steps.
 
 Fine-tuning (:func:`finetune`, ``configs/finetune.py``): a trained run's policy, normaliser and
-curriculum carry (``run.init_from``, required) trained 3M more env steps with the actions
+curriculum carry (``run.init_from``, required) trained 1M more env steps with the actions
 low-passed (``env.action_filter`` 0.5) and the integrated heading error rewarded.
 """
 from __future__ import annotations
@@ -340,7 +340,7 @@ def make(variant: str = "p3", scale: str = "quickstart", *, curriculum: Optional
 def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """The fine-tuning recipe on ``c`` (the trained run's variant and scale, so that the
     networks match): a warm start from ``run.init_from`` (a placeholder: a config without it
-    fails validation naming the field), 3M env steps with ``env.action_filter = 0.5`` (the
+    fails validation naming the field), 1M env steps with ``env.action_filter = 0.5`` (the
     deploy bundle applies the same filter) and ``rewards.scales.heading = 1.0``, the
     exploration-std cap held at the scale's final value.
 
@@ -350,15 +350,19 @@ def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     met (Mini Cheetah 66 -> 74), Go1 / Go2 / A1 stand at a zero command within 10 deg and
     0.05 m/s in every cell, and the 1.0 m/s overshoot went (Go1 1.19 -> 1.05 m/s). A second
     seed (runs/ft_f05h_s1): 325 of 336 (Mini Cheetah 73), the Unitree robots 252 of 252 but
-    overshooting (Go1 0.76 m/s at 0.5) and turning up to 22 deg at a zero command. 3M is the
-    length measured, not a tuned one: Mini Cheetah's count moves between 53 and 80 from one
-    checkpoint to the next (bench/checkpoint_series.py), and 3M more (runs/ft_f05h2) lost it
-    (6 of 84).
+    overshooting (Go1 0.76 m/s at 0.5) and turning up to 22 deg at a zero command.
+    1M, not the 3M those runs trained (docs/results_notes.md, "The fine-tune's length"): over
+    three seeds the grid met 328 / 330 / 327 of 336 entries at ~1M (seed 0: a 1M run, Mini
+    Cheetah 77; seeds 1 and 2: their 3M runs' checkpoint at 0.92M, which a 1M run reproduces,
+    as nothing in the recipe depends on its length: 79 and 75) against 324 / 325 / 300 at 3M
+    (Mini Cheetah 74 / 73 / 49: the count drifts down late in two seeds of three, and 3M more,
+    runs/ft_f05h2, lost it: 6 of 84); a third of the training time. The zero-command heading
+    target (< 10 deg in every cell) holds at neither length on every seed.
     Not adopted from scratch: at 0.3 the filter stopped Mini Cheetah learning to walk
     (long_f03).
     """
     c.run.init_from = placeholder(str)
-    c.total_env_steps = 3_000_000
+    c.total_env_steps = 1_000_000
     c.env.action_filter = 0.5
     c.env.rewards.scales.heading = 1.0
     if c.ppo.max_std:
