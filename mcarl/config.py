@@ -357,7 +357,7 @@ def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     as nothing in the recipe depends on its length: 79 and 75) against 324 / 325 / 300 at 3M
     (Mini Cheetah 74 / 73 / 49: the count drifts down late in two seeds of three, and 3M more,
     runs/ft_f05h2, lost it: 6 of 84); a third of the training time. The zero-command heading
-    target (< 10 deg in every cell) holds at neither length on every seed.
+    target (< 10 deg in every cell) holds on one seed of three at either length.
     Not adopted from scratch: at 0.3 the filter stopped Mini Cheetah learning to walk
     (long_f03).
     """

@@ -738,7 +738,8 @@ def sweep_markdown(sweep: Sequence[Dict[str, Any]], robots: Optional[Sequence[st
     with_vib = any(r.get("vibration") is not None for r in sweep)
     with_sat = any(r.get("torque_saturation") is not None for r in sweep)
     heads += (["time to fall (s)"] * with_ttf + ["fall causes"] * with_causes
-              + ["vibration"] * with_vib + ["torque at limit (worst motor; worst env's joint)"] * with_sat)
+              + ["vibration"] * with_vib
+              + ["torque at limit (worst motor; worst env's joint)"] * with_sat)
     lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
     for rb in robots:
         for r in sorted((r for r in sweep if r["robot"] == rb), key=lambda r: r["cmd_vx"]):
