@@ -644,8 +644,8 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
     seed = 0 if key is None else int(jax.random.randint(key, (), 0, 2 ** 31 - 1))
     fall = mujoco_fall_tests(base_env)
     keys = ("speed", "error", "fell", "vy", "yaw_rate_error", "heading_change_deg")
-    # None (NaN here) on a too short window
-    smooth_keys = ("target_rate", "vibration", "torque_saturation")
+    # the statistics of the valid window: None (NaN here) where it is too short
+    window_keys = ("target_rate", "vibration", "torque_saturation")
 
     def run_call(speeds, index):
         res = sim2sim.evaluate(policy, models, commands=list(speeds),
@@ -659,7 +659,7 @@ def _evaluate_mujoco(policy, settings: Settings, *, key=None, env_config=None,
         for robot, r in zip(settings.robots, res):
             stats = {k: np.concatenate([np.asarray(c.per_env[k]) for c in r.commands])
                      for k in keys}
-            for k in smooth_keys:
+            for k in window_keys:
                 stats[k] = np.concatenate([np.asarray(c.per_env.get(k, [None] * c.num_envs),
                                                       float) for c in r.commands])
             stats["fall_time"] = np.array([np.nan if t is None else t for c in r.commands
