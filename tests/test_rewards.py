@@ -89,8 +89,13 @@ def test_limit_terms():
 
 def test_stand_still():
     q, q0 = jnp.full(12, 0.1), jnp.zeros(12)
-    close(rw.stand_still(q, q0, jnp.array([0.05, 0.0])), 1.2, 1e-6)
-    close(rw.stand_still(q, q0, jnp.array([0.5, 0.0])), 0.0)
+    close(rw.stand_still(q, q0, jnp.array([0.05, 0.0, 0.0])), 1.2, 1e-6)
+    close(rw.stand_still(q, q0, jnp.array([0.05, -0.05, 0.05])), 1.2, 1e-6)
+    close(rw.stand_still(q, q0, jnp.array([0.5, 0.0, 0.0])), 0.0)
+    close(rw.stand_still(q, q0, jnp.array([0.0, -0.3, 0.0])), 0.0)
+    # turning in place is a command: the pose is not held (legged_gym's xy-only gate would)
+    close(rw.stand_still(q, q0, jnp.array([0.0, 0.0, 0.5])), 0.0)
+    close(rw.stand_still(q, q0, jnp.array([0.0, 0.0, -0.5])), 0.0)
 
 
 def test_contact_terms():

@@ -168,9 +168,14 @@ def torque_limits(tau, tau_max):
     return jnp.sum(jnp.maximum(jnp.abs(tau) - tau_max, 0.0))
 
 
-def stand_still(q, q_default, cmd_xy, min_command=0.1):
-    """sum_i |q_i - q_default_i| while ||cmd_xy|| < min_command (legged_gym threshold 0.1)."""
-    return jnp.sum(jnp.abs(q - q_default)) * (jnp.linalg.norm(cmd_xy) < min_command)
+def stand_still(q, q_default, cmd, min_command=0.1):
+    """sum_i |q_i - q_default_i| while no command is given: ||cmd_xy|| and |cmd_wz| both below
+    min_command (legged_gym's threshold 0.1, the gait clock's foot targets' gate). legged_gym
+    gates on ||cmd_xy|| alone, which would also hold the pose while turning in place;
+    mujoco_playground's Go1 joystick gates on the whole command's norm (< 0.01) and trains
+    this term at scale -1.0."""
+    moving = (jnp.linalg.norm(cmd[:2]) >= min_command) | (jnp.abs(cmd[2]) >= min_command)
+    return jnp.sum(jnp.abs(q - q_default)) * jnp.logical_not(moving)
 
 
 def stumble(foot_forces):
@@ -284,7 +289,7 @@ def all_terms(q: dict, params: dict, active=None) -> dict:
         "dof_pos_limits": lambda: dof_pos_limits(q["q"], q["q_low"], q["q_high"]),
         "dof_vel_limits": lambda: dof_vel_limits(q["qdot"], q["qdot_max"]),
         "torque_limits": lambda: torque_limits(q["tau"], q["tau_max"]),
-        "stand_still": lambda: stand_still(q["q"], q["q_default"], cmd_xy,
+        "stand_still": lambda: stand_still(q["q"], q["q_default"], q["cmd"],
                                            params["min_command"]),
         "stumble": lambda: stumble(q["foot_forces"]),
         "feet_contact_forces": lambda: feet_contact_forces(q["foot_forces"],
