@@ -8,7 +8,8 @@ Reads the run's curriculum carry (the open command bins) and its student policy 
 checkpoint, runs every open bin's centre command on each robot's project model (full-body
 collisions, the env's fall tests) and prints the fall rate over the open bins (mean, and
 weighted by the curriculum's sampling probabilities) against issue 11's < 10 % target, with vx x
-wz maps of the fall rate, forward speed and yaw-rate error. MuJoCo C by default; ``--backend=mjx``
+wz maps of the fall rate, forward speed, yaw-rate error, vibration and (MuJoCo C) the torque
+saturation. MuJoCo C by default; ``--backend=mjx``
 runs the same commands in the training simulator (is a fall the curriculum's or the transfer's?).
 Writes ``<run>/curriculum_eval/curriculum_eval.{json,md}`` (``curriculum_eval_mjx/`` for mjx;
 ``_seed<s>`` after it for seed s of a num_seeds > 1 run; ``--out`` to change).

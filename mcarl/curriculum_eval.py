@@ -27,12 +27,14 @@ the run's seed, so the seeds of an ablation are measured from the same initial s
 Per robot and open bin: the curriculum's sampling probability, the fall rate, the mean
 forward speed, the mean body-frame yaw rate's error ``|w_z - cmd w_z|``, the lateral drift and
 the smoothness (``SMOOTH``: PD-target rate and vibration, as the evaluation sweep reports them)
+and, in MuJoCo C, the torque saturation (``SATURATION``, as the sweep reports it)
 (the 'hacl' and 'grid' kinds; 'range' and 'uniform' draw from a box and are refused by name
 before any checkpoint is read). Summary: the fall
 rate averaged over the open bins, the same weighted by the curriculum's sampling probabilities
 (what training draws), the worst bin, how many bins reach 10 % falls, and PASS / FAIL against
-``MAX_FALL_RATE`` for the weighted and the worst-bin reading; the vibration weighted the same
-way and its worst bin (a curriculum can open bins a policy reaches only by shaking its legs).
+``MAX_FALL_RATE`` for the weighted and the worst-bin reading; the vibration and the torque
+saturation weighted the same way, with their worst bins (a curriculum can open bins a policy
+reaches only by shaking its legs, or only with its motors at their limits).
 
 Backends (``backend``)
 ---------------------
@@ -50,7 +52,7 @@ Files (``<run>/curriculum_eval/``, ``<run>/curriculum_eval_mjx/`` for ``mjx``, u
 ``out_dir``): ``curriculum_eval.json`` (settings, the bin grid, every bin's numbers, the
 summary; ``markdown(json.load(...))`` re-makes the report) and ``curriculum_eval.md`` (per
 robot the summary, then vx x wz maps of the fall rate, the forward speed, the yaw-rate
-error and the vibration; closed bins are ``.``).
+error, the vibration and the torque saturation; closed bins are ``.``).
 """
 from __future__ import annotations
 
@@ -74,6 +76,13 @@ FILE = "curriculum_eval.json"
 # the share of joint-velocity power above sim2sim.VIBRATION_HZ), both backends; None in rows
 # written before they were measured
 SMOOTH = ("target_rate", "vibration")
+# the torque saturation per bin (sim2sim.torque_saturation: the share of the window the most
+# saturated motor holds its torque limit, mean over envs): MuJoCo C only (the MJX rows carry
+# None), None in rows written before it was measured
+SATURATION = "torque_saturation"
+# the per-bin readings the summary weights by the sampling probabilities and reports the worst
+# bin of, when every open bin has one
+WEIGHTED = ("vibration", SATURATION)
 
 
 def opened_commands(grid, cstate) -> Dict[str, np.ndarray]:
@@ -106,12 +115,13 @@ def summarise(rows: Sequence[Dict[str, Any]], max_fall_rate: float = MAX_FALL_RA
         bins_at_or_above=int((falls >= max_fall_rate).sum()), max_fall_rate=max_fall_rate,
         weighted_pass=bool(weighted < max_fall_rate),
         worst_pass=bool(falls[worst] < max_fall_rate))
-    vib = [r.get("vibration") for r in rows]
-    if all(v is not None for v in vib):  # the vibration as training draws the bins, and its max
-        vib = np.array(vib, np.float64)
-        out.update(vibration_weighted=float(np.dot(prob, vib) / prob.sum()),
-                   vibration_max=float(vib.max()),
-                   vibration_max_command=list(rows[int(np.argmax(vib))]["command"]))
+    for key in WEIGHTED:  # as training draws the bins, and the worst bin
+        x = [r.get(key) for r in rows]
+        if all(v is not None for v in x):
+            x = np.array(x, np.float64)
+            out.update({f"{key}_weighted": float(np.dot(prob, x) / prob.sum()),
+                        f"{key}_max": float(x.max()),
+                        f"{key}_max_command": list(rows[int(np.argmax(x))]["command"])})
     return out
 
 
@@ -119,7 +129,12 @@ MAPS = (("fall_rate", "Fall rate (vx rows in m/s, wz columns in rad/s):", ".2f")
         ("speed_mean", "Forward speed (m/s, body frame, mean over envs after the settle "
          "time):", ".2f"),
         ("yaw_rate_error", "Yaw-rate error |w_z - cmd w_z| (rad/s):", ".2f"),
-        ("vibration", "Vibration (share of the joint-velocity power above 10 Hz):", ".2f"))
+        ("vibration", "Vibration (share of the joint-velocity power above 10 Hz):", ".2f"),
+        (SATURATION, "Torque at limit (the most saturated motor's share of the time, mean "
+         "over envs):", ".2f"))
+# the summary line of each WEIGHTED reading
+_WEIGHTED_TEXT = {"vibration": "vibration (share of the joint-velocity power above 10 Hz)",
+                  SATURATION: "torque at limit (the most saturated motor's share of the time)"}
 
 
 def _map(rows, grid: Dict[str, Any], key: str, fmt: str) -> List[str]:
@@ -174,14 +189,14 @@ def markdown(res: Dict[str, Any], all_maps: str = "every") -> str:
             + ", ".join(f"{v:g}" for v in s["worst_command"]) + f"); {s['bins_at_or_above']} "
             f"of {s['open_bins']} bins at >= {s['max_fall_rate']:.0%}: "
             f"{verdict(s['worst_pass'])}"]
-        if "vibration_weighted" in s:
-            out.append(f"- vibration (share of the joint-velocity power above 10 Hz): weighted "
-                       f"{s['vibration_weighted']:.2f}, worst {s['vibration_max']:.2f} at "
-                       "(vx, vy, wz) = (" + ", ".join(f"{v:g}" for v in
-                                                      s["vibration_max_command"]) + ")")
+        for key in WEIGHTED:
+            if f"{key}_weighted" in s:
+                out.append(f"- {_WEIGHTED_TEXT[key]}: weighted {s[key + '_weighted']:.2f}, "
+                           f"worst {s[key + '_max']:.2f} at (vx, vy, wz) = ("
+                           + ", ".join(f"{v:g}" for v in s[key + "_max_command"]) + ")")
         out.append("")
         for key, title, fmt in MAPS:
-            if key == "vibration" and "vibration_weighted" not in s:
+            if key in WEIGHTED and f"{key}_weighted" not in s:
                 continue
             if key == "fall_rate" or all_maps == "every" or train:
                 out += [title, ""] + _map(rr["bins"], res["grid"], key, fmt) + [""]
@@ -253,7 +268,7 @@ def evaluate(run: str, *, seed: int = 0, step: Optional[int] = None,
     opened = opened_commands(cur.grid, cstate)
     commands = [tuple(float(x) for x in c) for c in opened["commands"]]
     keys = ("fall_rate", "speed_mean", "vy_mean", "yaw_rate_error", "heading_change_deg")
-    keys += SMOOTH
+    keys += SMOOTH + (SATURATION,)
     if backend == "mujoco":
         # every seed of a run is measured from the same initial states (noise draw 0)
         results = sim2sim.evaluate(

@@ -693,6 +693,16 @@ def test_opened_commands_and_summary_hand_made():
     assert s["fall_rate_weighted"] == pytest.approx(0.075)
     assert s["worst_fall_rate"] == 0.25 and s["worst_command"] == [0.75, 0, 0.5]
     assert s["bins_at_or_above"] == 1 and s["weighted_pass"] and not s["worst_pass"]
+    assert "torque_saturation_weighted" not in s and "vibration_weighted" not in s
+    # the torque saturation (MuJoCo C rows): weighted by the sampling probabilities, worst bin
+    for r, sat in zip(rows, (0.0, 0.4, 0.1)):
+        r["torque_saturation"] = sat
+    s = ce.summarise(rows)
+    assert s["torque_saturation_weighted"] == pytest.approx(0.5 * 0.0 + 0.25 * 0.4 + 0.25 * 0.1)
+    assert s["torque_saturation_max"] == 0.4
+    assert s["torque_saturation_max_command"] == [0.75, 0, 0.5]
+    rows[0]["torque_saturation"] = None  # a bin without it (MJX): no summary of it
+    assert "torque_saturation_weighted" not in ce.summarise(rows)
 
 
 def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
@@ -722,8 +732,8 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
     md = open(os.path.join(out, "curriculum_eval.md")).read()
     assert md == res["markdown"] == ce.markdown(stored)  # the JSON re-makes the report
     assert "**go1** (the training robot)" in md and "**a1**" in md
-    assert md.count("| vx \\ wz |") == 8  # 4 maps per robot
-    assert ce.markdown(stored, all_maps="train").count("| vx \\ wz |") == 5  # a1: falls only
+    assert md.count("| vx \\ wz |") == 10  # 5 maps per robot
+    assert ce.markdown(stored, all_maps="train").count("| vx \\ wz |") == 6  # a1: falls only
     # the maps show the open cells only: as many rows as open vx cells, '.' in closed ones
     n_vx = len({b["command"][0] for b in res["robots"]["go1"]["bins"]})
     fall_map = md.split("Fall rate (vx rows")[1].split("\n\n")[1].splitlines()
@@ -749,14 +759,23 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
     vib = [b["vibration"] for b in res["robots"]["a1"]["bins"]]
     assert s["vibration_max"] == max(vib) and min(vib) <= s["vibration_weighted"] <= max(vib)
     assert "- vibration (share of the joint-velocity power above 10 Hz): weighted" in md
-    # a report written before the smoothness was measured still renders, without it
+    assert last["torque_saturation"] == pytest.approx(direct.commands[0].torque_saturation,
+                                                      abs=1e-12)
+    sat = [b["torque_saturation"] for b in res["robots"]["a1"]["bins"]]
+    assert all(0.0 <= x <= 1.0 for x in sat)
+    assert s["torque_saturation_max"] == max(sat)
+    assert "- torque at limit (the most saturated motor's share of the time): weighted" in md
+    assert "Torque at limit (the most saturated motor's share" in md
+    # a report written before the smoothness and the saturation were measured still renders,
+    # without them
     for rr in stored["robots"].values():
         for b in rr["bins"]:
-            del b["target_rate"], b["vibration"]
+            del b["target_rate"], b["vibration"], b["torque_saturation"]
         rr["summary"] = ce.summarise(rr["bins"])
     assert "vibration" not in ce.summarise(stored["robots"]["a1"]["bins"])
-    assert ce.markdown(stored).count("| vx \\ wz |") == 6 and "Vibration" not in ce.markdown(
-        stored)
+    md_old = ce.markdown(stored)
+    assert md_old.count("| vx \\ wz |") == 6 and "Vibration" not in md_old
+    assert "Torque at limit" not in md_old and "torque at limit" not in md_old
     # bad numbers and robots fail before any path is read; a curriculum without bins to open
     # before any checkpoint is
     with pytest.raises(ValueError, match="eval.robots: unknown robot 'b2'"):
@@ -839,6 +858,9 @@ def test_curriculum_eval_mjx_backend_wiring(evaluated, tmp_path, monkeypatch):
             assert row["yaw_rate_error"] == pytest.approx(0.3, abs=1e-6)
             assert row["target_rate"] == pytest.approx(0.0)  # zero actions
             assert (row["vibration"] > 0.9) if b % 2 else (row["vibration"] < 0.1)
+            assert row["torque_saturation"] is None  # MuJoCo C only
+        assert "torque_saturation_weighted" not in res["robots"][robot]["summary"]
+    assert "orque at limit" not in res["markdown"]
     assert os.path.isfile(tmp_path / "mjx" / "curriculum_eval.json")
     with pytest.raises(ValueError, match="backend: 'brax'; allowed"):
         ce.evaluate(run["workdir"], backend="brax")
