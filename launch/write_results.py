@@ -750,7 +750,30 @@ def _compare_entry(run: str, seed: Optional[int]) -> dict:
               for c in model)
     falls = sum(c["fall_rate"] > MAX_FALL for c in model)
     sweep = {(r["robot"], float(r["cmd_vx"])): r for r in ev["sweep"]}
-    return dict(ev=ev, met=met, falls=falls, n=len(model), sweep=sweep)
+    return dict(ev=ev, met=met, falls=falls, n=len(model), sweep=sweep,
+                headings=grid_headings(grid))
+
+
+def grid_headings(grid: dict) -> Dict[str, Tuple[float, float]]:
+    """Per robot of a robustness grid, over its model cells: the worst env's |heading change|
+    at a zero command (deg; what the issue-10 target reads) and the mean over the cells, the
+    target speeds and the envs of |heading change| walking (deg; a yaw drift an operator has
+    to steer against, which no target counts). An env's heading runs to its fall, if any."""
+    model = [c for n, c in grid["cells"].items() if not _is_deployment(n, c)]
+    out = {}
+    for robot in grid["robots"]:
+        zero, walk = [], []
+        for cell in model:
+            for c in cell["robots"][robot]["commands"]:
+                hd = [abs(float(x)) for x in c["per_env"]["heading_change_deg"]]
+                v = float(c["command"][0])
+                if v == 0.0:
+                    zero += hd
+                elif v in TARGET_SPEEDS:
+                    walk += hd
+        out[robot] = (max(zero, default=float("nan")),
+                      sum(walk) / len(walk) if walk else float("nan"))
+    return out
 
 
 def compare_section(title: str, entries: List[str]) -> List[str]:
@@ -786,17 +809,26 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
         z = [e["sweep"].get((rb, 0.0)) for rb in robots]
         zero = " / ".join("-" if r is None else f"{abs(float(r['heading_change_deg'])):.0f}"
                           for r in z)
+        hds = e["headings"]
+        grid_hd = " / ".join(f"{hds[rb][0]:.0f}, {hds[rb][1]:.0f}" if rb in hds else "-"
+                             for rb in robots)
         parent = os.path.dirname(os.path.normpath(run))  # a variant of a kept ablation root
         shown = (os.path.join(shown_path(parent), os.path.basename(os.path.normpath(run)))
                  if os.path.isfile(os.path.join(parent, ARCHIVE_SOURCE)) else shown_path(run))
         rows.append(f"| {recipe} | `{shown}`{'' if not seed else f' seed {seed}'} | "
                     f"{backends[e['ev'].get('backend', 'mjx')]} | "
-                    f"{e['met']} | {e['falls']} | " + " | ".join(speeds) + f" | {zero} |")
+                    f"{e['met']} | {e['falls']} | " + " | ".join(speeds) + f" | {zero} | "
+                    f"{grid_hd} |")
         g = groups.setdefault(recipe, dict(met=[], falls=[], error={rb: [] for rb in robots},
-                                           slope={rb: [] for rb in robots}))
+                                           slope={rb: [] for rb in robots},
+                                           zero_hd={rb: [] for rb in robots},
+                                           walk_hd={rb: [] for rb in robots}))
         g["met"].append(e["met"])
         g["falls"].append(e["falls"])
         for rb in robots:
+            if rb in hds:
+                g["zero_hd"][rb].append(hds[rb][0])
+                g["walk_hd"][rb].append(hds[rb][1])
             er = [abs(float(e["sweep"][(rb, s)]["speed_mean"]) - s) / s for s in TARGET_SPEEDS
                   if (rb, s) in e["sweep"]]
             g["error"][rb].append(float(np.mean(er)) if er else float("nan"))
@@ -804,17 +836,23 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
     head = (["recipe", "policy", "evaluation", f"grid entries met (of {first['n']})",
              f"grid entries > {MAX_FALL:.0%} falls"]
             + [f"{names[rb]} vx at 0.5 / 1 / 1.5" for rb in robots]
-            + ["heading change at 0 m/s (deg, Go1 / Go2 / MC / A1)"])
+            + ["heading change at 0 m/s (deg, Go1 / Go2 / MC / A1)",
+               "grid heading change (deg; at 0 m/s, worst; walking, mean), Go1 / Go2 / MC / A1"])
     ms = lambda xs: f"{np.mean(xs):.1f} ± {np.std(xs):.1f}"
     mean_or_none = lambda xs: float(np.mean(xs)) if xs else None
     ghead = (["recipe", "policies", "grid entries met", f"grid entries > {MAX_FALL:.0%} falls"]
              + [f"{names[rb]} tracking error" for rb in robots]
-             + ["speed response (Go1 / Go2 / MC / A1)"])
+             + ["speed response (Go1 / Go2 / MC / A1)",
+                "grid heading change at 0 m/s, worst (deg, Go1 / Go2 / MC / A1)",
+                "grid heading change walking, mean (deg, Go1 / Go2 / MC / A1)"])
+    hd_text = lambda xs: f"{np.mean(xs):.0f}" if xs else "-"  # noqa: E731
     grows = [f"| {k} | {len(g['met'])} | {ms(g['met'])} | {ms(g['falls'])} | "
              + " | ".join(f"{np.mean(g['error'][rb]):.2f} ± {np.std(g['error'][rb]):.2f}"
                           for rb in robots)
              + " | " + " / ".join(response_text(mean_or_none([x for x in g["slope"][rb]
                                                        if x is not None])) for rb in robots)
+             + " | " + " / ".join(hd_text(g["zero_hd"][rb]) for rb in robots)
+             + " | " + " / ".join(hd_text(g["walk_hd"][rb]) for rb in robots)
              + " |" for k, g in groups.items()]
     return ([f"## {title}", "",
              "Per trained policy: the MuJoCo C robustness grid's (model cell, robot, speed) "
@@ -822,7 +860,10 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
              f"targets (>= {MIN_SPEED_RATIO:.0%} of the command, <= {MAX_FALL:.0%} falls) and "
              f"those with more than {MAX_FALL:.0%} falls; the evaluation's forward speed (m/s, "
              f"* = more than {MAX_FALL:.0%} falls) and heading change over the episode at zero "
-             "command.", "",
+             "command; the grid's heading change over its model cells: the worst env's at zero "
+             f"command (issue 10's target: < {MAX_HEADING0:g} deg) and the mean over the envs "
+             f"at {' / '.join(f'{s:g}' for s in TARGET_SPEEDS)} m/s (a walking yaw drift the "
+             "operator steers against; no target counts it).", "",
              "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
             + rows + ["", "Per recipe, mean ± std over its policies (tracking error: the mean "
                           "over 0.5 / 1 / 1.5 m/s of the evaluation's |vx - command| / command, "
@@ -830,7 +871,8 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
                           "slope of vx over those of the commands with <= "
                           f"{MAX_FALL:.0%} falls, mean over the policies with two or more such "
                           "commands (- if none), 1 = the speed follows the command, 0 = a gait "
-                          "that ignores it):", "",
+                          "that ignores it; the grid's heading changes as above, mean over "
+                          "the policies):", "",
                       "| " + " | ".join(ghead) + " |", "|" + "|".join("---" for _ in ghead) + "|"]
             + grows + [""])
 

@@ -309,9 +309,9 @@ def test_checkpoint_series_sections(tmp_path, monkeypatch):
                  f"--out={out}"])
 
 
-def _policy(path, speeds, fall=0.0, heading=3.0, backend="mujoco"):
+def _policy(path, speeds, fall=0.0, heading=3.0, backend="mujoco", grid_heading=(0.0,) * 4):
     """A trained policy's eval.json (sweep at 0 / 0.5 / 1 / 1.5 m/s: ``speeds``) and a one-cell
-    grid.json (the same speeds and falls), in ``path``."""
+    grid.json (the same speeds and falls; ``grid_heading`` its heading changes), in ``path``."""
     path.mkdir(parents=True)
     cmds = (0.0,) + wr.TARGET_SPEEDS
     sweep = [dict(robot=rb, cmd_vx=v, speed_mean=s, fall_rate=fall if v else 0.0,
@@ -319,7 +319,7 @@ def _policy(path, speeds, fall=0.0, heading=3.0, backend="mujoco"):
              for v, s in zip(cmds, speeds)]
     (path / "eval.json").write_text(json.dumps(dict(backend=backend, sweep=sweep, table=[])))
     grid = dict(robots=["go1"], cells={"nominal": dict(robots={"go1": dict(commands=[
-        _cmd(v, s, fall if v else 0.0) for v, s in zip(cmds, speeds)])})})
+        _cmd(v, s, fall if v else 0.0, hd=h) for v, s, h in zip(cmds, speeds, grid_heading)])})})
     (path / "grid.json").write_text(json.dumps(grid))
 
 
@@ -333,23 +333,29 @@ def test_compare_section_per_policy_and_per_recipe(tmp_path):
     (run / "eval" / "grid.json").rename(run / "robustness" / "grid.json")
     multi = tmp_path / "b"
     for k, sp in enumerate(((0.1, 0.5, 0.5, 0.5), (0.1, 0.5, 1.0, 1.0))):
-        _policy(multi / f"eval_seed{k}", sp, heading=20.0)
+        # the grid's headings: 12 / 20 deg at zero command, walking |-3|, 6, 9 / 0, 0, 30
+        _policy(multi / f"eval_seed{k}", sp, heading=20.0,
+                grid_heading=((12.0, -3.0, 6.0, 9.0), (-20.0, 0.0, 0.0, 30.0))[k])
         (multi / f"robustness_seed{k}").mkdir()
         (multi / f"eval_seed{k}" / "grid.json").rename(multi / f"robustness_seed{k}" / "grid.json")
     lines = wr.compare_section("T", [f"x:{run}", f"y:{multi}#0", f"y:{multi}#1"])
     rows = [ln for ln in lines if ln.startswith("| x |") or ln.startswith("| y |")]
     assert len(rows) == 5  # 3 policies, 2 recipes
     assert "| MuJoCo C | 3 | 0 | 0.50 / 1.00 / 1.50 |" in rows[0] and rows[0].endswith(
-        "| 3 / 3 / 3 / 3 |")
+        "| 3 / 3 / 3 / 3 | 0, 0 / - / - / - |")  # (the fake grids have Go1 only)
     assert "seed 0 | MuJoCo C | 1 | 0 |" in rows[1] and "seed 1 | MuJoCo C | 2 | 0 |" in rows[2]
+    assert rows[1].endswith("| 20 / 20 / 20 / 20 | 12, 6 / - / - / - |"), rows[1]
+    assert rows[2].endswith("| 20, 10 / - / - / - |"), rows[2]
     # recipe y: met 1 and 2 -> 1.5 +- 0.5; tracking error (0 + 0.5 + 0.67) / 3 = 0.39 and
     # (0 + 0 + 0.33) / 3 = 0.11 -> 0.25 +- 0.14
     assert rows[4].startswith("| y | 2 | 1.5 ± 0.5 | 0.0 ± 0.0 | 0.25 ± 0.14 |"), rows[4]
     assert rows[3].startswith("| x | 1 | 3.0 ± 0.0 | 0.0 ± 0.0 | 0.00 ± 0.00 |"), rows[3]
     # speed response: x tracks (slope 1); y's seeds ignore the command (0.5 at every speed:
     # slope 0) and follow it half (0.5, 1, 1: slope 0.25 / 0.5 by hand) -> 0.25
-    assert rows[3].endswith("| 1.00 / 1.00 / 1.00 / 1.00 |"), rows[3]
-    assert rows[4].endswith("| 0.25 / 0.25 / 0.25 / 0.25 |"), rows[4]
+    assert rows[3].endswith("| 1.00 / 1.00 / 1.00 / 1.00 | 0 / - / - / - | 0 / - / - / - |")
+    # recipe y's grid headings: zero command worst 12 and 20 -> 16; walking 6 and 10 -> 8
+    assert rows[4].endswith("| 0.25 / 0.25 / 0.25 / 0.25 | 16 / - / - / - | 8 / - / - / - |"), (
+        rows[4])
     falls = tmp_path / "c"
     _policy(falls / "eval", (0.0, 0.5, 1.0, 1.5), fall=0.5)  # tracks, but half the envs fall
     (falls / "robustness").mkdir()
@@ -358,7 +364,8 @@ def test_compare_section_per_policy_and_per_recipe(tmp_path):
     row = [ln for ln in lines if ln.startswith("| z |")][0]
     assert "| MuJoCo C | 0 | 3 | 0.50* / 1.00* / 1.50* |" in row
     # no command walked without falls: no speed response
-    assert [ln for ln in lines if ln.startswith("| z | 1 |")][0].endswith("| - / - / - / - |")
+    assert [ln for ln in lines if ln.startswith("| z | 1 |")][0].endswith(
+        "| - / - / - / - | 0 / - / - / - | 0 / - / - / - |")
     with pytest.raises(FileNotFoundError, match="robustness_seed2"):
         wr.compare_section("T", [f"y:{multi}#2"])
 
