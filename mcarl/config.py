@@ -341,8 +341,9 @@ def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """The fine-tuning recipe on ``c`` (the trained run's variant and scale, so that the
     networks match): a warm start from ``run.init_from`` (a placeholder: a config without it
     fails validation naming the field), 1M env steps with ``env.action_filter = 0.5`` (the
-    deploy bundle applies the same filter) and ``rewards.scales.heading = 1.0``, the
-    exploration-std cap held at the scale's final value.
+    deploy bundle applies the same filter), ``rewards.scales.heading = 1.0`` and a quarter of
+    the episodes standing still (``command.zero_prob = 0.25``), the exploration-std cap held
+    at the scale's final value.
 
     Measured (docs/results_notes.md, "Fine-tuning long_zero's policy"; one seed): from
     runs/long_zero, Mini Cheetah's share of joint-velocity power above 10 Hz fell from 0.87 to
@@ -360,11 +361,19 @@ def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     target (< 10 deg in every cell) holds on one seed of three at either length.
     Not adopted from scratch: at 0.3 the filter stopped Mini Cheetah learning to walk
     (long_f03).
+    A quarter of the episodes standing still, not the long scale's tenth (docs/results_notes.md,
+    "A quarter of the episodes standing still"; runs/ft_zero25, _s1, _s2): at a zero command
+    Go1, Go2 and A1 turn at most 3-8 deg in 8 s in every model cell on all three seeds (1M
+    with a tenth: up to 8-22 deg, < 10 deg on one seed of three), |vy| <= 0.04 m/s, and the
+    grid meets 334 / 329 / 327 of 336 entries (a tenth: 328 / 330 / 327). The cost: walking,
+    the Unitree robots' heading drifts ~1.5-2x as much (mean over the grid's model cells 6-24
+    deg in 8 s against 5-12).
     """
     c.run.init_from = placeholder(str)
     c.total_env_steps = 1_000_000
     c.env.action_filter = 0.5
     c.env.rewards.scales.heading = 1.0
+    c.env.command.zero_prob = 0.25
     if c.ppo.max_std:
         c.ppo.max_std = (c.ppo.max_std[1], c.ppo.max_std[1])
     return c

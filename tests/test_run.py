@@ -371,6 +371,7 @@ def test_finetune_config_needs_its_source(uninterrupted, tmp_path):
     base = mcfg.make("p4", "quickstart")
     assert (c.variant, c.scale, c.total_env_steps) == ("p4", "quickstart", 1_000_000)
     assert c.env.action_filter == 0.5 and c.env.rewards.scales.heading == 1.0
+    assert c.env.command.zero_prob == 0.25 and base.env.command.zero_prob == 0.0
     assert tuple(c.ppo.max_std) == (base.ppo.max_std[1],) * 2
     assert c.network.to_dict() == base.network.to_dict()  # the source's networks
     with pytest.raises(ValueError, match=r"run.init_from: this config fine-tunes a trained run"):
