@@ -25,6 +25,7 @@ import csv
 import datetime
 import hashlib
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -758,28 +759,36 @@ def grid_headings(grid: dict) -> Dict[str, Tuple[float, float]]:
     """Per robot of a robustness grid, over its model cells: the worst env's |heading change|
     at a zero command (deg; what the issue-10 target reads) and the mean over the cells, the
     target speeds and the envs of |heading change| walking (deg; a yaw drift an operator has
-    to steer against, which no target counts). An env's heading runs to its fall, if any."""
+    to steer against, which no target counts; envs that fell left out: their heading runs to
+    the fall). NaN where the grid has no such entry."""
     model = [c for n, c in grid["cells"].items() if not _is_deployment(n, c)]
     out = {}
     for robot in grid["robots"]:
         zero, walk = [], []
         for cell in model:
             for c in cell["robots"][robot]["commands"]:
-                hd = [abs(float(x)) for x in c["per_env"]["heading_change_deg"]]
+                pe = c["per_env"]
+                hd = [abs(float(x)) for x in pe["heading_change_deg"]]
                 v = float(c["command"][0])
                 if v == 0.0:
                     zero += hd
                 elif v in TARGET_SPEEDS:
-                    walk += hd
+                    fell = pe.get("fell") or [False] * len(hd)
+                    walk += [h for h, f in zip(hd, fell) if not f]
         out[robot] = (max(zero, default=float("nan")),
                       sum(walk) / len(walk) if walk else float("nan"))
     return out
 
 
+def _deg(x: float) -> str:
+    return f"{x:.0f}" if math.isfinite(x) else "-"
+
+
 def compare_section(title: str, entries: List[str]) -> List[str]:
     """Recipes compared over their seeds: per trained policy, the MuJoCo C grid's entries
     meeting issue 10's targets, the evaluation's speed at 0.5 / 1.0 / 1.5 m/s per robot, its
-    zero-command drift; then each recipe's mean +- std over its policies.
+    zero-command heading change, the grid's heading changes (``grid_headings``); then each
+    recipe's mean +- std over its policies (the headings: means).
 
     ``entries``: ``RECIPE:RUN`` or ``RECIPE:RUN#SEED`` (a num_seeds run's seed)."""
     import numpy as np
@@ -810,7 +819,7 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
         zero = " / ".join("-" if r is None else f"{abs(float(r['heading_change_deg'])):.0f}"
                           for r in z)
         hds = e["headings"]
-        grid_hd = " / ".join(f"{hds[rb][0]:.0f}, {hds[rb][1]:.0f}" if rb in hds else "-"
+        grid_hd = " / ".join(", ".join(_deg(x) for x in hds[rb]) if rb in hds else "-"
                              for rb in robots)
         parent = os.path.dirname(os.path.normpath(run))  # a variant of a kept ablation root
         shown = (os.path.join(shown_path(parent), os.path.basename(os.path.normpath(run)))
@@ -826,9 +835,10 @@ def compare_section(title: str, entries: List[str]) -> List[str]:
         g["met"].append(e["met"])
         g["falls"].append(e["falls"])
         for rb in robots:
-            if rb in hds:
-                g["zero_hd"][rb].append(hds[rb][0])
-                g["walk_hd"][rb].append(hds[rb][1])
+            if rb in hds:  # (NaN: no such entry in that grid)
+                for key, x in zip(("zero_hd", "walk_hd"), hds[rb]):
+                    if math.isfinite(x):
+                        g[key][rb].append(x)
             er = [abs(float(e["sweep"][(rb, s)]["speed_mean"]) - s) / s for s in TARGET_SPEEDS
                   if (rb, s) in e["sweep"]]
             g["error"][rb].append(float(np.mean(er)) if er else float("nan"))

@@ -116,12 +116,17 @@ def summarise(rows: Sequence[Dict[str, Any]], max_fall_rate: float = MAX_FALL_RA
         weighted_pass=bool(weighted < max_fall_rate),
         worst_pass=bool(falls[worst] < max_fall_rate))
     for key in WEIGHTED:  # as training draws the bins, and the worst bin
-        x = [r.get(key) for r in rows]
-        if all(v is not None for v in x):
-            x = np.array(x, np.float64)
-            out.update({f"{key}_weighted": float(np.dot(prob, x) / prob.sum()),
+        # over the bins that have a value (none: an MJX or an older report; some: in MuJoCo C
+        # a bin whose every env fell within its first second has none), the probabilities
+        # renormalised over them; ``<key>_measured`` says how many
+        have = [i for i, r in enumerate(rows) if r.get(key) is not None]
+        if have:
+            x = np.array([rows[i][key] for i in have], np.float64)
+            p = prob[have]
+            out.update({f"{key}_weighted": float(np.dot(p, x) / p.sum()),
                         f"{key}_max": float(x.max()),
-                        f"{key}_max_command": list(rows[int(np.argmax(x))]["command"])})
+                        f"{key}_max_command": list(rows[have[int(np.argmax(x))]]["command"]),
+                        f"{key}_measured": len(have)})
     return out
 
 
@@ -139,35 +144,40 @@ _WEIGHTED_TEXT = {"vibration": "vibration (share of the joint-velocity power abo
 
 def _map(rows, grid: Dict[str, Any], key: str, fmt: str) -> List[str]:
     """A vx (rows, high first) x wz (columns) markdown map of ``key`` over vy-averaged open
-    bins; '.' where no bin of that (vx, wz) cell is open. ``grid``: n_bins, low, high."""
+    bins; '.' where no bin of that (vx, wz) cell is open, '-' where the open ones have no
+    value (``None``). ``grid``: n_bins, low, high."""
     from mcarl.curriculum.base import BinGrid
 
     g = BinGrid(tuple(grid["n_bins"]), np.asarray(grid["low"], np.float64),
                 np.asarray(grid["high"], np.float64))
     n_vx, _, n_wz = g.n_bins
     acc = np.zeros((n_vx, n_wz))
-    cnt = np.zeros((n_vx, n_wz), int)
+    cnt = np.zeros((n_vx, n_wz), int)  # open bins
+    have = np.zeros((n_vx, n_wz), int)  # open bins with a value
     index = g.index()
     for r in rows:
         ix, _, iz = index[r["bin_id"]]
-        acc[ix, iz] += r[key]
         cnt[ix, iz] += 1
+        if r.get(key) is not None:
+            acc[ix, iz] += r[key]
+            have[ix, iz] += 1
     cols = [iz for iz in range(n_wz) if cnt[:, iz].any()]
     vxs = [ix for ix in range(n_vx) if cnt[ix].any()]
     vx_c, wz_c = g.axis_centers(0), g.axis_centers(2)
     head = ["vx \\ wz"] + [f"{wz_c[iz]:+.2f}" for iz in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for ix in reversed(vxs):
-        cells = [format(acc[ix, iz] / cnt[ix, iz], fmt) if cnt[ix, iz] else "."
-                 for iz in cols]
+        cells = [("." if not cnt[ix, iz] else "-" if not have[ix, iz]
+                  else format(acc[ix, iz] / have[ix, iz], fmt)) for iz in cols]
         lines.append(f"| {vx_c[ix]:.2f} | " + " | ".join(cells) + " |")
     return lines
 
 
 def markdown(res: Dict[str, Any], all_maps: str = "every") -> str:
     """The report of a result dict: per robot the summary and the fall-rate map, and the
-    speed and yaw-rate-error maps for every robot (``all_maps="every"``) or only for the
-    training robot (``"train"``: docs/results.md's shorter form)."""
+    speed, yaw-rate-error, vibration and torque-saturation maps (the last two where the
+    summary has them) for every robot (``all_maps="every"``) or only for the training robot
+    (``"train"``: docs/results.md's shorter form)."""
     st = res["settings"]
     verdict = lambda ok: "PASS" if ok else "FAIL"  # noqa: E731
     first = next(iter(res["robots"].values()))["summary"]
@@ -191,9 +201,13 @@ def markdown(res: Dict[str, Any], all_maps: str = "every") -> str:
             f"{verdict(s['worst_pass'])}"]
         for key in WEIGHTED:
             if f"{key}_weighted" in s:
+                n = s.get(f"{key}_measured", s["open_bins"])
                 out.append(f"- {_WEIGHTED_TEXT[key]}: weighted {s[key + '_weighted']:.2f}, "
                            f"worst {s[key + '_max']:.2f} at (vx, vy, wz) = ("
-                           + ", ".join(f"{v:g}" for v in s[key + "_max_command"]) + ")")
+                           + ", ".join(f"{v:g}" for v in s[key + "_max_command"]) + ")"
+                           + ("" if n == s["open_bins"] else
+                              f"; over the {n} of {s['open_bins']} bins measured (in the "
+                              "others every env fell too early)"))
         out.append("")
         for key, title, fmt in MAPS:
             if key in WEIGHTED and f"{key}_weighted" not in s:

@@ -695,13 +695,22 @@ def test_opened_commands_and_summary_hand_made():
     assert s["bins_at_or_above"] == 1 and s["weighted_pass"] and not s["worst_pass"]
     assert "torque_saturation_weighted" not in s and "vibration_weighted" not in s
     # the torque saturation (MuJoCo C rows): weighted by the sampling probabilities, worst bin
-    for r, sat in zip(rows, (0.0, 0.4, 0.1)):
+    # (not the worst fall rate's bin)
+    for r, sat in zip(rows, (0.1, 0.2, 0.6)):
         r["torque_saturation"] = sat
     s = ce.summarise(rows)
-    assert s["torque_saturation_weighted"] == pytest.approx(0.5 * 0.0 + 0.25 * 0.4 + 0.25 * 0.1)
-    assert s["torque_saturation_max"] == 0.4
+    assert s["torque_saturation_weighted"] == pytest.approx(0.5 * 0.1 + 0.25 * 0.2 + 0.25 * 0.6)
+    assert s["torque_saturation_max"] == 0.6 and s["torque_saturation_measured"] == 3
+    assert s["torque_saturation_max_command"] == [1.25, 0, -0.5]
+    # a MuJoCo C bin whose envs all fell too early has none: the others, renormalised
+    rows[2]["torque_saturation"] = None
+    s = ce.summarise(rows)
+    assert s["torque_saturation_weighted"] == pytest.approx((0.5 * 0.1 + 0.25 * 0.2) / 0.75)
+    assert s["torque_saturation_max"] == 0.2 and s["torque_saturation_measured"] == 2
     assert s["torque_saturation_max_command"] == [0.75, 0, 0.5]
-    rows[0]["torque_saturation"] = None  # a bin without it (MJX): no summary of it
+    # none at all (MJX rows, older reports): no summary of it
+    for r in rows:
+        r["torque_saturation"] = None
     assert "torque_saturation_weighted" not in ce.summarise(rows)
 
 
@@ -764,8 +773,23 @@ def test_curriculum_eval_on_the_tiny_run(evaluated, tmp_path):
     sat = [b["torque_saturation"] for b in res["robots"]["a1"]["bins"]]
     assert all(0.0 <= x <= 1.0 for x in sat)
     assert s["torque_saturation_max"] == max(sat)
+    assert min(sat) <= s["torque_saturation_weighted"] <= max(sat)
     assert "- torque at limit (the most saturated motor's share of the time): weighted" in md
     assert "Torque at limit (the most saturated motor's share" in md
+    # a (vx, wz) cell whose bins have no saturation (every env fell too early): '-' in its
+    # map, the summary over the bins measured
+    one = json.loads(json.dumps(stored))
+    bins = one["robots"]["a1"]["bins"]
+    cx, cz = bins[0]["command"][0], bins[0]["command"][2]
+    gone = [b for b in bins if b["command"][0] == cx and b["command"][2] == cz]
+    for b in gone:
+        b["torque_saturation"] = None
+    one["robots"]["a1"]["summary"] = ce.summarise(bins)
+    md1 = ce.markdown(one).split("**a1**")[1]
+    tmap = md1.split("Torque at limit (the most saturated")[1].split("\n\n")[1]
+    assert " - |" in tmap or "| - " in tmap, tmap
+    if len(gone) < len(bins):
+        assert f"over the {len(bins) - len(gone)} of {len(bins)} bins measured" in md1
     # a report written before the smoothness and the saturation were measured still renders,
     # without them
     for rr in stored["robots"].values():

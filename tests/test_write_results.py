@@ -3,6 +3,7 @@
 the robustness grid's lines (push, latency and sensor-noise cells reported apart from the model
 cells' targets)."""
 import json
+import math
 import os
 import sys
 
@@ -321,6 +322,40 @@ def _policy(path, speeds, fall=0.0, heading=3.0, backend="mujoco", grid_heading=
     grid = dict(robots=["go1"], cells={"nominal": dict(robots={"go1": dict(commands=[
         _cmd(v, s, fall if v else 0.0, hd=h) for v, s, h in zip(cmds, speeds, grid_heading)])})})
     (path / "grid.json").write_text(json.dumps(grid))
+
+
+def test_grid_headings_reads_the_model_cells():
+    """grid_headings: at a zero command the worst env's |heading| over the model cells, walking
+    the mean |heading| over the model cells' envs at the target speeds that did not fall;
+    deployment cells (pushes, kind 'deployment') and other speeds are left out; NaN where a
+    grid has no such entry."""
+    def cmd(vx, hd, fell=None):
+        pe = dict(vy=[0.0] * len(hd), heading_change_deg=hd)
+        if fell is not None:
+            pe["fell"] = fell
+        return dict(command=[vx, 0.0, 0.0], speed_mean=vx, fall_rate=0.0, per_env=pe)
+
+    grid = dict(robots=["go1", "a1"], cells={
+        "nominal": dict(robots={
+            "go1": dict(commands=[cmd(0.0, [4.0, -9.0]), cmd(0.5, [-2.0, 4.0]),
+                                  cmd(1.0, [6.0, 100.0], fell=[False, True]),
+                                  cmd(2.0, [50.0, 50.0])]),
+            "a1": dict(commands=[cmd(0.5, [1.0, 3.0])])}),
+        "damping_3": dict(robots={
+            "go1": dict(commands=[cmd(0.0, [-7.0, 1.0]), cmd(1.5, [-8.0, 0.0])]),
+            "a1": dict(commands=[cmd(0.5, [2.0, 2.0])])}),
+        "push_1.0": dict(robots={  # a shove: not a model cell
+            "go1": dict(commands=[cmd(0.0, [80.0, 80.0]), cmd(0.5, [90.0, 90.0])]),
+            "a1": dict(commands=[cmd(0.0, [70.0, 70.0])])}),
+        "latency_20ms": dict(kind="deployment", robots={
+            "go1": dict(commands=[cmd(0.0, [60.0, 60.0])]),
+            "a1": dict(commands=[cmd(0.0, [60.0, 60.0])])})})
+    h = wr.grid_headings(grid)
+    # go1: zero max(4, 9, 7, 1) = 9; walking (2 + 4 + 6 + 8 + 0) / 5 (the fallen env and 2 m/s
+    # left out) = 4
+    assert h["go1"] == (9.0, 4.0)
+    zero, walk = h["a1"]
+    assert math.isnan(zero) and walk == 2.0  # no zero command in a1's model cells
 
 
 def test_compare_section_per_policy_and_per_recipe(tmp_path):

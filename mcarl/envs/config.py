@@ -208,7 +208,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.rewards.base_height_target = -1.0      # m; < 0: the standing height of each morphology
     c.rewards.max_contact_force = 100.0      # LG/WTW rewards.max_contact_force (N)
     c.rewards.feet_air_time_target = 0.5     # LG _reward_feet_air_time (s)
-    c.rewards.min_command = 0.1              # LG command gate (m/s) for air time / stand still
+    c.rewards.min_command = 0.1              # LG command gate for air time (||v_xy||, m/s) and
+    #                                          stand still / the gait clock (also |w_z|, rad/s)
     c.rewards.energy_eps = 1e-3              # m; paper gives no value
     c.rewards.contact_force_threshold = 1.0  # N, LG foot contact test (F_z > 1)
     c.rewards.collision_bodies = ("thigh", "calf")  # WTW go1_config penalize_contacts_on
