@@ -81,4 +81,7 @@ python launch/write_results.py --quickstart="$(pick qs14 quickstart)" "${long[@]
   --bench_series "Mini Cheetah's grid over configs/finetune.py's fine-tune, seed 2 (runs/ft_f05h_s2: a checkpoint every 25 iterations)=$(bench bench_series_ft_f05h_s2.md)" \
   --bench_series "Go1, Go2 and A1 over the same fine-tune, seed 2, its first 100 iterations=$(bench bench_series_ft_f05h_s2_unitree.md)" \
   --bench_series "The four robots over configs/finetune.py's recipe at 1M env steps, seed 0 (runs/ft_f05h_1m; its last checkpoint, 82, is the run's own grid)=$(bench bench_series_ft_f05h_1m.md)" \
+  --bench_series "The four robots over the fine-tune with a quarter of the episodes standing still, seed 0 (runs/ft_zero25; its last checkpoint, 82, is the run's own grid)=$(bench bench_series_ft_zero25.md)" \
+  --bench_series "The same, seed 1 (runs/ft_zero25_s1)=$(bench bench_series_ft_zero25_s1.md)" \
+  --bench_series "The same, seed 2 (runs/ft_zero25_s2)=$(bench bench_series_ft_zero25_s2.md)" \
   --notes=docs/results_notes.md "$@"
