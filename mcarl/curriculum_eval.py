@@ -122,8 +122,9 @@ def summarise(rows: Sequence[Dict[str, Any]], max_fall_rate: float = MAX_FALL_RA
         have = [i for i, r in enumerate(rows) if r.get(key) is not None]
         if have:
             x = np.array([rows[i][key] for i in have], np.float64)
-            p = prob[have]
-            out.update({f"{key}_weighted": float(np.dot(p, x) / p.sum()),
+            p = prob[have]  # (NaN if the measured bins are never drawn)
+            out.update({f"{key}_weighted": (float(np.dot(p, x) / p.sum()) if p.sum() > 0
+                                            else float("nan")),
                         f"{key}_max": float(x.max()),
                         f"{key}_max_command": list(rows[have[int(np.argmax(x))]]["command"]),
                         f"{key}_measured": len(have)})
