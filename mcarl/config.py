@@ -362,10 +362,11 @@ def finetune(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     Not adopted from scratch: at 0.3 the filter stopped Mini Cheetah learning to walk
     (long_f03).
     A quarter of the episodes standing still, not the long scale's tenth (docs/results_notes.md,
-    "A quarter of the episodes standing still"; runs/ft_zero25, _s1, _s2): at a zero command
-    Go1, Go2 and A1 turn at most 3-7 deg in 8 s in every model cell on all three seeds (1M
-    with a tenth: up to 8-22 deg, < 10 deg on one seed of three), |vy| <= 0.04 m/s, and the
-    grid meets 334 / 329 / 327 of 336 entries (a tenth: 328 / 330 / 327). The cost: walking,
+    "A quarter of the episodes standing still"; runs/ft_zero25, _s1, _s2, _s3): at a zero
+    command Go1, Go2 and A1 turn at most 3-7 deg in 8 s in every model cell on three seeds of
+    four (the fourth: Go2 13 deg; 1M with a tenth: up to 8-22 deg, < 10 deg on one seed of
+    three), |vy| <= 0.04 m/s, and the grid meets 334 / 329 / 327 / 326 of 336 entries (a
+    tenth, seeds 0-2: 328 / 330 / 327). The cost: walking,
     the Unitree robots' heading drifts ~1.7x as much on average (mean over the grid's model
     cells 6-24 deg in 8 s against 5-12).
     """
