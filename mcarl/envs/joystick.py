@@ -367,9 +367,7 @@ class JoystickEnv(Env):
         ph = self._foot_phases(phase)
         swing = (ph - g.duty) / (1.0 - g.duty)
         z = jnp.where(ph >= g.duty, g.swing_height * jnp.sin(jnp.pi * swing), 0.0)
-        moving = ((jnp.linalg.norm(command[:2]) > self.cfg.rewards.min_command)
-                  | (jnp.abs(command[2]) > self.cfg.rewards.min_command))
-        return jnp.where(moving, z, 0.0)
+        return jnp.where(rw.commanded(command, self.cfg.rewards.min_command), z, 0.0)
 
     def _new_episode(self, key):
         """(data fields, obs, info) of a fresh episode drawn from ``key``.

@@ -168,14 +168,19 @@ def torque_limits(tau, tau_max):
     return jnp.sum(jnp.maximum(jnp.abs(tau) - tau_max, 0.0))
 
 
+def commanded(cmd, min_command=0.1):
+    """Whether a command (vx, vy, wz) asks for motion: ||cmd_xy|| or |cmd_wz| above
+    ``min_command`` (the gate of the gait clock's foot targets and of ``stand_still``)."""
+    return (jnp.linalg.norm(cmd[:2]) > min_command) | (jnp.abs(cmd[2]) > min_command)
+
+
 def stand_still(q, q_default, cmd, min_command=0.1):
     """sum_i |q_i - q_default_i| while no command is given: ||cmd_xy|| and |cmd_wz| both at
     most min_command (legged_gym's threshold 0.1; the gait clock's foot targets' gate).
     legged_gym gates on ||cmd_xy|| alone, which would also hold the pose while turning in
     place; mujoco_playground's Go1 joystick gates on the whole command's norm (< 0.01) and
     trains this term at scale -1.0."""
-    moving = (jnp.linalg.norm(cmd[:2]) > min_command) | (jnp.abs(cmd[2]) > min_command)
-    return jnp.sum(jnp.abs(q - q_default)) * jnp.logical_not(moving)
+    return jnp.sum(jnp.abs(q - q_default)) * jnp.logical_not(commanded(cmd, min_command))
 
 
 def stumble(foot_forces):
