@@ -29,7 +29,12 @@ AutoResetWrapper: the env resets itself inside ``step``.
 Rows: ``mcarl`` trains the paper's networks (above); ``mcarl-plain`` (``--mcarl-nets``) the same
 learner with ``NetworkConfig(use_privileged=False)``: actor / critic [512, 256, 128] on [state,
 clock, z_m], no env-factor encoder and no adaptation module, i.e. brax's work: the ratio of that
-row is the learner and env step against brax's on the same networks. ``MFLOP/step`` is the
+row is the learner and env step against brax's on the same networks. ``mcarl-mirror`` (``--mcarl-nets
+mirror``) is the ``mcarl`` row with the left-right mirror loss (ppo.mirror_coef = 1: a second
+actor and adaptation-module pass per minibatch on the mirrored observations); the line under
+the table gives its steps/s over the ``mcarl`` row's, measured in the same run:
+
+    python bench/train_throughput.py --envs 256 --mcarl-nets paper mirror --no-brax --repeats 3 ``MFLOP/step`` is the
 dense-layer arithmetic of one env step (rollout forward + ``num_epochs`` x forward and backward,
 counted as 3 x forward, of every layer a sample passes through; the adaptation module's target
 forward included), from the parameter shapes; ``GFLOP/s`` = that x steps/s, a lower bound on
@@ -121,14 +126,15 @@ def worker_mcarl(env_kind, n, iters, T, train_seconds=0.0, nets="paper"):
 
     env, name = make_env(env_kind)
     cfg = PPOConfig(num_envs=n, rollout_length=T, donate=True,
-                    network=NetworkConfig(use_privileged=nets == "paper"))
+                    mirror_coef=1.0 if nets == "mirror" else 0.0,
+                    network=NetworkConfig(use_privileged=nets in ("paper", "mirror")))
     trainer = make_train(cfg, env)
     t0 = time.time()
     ts = trainer.init(jax.random.PRNGKey(0))
     jax.block_until_ready(ts)
     shapes = [tuple(x.shape) for x in jax.tree.leaves(ts.params) if x.ndim == 2]
     mflop = dense_mflop(shapes, cfg.num_epochs)
-    if nets == "paper":
+    if nets in ("paper", "mirror"):
         # the adaptation module runs no rollout forward (no student envs here); the teacher
         # latent is computed once more per minibatch as the adaptation target
         adapt = [tuple(x.shape) for x in jax.tree.leaves(ts.params["adapt"]) if x.ndim == 2]
@@ -264,9 +270,11 @@ def main():
     ap.add_argument("--env", default="auto", choices=["auto", "go1", "toy"])
     ap.add_argument("--no-brax", action="store_true")
     ap.add_argument("--mcarl-nets", nargs="+", default=["paper", "plain"],
-                    choices=["paper", "plain"],
+                    choices=["paper", "plain", "mirror"],
                     help="mcarl rows: the paper's networks and/or brax's work (no privileged "
-                         "path: no env-factor encoder, no adaptation module)")
+                         "path: no env-factor encoder, no adaptation module) and/or the "
+                         "paper's networks with the mirror loss (ppo.mirror_coef = 1; its "
+                         "MFLOP/step leaves the mirrored passes out; needs the go1 env)")
     ap.add_argument("--repeats", type=int, default=1,
                     help="runs of every (implementation, N), alternated; the table's medians")
     ap.add_argument("--train-seconds", type=float, default=0.0,
@@ -330,6 +338,10 @@ def main():
               f"{mflop:10.1f} {mflop * med[(impl, n)] / 1e3:7.0f} "
               f"{max(r['maxrss_mb'] for r in ok):9.0f} "
               f"{max(r.get('device_peak_mb', float('nan')) for r in ok):8.0f}")
+    for n in a.envs:
+        if ("mcarl-mirror", n) in med and ("mcarl", n) in med:
+            print(f"mirror loss at N={n}: mcarl-mirror / mcarl steps/s = "
+                  f"{med[('mcarl-mirror', n)] / med[('mcarl', n)]:.2f}")
     if len(results) > len(groups):
         print(f"({a.repeats} runs per row, alternated; steps/s = median, range = min-max, "
               f"ratio = mcarl median / brax median)")

@@ -1,5 +1,6 @@
 """make_train on the toy env: a real learning run (with the curriculum hook), no recompilation,
 vmapped seeds / hyperparameter sweep equal to single runs, input validation, deployment."""
+import dataclasses
 import logging
 
 import jax
@@ -308,3 +309,51 @@ def test_max_std_cap(env, small):
     assert np.mean(stds[1.0]) > np.mean(stds[0.0]) + 0.002, stds
     with pytest.raises(ValueError, match="max_std"):
         make_train(PPOConfig(max_std=(1.0,), network=SMALL_NET), env)
+
+
+class MirrorToy(ToyJoystickEnv):
+    """The toy env with its symmetry: v, command and action -> -v, -command, -action (the
+    toy's forces are linear in the action and its friction in v, so a negated state driven by
+    the negated action moves as the negation)."""
+
+    def mirror_obs(self, obs):
+        return {k: (-v if k in ("state", "history") else v) for k, v in obs.items()}
+
+    def mirror_action(self, action):
+        return -action
+
+
+def _equivariance_error(tr, ts, env):
+    """mean ||pi(M s) - M pi(s)||^2 of the deployed (student) policy on the env's current
+    observations."""
+    pol = jax.vmap(tr.deploy_policy(ts))
+    obs = ts.env_state.obs
+    return float(jnp.mean((pol(env.mirror_obs(obs)) - env.mirror_action(pol(obs))) ** 2))
+
+
+def test_mirror_loss_makes_the_deployed_policy_equivariant(env, small):
+    """ppo.mirror_coef: the loss pulls pi(M s) towards M pi(s); after 20 iterations the
+    deployed student policy (which the loss reaches through the mirrored adaptation
+    regression) is several times more equivariant than the same recipe's without it, and the
+    loss itself falls. An env without mirror maps, or a negative weight, fails before any
+    compile."""
+    sym = MirrorToy(history_len=10)
+    tr = make_train(dataclasses.replace(SMALL_CFG, mirror_coef=5.0), sym, CURRICULUM)
+    errs, losses = {}, []
+    for name, t in (("off", small), ("on", tr)):
+        ts = t.init(jax.random.PRNGKey(0))
+        for _ in range(20):
+            ts, m = t.train_iteration(ts)
+            if name == "on":
+                losses.append(float(m["mirror_loss"]))
+                assert np.isfinite(float(m["adaptation_loss_mirror"]))
+            else:  # off: no mirrored pass is built
+                assert "mirror_loss" not in m and "adaptation_loss_mirror" not in m
+        errs[name] = _equivariance_error(t, ts, sym)
+    print(errs, losses[0], losses[-1])
+    assert errs["on"] < 0.5 * errs["off"], errs  # measured 0.0058 vs 0.016 (30 iterations)
+    assert losses[-1] < 0.3 * losses[0], losses
+    with pytest.raises(ValueError, match="mirror_coef.*mirror_obs"):
+        make_train(dataclasses.replace(SMALL_CFG, mirror_coef=1.0), env, CURRICULUM)
+    with pytest.raises(ValueError, match="mirror_coef"):
+        make_train(dataclasses.replace(SMALL_CFG, mirror_coef=-1.0), sym, CURRICULUM)

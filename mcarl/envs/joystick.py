@@ -69,7 +69,7 @@ from mcarl import _diskcache, systems
 from mcarl.envs import commands as cmdlib
 from mcarl.envs import config as cfglib
 from mcarl.envs import contacts, factors as faclib, observations as obslib, rewards as rw
-from mcarl.envs import sysbatch
+from mcarl.envs import symmetry, sysbatch
 from mcarl.systems import morphology
 
 ACTION_SIZE = 12
@@ -297,6 +297,15 @@ class JoystickEnv(Env):
     @property
     def backend(self) -> str:
         return "mjx"
+
+    def mirror_obs(self, obs):
+        """The obs dict of the left-right mirrored robot (envs/symmetry.py; the learner's
+        mirror loss, ``ppo.mirror_coef``)."""
+        return symmetry.make_mirror_obs(self.factor_ranges)(obs)
+
+    def mirror_action(self, action):
+        """The [..., 12] action of the left-right mirrored robot (envs/symmetry.py)."""
+        return symmetry.mirror_joints(action)
 
     # ------------------------------------------------------------------ helpers
     def system(self, state: State):

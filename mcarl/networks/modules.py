@@ -202,6 +202,7 @@ class ActorCriticNetworks:
     critic: Callable  # (params, nobs) -> V, teacher path
     actor_critic: Callable  # (params, nobs, student_mask=None) -> (mu, log_std, V)
     actor_critic_latents: Callable  # ... -> (mu, log_std, V, e_t, stop_grad(l_t))
+    actor_mean: Callable  # (params, nobs, student_mask=None, lat_s=None) -> mu
     student_actor: Callable  # (params, nobs) -> mu, student path (no privileged obs)
     flatten_history: Callable
 
@@ -311,6 +312,17 @@ def make_networks(
         return (actor_mlp.apply(pp["actor"], x), pp["log_std"],
                 critic_mlp.apply(pp["critic"], xc)[..., 0], e, lat_s)
 
+    def actor_mean(params, nobs, student_mask=None, lat_s=None):
+        """The actor's mean alone, on the latents ``actor_critic_latents`` would give it
+        (the learner's mirror loss evaluates it on the mirrored observations)."""
+        pp = params["policy"]
+        lat = teacher_latent(pp, nobs)
+        if lat is not None and student_mask is not None:
+            lat_s = jax.lax.stop_gradient(
+                student_latent(params["adapt"], nobs) if lat_s is None else lat_s)
+            lat = jnp.where(student_mask[..., None], lat_s, lat)
+        return actor_mlp.apply(pp["actor"], _concat(nobs, lat, morph_latent(pp, nobs)))
+
     def actor_critic(params, nobs, student_mask=None):
         """(mu, log_std, V); see ``actor_critic_latents``."""
         return actor_critic_latents(params, nobs, student_mask)[:3]
@@ -342,5 +354,6 @@ def make_networks(
         config=config, action_size=action_size, init=init, morph_latent=morph_latent,
         teacher_latent=teacher_latent, student_latent=student_latent, actor=actor,
         critic=critic, actor_critic=actor_critic,
-        actor_critic_latents=actor_critic_latents, student_actor=student_actor, flatten_history=flatten_history,
+        actor_critic_latents=actor_critic_latents, actor_mean=actor_mean,
+        student_actor=student_actor, flatten_history=flatten_history,
     )

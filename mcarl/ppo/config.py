@@ -98,6 +98,10 @@ class PPOConfig:
     # paper / rsl_rl: a free learned std). With a cap the std is cap * sigmoid(raw) (below the
     # cap, the entropy bonus acting on it), started at 0.95 cap (ppo/train.py).
     max_std: tuple = ()
+    # Weight of the left-right mirror loss (0 = off; envs/symmetry.py, ppo/train.py "Mirror
+    # loss"): mean ||pi(M_s s) - sg(M_a pi(s))||^2 over the minibatch, rsl_rl's symmetry
+    # extension's mirror_loss_coeff. Needs an env with mirror_obs / mirror_action.
+    mirror_coef: float = 0.0
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
 
     def validate(self) -> "PPOConfig":
@@ -145,6 +149,7 @@ class PPOConfig:
         _real("lr_max", self.lr_max, f"[lr_min={self.lr_min}, inf)", lambda v: v >= self.lr_min)
         _real("norm_std_min", self.norm_std_min, "(0, inf)", lambda v: v > 0)
         _real("norm_clip", self.norm_clip, "(0, inf)", lambda v: v > 0)
+        _real("mirror_coef", self.mirror_coef, "[0, inf)", lambda v: v >= 0)
         for name in ("normalize_obs", "normalize_advantages", "donate"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PPOConfig.{name}={getattr(self, name)!r}: must be a bool")

@@ -185,6 +185,11 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         else ()
     N, T, M, E = config.num_envs, config.rollout_length, config.num_minibatches, config.num_epochs
     A = env.action_size
+    mirror = config.mirror_coef > 0
+    if mirror and not (hasattr(env, "mirror_obs") and hasattr(env, "mirror_action")):
+        raise ValueError(f"PPOConfig.mirror_coef={config.mirror_coef!r} needs an env with "
+                         f"mirror_obs / mirror_action (envs/symmetry.py); "
+                         f"{type(env).__name__} has none: use 0")
 
     tx = optax.inject_hyperparams(
         lambda learning_rate: optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
@@ -329,7 +334,7 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         return env_state, ep_ret, ep_len, trs, evs, last_value, env_metrics
 
     # ----------------------------------------------------------------------------- update
-    def ppo_loss(pp, params, batch, nobs, adv, ret, hp, log_cap, lat_s):
+    def ppo_loss(pp, params, batch, nobs, adv, ret, hp, log_cap, lat_s, lat_s_m=None):
         full = {"policy": pp, "adapt": params["adapt"]}
         mb_mask = None if student_mask is None else student_mask[:, None]  # [N, T/M]
         mu, log_std, value, lat_t, lat_s = nets.actor_critic_latents(full, nobs, mb_mask, lat_s)
@@ -358,6 +363,14 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             # mean KL at ~0.03 with the policy lr at its 1e-5 floor (runs/qs5).
             w = jnp.broadcast_to(~mb_mask, kl_s.shape).astype(jnp.float32)
             kl_teacher = jnp.sum(w * kl_s) / jnp.maximum(jnp.sum(w), 1.0)
+        if mirror:
+            # the mirrored robot's action towards the mirror of this one's (stopped: PPO shapes
+            # the policy on the states it visited, the mirror loss carries that to their mirror
+            # images), each env on the latent its actor reads
+            mu_m = nets.actor_mean(full, batch["nobs_m"], mb_mask, lat_s_m)
+            sym = jnp.mean(jnp.square(mu_m - jax.lax.stop_gradient(env.mirror_action(mu))))
+            loss = loss + config.mirror_coef * sym
+            aux["mirror_loss"] = sym
         return loss, dict(aux, surrogate=surr, value_loss=vloss, entropy=ent, kl=kl,
                           kl_teacher=kl_teacher)
 
@@ -365,15 +378,18 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         params, opt_state, adapt_opt_state, hp, log_cap = carry
         batch, adv, ret = mb
         nobs = batch["nobs"]  # normalised once per iteration (the statistics are fixed here)
-        lat_s = adapt_vjp = None
+        lat_s = adapt_vjp = lat_s_m = adapt_vjp_m = None
         if ncfg.use_privileged:
             # One forward pass of the adaptation module serves the PPO loss (ROA term, student
             # envs' actor input; both stop-gradient) and the adaptation step below: its params
             # and inputs are the same in both, so its vjp gives the adaptation gradient.
             lat_s, adapt_vjp = jax.vjp(lambda ap_: nets.student_latent(ap_, nobs),
                                        params["adapt"])
+            if mirror:  # the same on the mirrored histories (mirror loss, mirrored regression)
+                lat_s_m, adapt_vjp_m = jax.vjp(
+                    lambda ap_: nets.student_latent(ap_, batch["nobs_m"]), params["adapt"])
         (loss, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-            params["policy"], params, batch, nobs, adv, ret, hp, log_cap, lat_s)
+            params["policy"], params, batch, nobs, adv, ret, hp, log_cap, lat_s, lat_s_m)
         lr = opt_state.hyperparams["learning_rate"]
         if config.lr_schedule == "adaptive":
             lr = losses.adaptive_lr(lr, aux["kl_teacher"], hp.desired_kl, config.lr_factor,
@@ -387,6 +403,14 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
             target = nets.teacher_latent(pp, nobs)
             aloss, g_lat = jax.value_and_grad(losses.adaptation_loss)(lat_s, target)
             (agrads,) = adapt_vjp(g_lat)
+            if mirror:
+                # the student also regresses the mirrored robot's teacher latent from the
+                # mirrored history: half of its loss each
+                target_m = nets.teacher_latent(pp, batch["nobs_m"])
+                aloss_m, g_m = jax.value_and_grad(losses.adaptation_loss)(lat_s_m, target_m)
+                (agrads_m,) = adapt_vjp_m(g_m)
+                agrads = jax.tree.map(lambda a, b: 0.5 * (a + b), agrads, agrads_m)
+                metrics["adaptation_loss_mirror"] = aloss_m
             aup, adapt_opt_state = adapt_tx(learning_rate=hp.adapt_learning_rate).update(
                 agrads, adapt_opt_state, ap)
             ap = optax.apply_updates(ap, aup)
@@ -412,6 +436,9 @@ def make_train(config: PPOConfig, env, curriculum=None) -> Trainer:
         nobs_all = normalize(ts.normalizer, trs.obs, config.norm_std_min, config.norm_clip)
         data = dict(nobs=nobs_all, action=trs.action, logp=trs.logp, mu=trs.mu, value=trs.value,
                     log_std=jnp.broadcast_to(log_std, trs.mu.shape))
+        if mirror:  # the mirrored robot's observations, normalised with the same statistics
+            data["nobs_m"] = normalize(ts.normalizer, env.mirror_obs(trs.obs),
+                                       config.norm_std_min, config.norm_clip)
         # [T, N, ...] -> [N, T, ...] so each env's steps are contiguous on its shard.
         data, adv_n, ret = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (data, adv_n, ret))
         data, adv_n, ret = constrain_env((data, adv_n, ret))
