@@ -29,12 +29,15 @@ AutoResetWrapper: the env resets itself inside ``step``.
 Rows: ``mcarl`` trains the paper's networks (above); ``mcarl-plain`` (``--mcarl-nets``) the same
 learner with ``NetworkConfig(use_privileged=False)``: actor / critic [512, 256, 128] on [state,
 clock, z_m], no env-factor encoder and no adaptation module, i.e. brax's work: the ratio of that
-row is the learner and env step against brax's on the same networks. ``mcarl-mirror`` (``--mcarl-nets
-mirror``) is the ``mcarl`` row with the left-right mirror loss (ppo.mirror_coef = 1: a second
-actor and adaptation-module pass per minibatch on the mirrored observations); the line under
-the table gives its steps/s over the ``mcarl`` row's, measured in the same run:
+row is the learner and env step against brax's on the same networks. ``mcarl-mirror``
+(``--mcarl-nets mirror``) is the ``mcarl`` row with the left-right mirror loss
+(ppo.mirror_coef = 1: per minibatch a second pass of the actor, the morphology and
+env-factor encoders and the adaptation module on the mirrored observations, and one more of
+the env-factor encoder for the mirrored adaptation target); the line under the table gives
+its steps/s over the ``mcarl`` row's, measured in the same run (``python
+bench/train_throughput.py --envs 256 --mcarl-nets paper mirror --no-brax --repeats 2``).
 
-    python bench/train_throughput.py --envs 256 --mcarl-nets paper mirror --no-brax --repeats 3 ``MFLOP/step`` is the
+``MFLOP/step`` is the
 dense-layer arithmetic of one env step (rollout forward + ``num_epochs`` x forward and backward,
 counted as 3 x forward, of every layer a sample passes through; the adaptation module's target
 forward included), from the parameter shapes; ``GFLOP/s`` = that x steps/s, a lower bound on

@@ -333,10 +333,11 @@ def _equivariance_error(tr, ts, env):
 
 def test_mirror_loss_makes_the_deployed_policy_equivariant(env, small):
     """ppo.mirror_coef: the loss pulls pi(M s) towards M pi(s); after 20 iterations the
-    deployed student policy (which the loss reaches through the mirrored adaptation
-    regression) is several times more equivariant than the same recipe's without it, and the
-    loss itself falls. An env without mirror maps, or a negative weight, fails before any
-    compile."""
+    deployed student policy (reached through the student envs' actor input and the mirrored
+    adaptation regression) is several times more equivariant than the same recipe's without
+    it, and the loss itself falls. An env without mirror maps, or a negative weight, fails
+    before any compile. (The mirrored states carry vx < 0, which the curriculum never
+    commands: without the loss nothing shapes the policy there.)"""
     sym = MirrorToy(history_len=10)
     tr = make_train(dataclasses.replace(SMALL_CFG, mirror_coef=5.0), sym, CURRICULUM)
     errs, losses = {}, []
@@ -350,9 +351,8 @@ def test_mirror_loss_makes_the_deployed_policy_equivariant(env, small):
             else:  # off: no mirrored pass is built
                 assert "mirror_loss" not in m and "adaptation_loss_mirror" not in m
         errs[name] = _equivariance_error(t, ts, sym)
-    print(errs, losses[0], losses[-1])
-    assert errs["on"] < 0.5 * errs["off"], errs  # measured 0.0058 vs 0.016 (30 iterations)
-    assert losses[-1] < 0.3 * losses[0], losses
+    assert errs["on"] < 0.5 * errs["off"], errs  # measured 0.0058 vs 0.0158
+    assert losses[-1] < 0.3 * losses[0], losses  # measured 0.062 -> 0.0074
     with pytest.raises(ValueError, match="mirror_coef.*mirror_obs"):
         make_train(dataclasses.replace(SMALL_CFG, mirror_coef=1.0), env, CURRICULUM)
     with pytest.raises(ValueError, match="mirror_coef"):

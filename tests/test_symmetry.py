@@ -28,13 +28,22 @@ def _reflect_state(qpos, qvel):
     return qp, qv
 
 
-def _sensors(m, d, q_default):
-    """The physical parts of the state observation: base-frame angular velocity, gravity,
-    joint positions relative to the default pose, joint velocities (unscaled)."""
+def _state(m, d, q_default, last_action):
+    """The 45-D state observation (unscaled) of the MuJoCo C state, its command slot holding
+    the robot's own base-frame (vx, vy, wz) (so the command's mirror is tied to the physics'),
+    its last-action slot the PD-target offsets that drove it."""
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, d.qpos[3:7])
-    gravity = rot.reshape(3, 3).T @ np.array([0.0, 0.0, -1.0])
-    return np.concatenate([d.qvel[3:6], gravity, d.qpos[7:19] - q_default, d.qvel[6:18]])
+    rot = rot.reshape(3, 3)
+    gravity = rot.T @ np.array([0.0, 0.0, -1.0])
+    v_base = rot.T @ d.qvel[0:3]
+    out = np.zeros(obslib.STATE_SIZE)
+    L = obslib.STATE_LAYOUT
+    out[L["ang_vel"]], out[L["gravity"]] = d.qvel[3:6], gravity
+    out[L["command"]] = (v_base[0], v_base[1], d.qvel[5])
+    out[L["dof_pos"]], out[L["dof_vel"]] = d.qpos[7:19] - q_default, d.qvel[6:18]
+    out[L["last_action"]] = last_action
+    return out
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -67,17 +76,12 @@ def test_mirrored_robot_moves_as_the_mirror_image_in_mujoco_c(robot):
         mujoco.mj_step(m, db)
         touched |= da.ncon > 0
     assert touched
-    sa, sb = _sensors(m, da, q_default), _sensors(m, db, q_default)
-    # mirror_state's map on the physical parts: scale-free (every scale is per entry type)
-    full = np.zeros(obslib.STATE_SIZE)
-    L = obslib.STATE_LAYOUT
-    full[L["ang_vel"]], full[L["gravity"]] = sa[0:3], sa[3:6]
-    full[L["dof_pos"]], full[L["dof_vel"]] = sa[6:18], sa[18:30]
-    mirrored = np.asarray(symmetry.mirror_state(jnp.asarray(full)))
-    expect = np.concatenate([mirrored[L["ang_vel"]], mirrored[L["gravity"]],
-                             mirrored[L["dof_pos"]], mirrored[L["dof_vel"]]])
+    # mirror_state's map on the unscaled state: scale-free (every scale is per entry type)
+    sa = _state(m, da, q_default, rel)
+    sb = _state(m, db, q_default, symmetry.mirror_joints(rel))
     assert np.abs(sa - sb).max() > 0.05  # the state is not itself symmetric
-    np.testing.assert_allclose(sb, expect, atol=1e-6)
+    np.testing.assert_allclose(sb, np.asarray(symmetry.mirror_state(jnp.asarray(sa))),
+                               atol=1e-5)
     # and the world positions: the mirror image in y
     np.testing.assert_allclose(db.qpos[:3], da.qpos[:3] * np.array([1.0, -1.0, 1.0]), atol=1e-8)
 
@@ -131,13 +135,24 @@ def test_joystick_env_mirrors_every_part_it_emits():
            for kk, (k, s) in zip(keys, sorted(sizes.items()))}
     m = env.mirror_obs(obs)
     assert set(m) == set(obs) and all(m[k].shape == obs[k].shape for k in obs)
-    for k in ("morph", "ctrl", "robot_id"):
+    for k in ("ctrl", "robot_id"):
         np.testing.assert_array_equal(m[k], obs[k])
+    # morph: in physical units the hip limits (lower, upper) -> (-upper, -lower), the rest kept
+    from mcarl.systems import morphology
+
+    lo, hi = np.asarray(env.ranges.morph_low), np.asarray(env.ranges.morph_high)
+    x, xm = (lo + (np.asarray(v) + 1.0) * 0.5 * (hi - lo) for v in (obs["morph"], m["morph"]))
+    i_lo, i_hi = morphology.MORPH_INDEX["hip_lower"], morphology.MORPH_INDEX["hip_upper"]
+    np.testing.assert_allclose(xm[:, i_lo], -x[:, i_hi], atol=1e-5)
+    np.testing.assert_allclose(xm[:, i_hi], -x[:, i_lo], atol=1e-5)
+    rest = [i for i in range(morphology.N_MORPH) if i not in (i_lo, i_hi)]
+    np.testing.assert_allclose(xm[:, rest], x[:, rest], atol=1e-5)
+    assert np.abs(xm[:, i_lo] - x[:, i_lo]).max() > 0.01
     np.testing.assert_allclose(m["state"], symmetry.mirror_state(obs["state"]))
     np.testing.assert_allclose(m["history"][:, 4], symmetry.mirror_state(obs["history"][:, 4]))
     np.testing.assert_allclose(m["clock"], obs["clock"][:, [1, 0, 3, 2]])
     mm = env.mirror_obs(m)
     for k in obs:
-        np.testing.assert_allclose(mm[k], obs[k], atol=1e-6)
+        np.testing.assert_allclose(mm[k], obs[k], atol=1e-5)  # float32 round trips
     a = obs["state"][:, :12]
     np.testing.assert_allclose(env.mirror_action(env.mirror_action(a)), a)

@@ -301,7 +301,8 @@ class JoystickEnv(Env):
     def mirror_obs(self, obs):
         """The obs dict of the left-right mirrored robot (envs/symmetry.py; the learner's
         mirror loss, ``ppo.mirror_coef``)."""
-        return symmetry.make_mirror_obs(self.factor_ranges)(obs)
+        return symmetry.make_mirror_obs(
+            self.factor_ranges, (self.ranges.morph_low, self.ranges.morph_high))(obs)
 
     def mirror_action(self, action):
         """The [..., 12] action of the left-right mirrored robot (envs/symmetry.py)."""

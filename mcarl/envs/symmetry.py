@@ -1,9 +1,12 @@
 """Left-right mirror symmetry of the joystick env: the map of observations and actions under a
 reflection of the world in the robot's sagittal (x-z) plane.
 
-The four robots are mirror-symmetric (their MJCF is generated from one leg's data, mirrored in
-y: systems/mjcf.py), so if the robot in state s is driven by action a, the mirrored robot in
-state M_s(s) driven by M_a(a) moves as the mirror image. A policy with pi(M_s s) = M_a pi(s)
+The generated robots are mirror-symmetric but for the Unitree trunks' URDF inertials (Go1's
+COM 2 mm and A1's 2.2 mm off the mid-plane in y, small products of inertia; Go2's products
+only; Mini Cheetah exact): the legs are generated from one leg's data, mirrored in y
+(systems/mjcf.py). So if the robot in state s is driven by action a, the mirrored robot in
+state M_s(s) driven by M_a(a) moves as the mirror image (tests/test_symmetry.py, in MuJoCo C,
+with those trunks made symmetric). A policy with pi(M_s s) = M_a pi(s)
 therefore has no preferred side: it cannot drift or turn one way more than the other on a
 symmetric robot. Nothing in PPO asks for that, and our policies turn 10-70 deg in 8 s walking
 straight, each seed its own way (a bias, not a model asymmetry: the sign varies between
@@ -22,21 +25,23 @@ The maps (joint order FR, FL, RR, RL x (hip, thigh, calf), Unitree signs: every 
 * base angular velocity (an axial vector): (wx, wy, wz) -> (-wx, wy, -wz).
 * gravity in the base frame, base linear velocity: (x, y, z) -> (x, -y, z).
 * command (vx, vy, wz) -> (vx, -vy, -wz).
-* gait clock sin(2 pi phi_i): the feet swap as the legs do (a trot's mirror image is the same
-  trot half a period later: another state the env visits).
-* privileged: the trunk COM shift's y changes sign, the 12 motor strengths swap as the legs
-  do, the base linear velocity as above; every other factor (friction, restitution, payload,
+* gait clock sin(2 pi phi_i): the feet swap as the legs do (for the trot, pace, bound or
+  pronk offsets the mirrored clock is the same clock half a period, or no time, later: a
+  state the env visits).
+* privileged: the trunk COM shift's y changes sign (the shift is added to the base robot's
+  COM, so on Go1 / A1 the mirror of a shift d_y is -d_y - 2 c_y, c_y = 2 mm; the map takes
+  -d_y: 0.04 of the normalised range), the 12 motor strengths swap as the legs do, the base linear velocity as above; every other factor (friction, restitution, payload,
   joint damping / friction / armature scales per joint type, latency, contact softness, the
   body factors: per joint type or link, the same on the four legs, the leg COM shift already
   outward-positive) is a scalar of the whole robot and stays.
-* morph / ctrl vectors, robot id: properties of the whole robot, unchanged. (The morph
-  vector's hip limits are one [lower, upper] for all four legs; a sampled range that is not
-  symmetric about 0 is therefore not exactly mirror-symmetric. The four robots' hip ranges
-  are.)
+* morph vector: the hip limits, one [lower, upper] for all four legs in Unitree signs,
+  become [-upper, -lower] (a sampled range not centred on 0 is the mirror image of another
+  one); every other field (lengths, masses, thigh / calf limits) stays. ctrl vector, robot
+  id: properties of the whole robot, unchanged.
 
-The privileged entries are normalised to [-1, 1] by their ranges (observations.py), so a sign
-change of a physical value x is applied as x -> -x in physical units (a range not centred on
-0 maps it to another normalised value).
+The privileged and morph entries are normalised to [-1, 1] by their ranges (observations.py,
+joystick.py), so a sign change of a physical value x is applied as x -> -x in physical units
+(a range not centred on 0 maps it to another normalised value).
 """
 from __future__ import annotations
 
@@ -46,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mcarl.envs import observations as obslib
+from mcarl.systems import morphology
 
 # leg i of the mirrored robot is leg LEG_SWAP[i] of the original (FR, FL, RR, RL)
 LEG_SWAP = (1, 0, 3, 2)
@@ -110,12 +116,29 @@ def make_mirror_privileged(factor_ranges: Mapping) -> Callable:
     return mirror
 
 
-def make_mirror_obs(factor_ranges: Mapping) -> Callable[[Dict], Dict]:
-    """obs dict -> the mirrored robot's obs dict (every part the env emits; parts without a
-    mirror map -- morph, ctrl, robot_id -- pass through)."""
+def make_mirror_morph(low, high) -> Callable:
+    """The mirror of the normalised morph vector (``morphology.normalise`` by ``low`` /
+    ``high``, [14] each): the hip limits (lower, upper) -> (-upper, -lower)."""
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+    i_lo, i_hi = morphology.MORPH_INDEX["hip_lower"], morphology.MORPH_INDEX["hip_upper"]
+
+    def mirror(m):
+        x = low + (m + 1.0) * 0.5 * (high - low)
+        x = x.at[..., i_lo].set(-x[..., i_hi]).at[..., i_hi].set(-x[..., i_lo])
+        return morphology.normalise(x, low, high)
+
+    return mirror
+
+
+def make_mirror_obs(factor_ranges: Mapping, morph_ranges=None) -> Callable[[Dict], Dict]:
+    """obs dict -> the mirrored robot's obs dict (every part the env emits; ctrl and robot_id
+    pass through). ``morph_ranges``: (low, high) the morph part is normalised by (the env's
+    ``ranges.morph_low`` / ``morph_high``); None leaves the morph part as it is."""
     mirror_priv = make_mirror_privileged(factor_ranges)
     maps = {"state": mirror_state, "history": mirror_state, "clock": mirror_clock,
             "privileged": mirror_priv}
+    if morph_ranges is not None:
+        maps["morph"] = make_mirror_morph(*morph_ranges)
 
     def mirror(obs):
         return {k: (maps[k](jnp.asarray(v)) if k in maps else v) for k, v in obs.items()}

@@ -98,9 +98,11 @@ class PPOConfig:
     # paper / rsl_rl: a free learned std). With a cap the std is cap * sigmoid(raw) (below the
     # cap, the entropy bonus acting on it), started at 0.95 cap (ppo/train.py).
     max_std: tuple = ()
-    # Weight of the left-right mirror loss (0 = off; envs/symmetry.py, ppo/train.py "Mirror
-    # loss"): mean ||pi(M_s s) - sg(M_a pi(s))||^2 over the minibatch, rsl_rl's symmetry
-    # extension's mirror_loss_coeff. Needs an env with mirror_obs / mirror_action.
+    # Weight of the left-right mirror loss (0 = off; envs/symmetry.py, ppo/train.py module
+    # docstring step 3): the mean over the minibatch and the 12 joints of (pi(M_s s) -
+    # sg(M_a pi(s)))^2, rsl_rl's symmetry extension's mirror_loss_coeff (an MSE). Needs an env
+    # with mirror_obs / mirror_action; keeps a second normalised copy of the rollout's
+    # observations (the history included) for the update.
     mirror_coef: float = 0.0
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
 

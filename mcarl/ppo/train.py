@@ -33,7 +33,12 @@ One iteration
    iteration to the iteration's mean KL; ``"fixed"`` none; with student rollouts the rule reads
    the KL of the teacher-latent envs, ``kl_teacher``), PPO loss gradient (global-norm clip
    1.0, Adam with the new lr), then one Adam step of the adaptation module on
-   MSE(l_t, stop_grad(e_t)) with the updated teacher encoder (walk-these-ways order); the
+   MSE(l_t, stop_grad(e_t)) with the updated teacher encoder (walk-these-ways order). With
+   ``mirror_coef > 0`` (envs/symmetry.py) the update also holds the observations of the
+   left-right mirrored robot (``env.mirror_obs``, normalised with the same statistics): the
+   actor's mean there, on each env's latent, is pulled towards the mirror of its mean on
+   the real ones (stopped), weighted by ``mirror_coef``, and the adaptation module regresses
+   the mirrored teacher latent from the mirrored history too (half its gradient each); the
    adaptation module's forward pass is shared by the two (its
    params and inputs are the same in both: the PPO loss reads l_t under stop-gradient, the
    adaptation step back-propagates through it with ``jax.vjp``).
