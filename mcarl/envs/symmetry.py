@@ -93,6 +93,11 @@ def mirror_clock(c):
     return c[..., np.array(LEG_SWAP)]
 
 
+def _physical(n, low, high):
+    """The physical value of an entry ``morphology.normalise`` mapped from [low, high]."""
+    return low + (n + 1.0) * 0.5 * (high - low)
+
+
 def make_mirror_privileged(factor_ranges: Mapping) -> Callable:
     """The mirror of the privileged vector (observations.privileged_layout of these ranges)."""
     layout, size = obslib.privileged_layout(factor_ranges)
@@ -109,8 +114,8 @@ def make_mirror_privileged(factor_ranges: Mapping) -> Callable:
     def mirror(p):
         out = p[..., perm] * sign
         if hi > lo:
-            x = lo + (p[..., i_com] + 1.0) * 0.5 * (hi - lo)
-            out = out.at[..., i_com].set(2.0 * (-x - lo) / (hi - lo) - 1.0)
+            x = _physical(p[..., i_com], lo, hi)
+            out = out.at[..., i_com].set(morphology.normalise(-x, lo, hi))
         return out
 
     return mirror
@@ -123,7 +128,7 @@ def make_mirror_morph(low, high) -> Callable:
     i_lo, i_hi = morphology.MORPH_INDEX["hip_lower"], morphology.MORPH_INDEX["hip_upper"]
 
     def mirror(m):
-        x = low + (m + 1.0) * 0.5 * (high - low)
+        x = _physical(m, low, high)
         x = x.at[..., i_lo].set(-x[..., i_hi]).at[..., i_hi].set(-x[..., i_lo])
         return morphology.normalise(x, low, high)
 
