@@ -28,11 +28,6 @@ ROBOTS = ("go1", "go2", "a1", "mini_cheetah")
 OBS_KEYS = ("state", "history", "clock", "morph", "ctrl", "robot_id")
 
 
-def _yaw(quat):
-    w, x, y, z = (quat[..., i] for i in range(4))
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def measure(policy, robots, speed, num_envs, steps, settle_steps):
     """{robot: (mirror error, mean squared action, mean |heading change| deg)}."""
     import jax
@@ -40,6 +35,7 @@ def measure(policy, robots, speed, num_envs, steps, settle_steps):
 
     from mcarl import api
     from mcarl.envs import factors as faclib, symmetry
+    from mcarl.evaluate import yaw_of_quat
 
     mirror = symmetry.make_mirror_obs(faclib.ranges_from_config(policy.config.env.factors))
     apply = jax.jit(policy.apply)
@@ -53,7 +49,7 @@ def measure(policy, robots, speed, num_envs, steps, settle_steps):
         err = float(jnp.mean(jnp.square(am - symmetry.mirror_joints(a))))
         quats = np.concatenate([np.asarray(tr.qpos0)[None, :, 3:7],
                                 np.asarray(tr.qpos[..., 3:7])])
-        yaw = np.unwrap(_yaw(quats), axis=0)
+        yaw = np.unwrap(yaw_of_quat(quats), axis=0)
         heading = np.degrees(np.abs(yaw[-1] - yaw[0]))
         out[robot] = (err, float(jnp.mean(jnp.square(a))), float(np.mean(heading)))
     return out

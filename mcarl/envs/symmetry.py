@@ -112,11 +112,8 @@ def make_mirror_privileged(factor_ranges: Mapping) -> Callable:
     i_com = layout["com_displacement"].start + 1
 
     def mirror(p):
-        out = p[..., perm] * sign
-        if hi > lo:
-            x = _physical(p[..., i_com], lo, hi)
-            out = out.at[..., i_com].set(morphology.normalise(-x, lo, hi))
-        return out
+        x = _physical(p[..., i_com], lo, hi)  # (an empty range: normalise gives 0 again)
+        return (p[..., perm] * sign).at[..., i_com].set(morphology.normalise(-x, lo, hi))
 
     return mirror
 

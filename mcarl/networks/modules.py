@@ -288,6 +288,17 @@ def make_networks(
         x = features(pp, nobs, teacher_latent(pp, nobs), detach=critic_detach)
         return critic_mlp.apply(pp["critic"], x)[..., 0]
 
+    def _actor_latents(params, nobs, student_mask, lat_s):
+        """(the actor's latent, e_t, sg(l_t)): e_t, or l_t where ``student_mask`` is set (all
+        None without privileged inputs); ``lat_s``: l_t if the caller has it."""
+        e = teacher_latent(params["policy"], nobs)
+        if e is None:
+            return None, None, None
+        lat_s = jax.lax.stop_gradient(
+            student_latent(params["adapt"], nobs) if lat_s is None else lat_s)
+        lat = e if student_mask is None else jnp.where(student_mask[..., None], lat_s, e)
+        return lat, e, lat_s
+
     def actor_critic_latents(params, nobs, student_mask=None, lat_s=None):
         """(mu, log_std, V, e_t, sg(l_t)) with every encoder evaluated once (the latents are
         None without privileged inputs). ``student_mask`` (bool, broadcastable to the batch
@@ -297,16 +308,8 @@ def make_networks(
         computed it (the learner shares one forward pass of the adaptation module between the
         PPO loss and the adaptation step); else it is computed here."""
         pp = params["policy"]
-        e = teacher_latent(pp, nobs)
+        lat, e, lat_s = _actor_latents(params, nobs, student_mask, lat_s)
         z = morph_latent(pp, nobs)
-        if e is None:
-            lat_s = None
-        else:
-            lat_s = jax.lax.stop_gradient(
-                student_latent(params["adapt"], nobs) if lat_s is None else lat_s)
-        lat = e
-        if student_mask is not None and e is not None:
-            lat = jnp.where(student_mask[..., None], lat_s, e)
         x = _concat(nobs, lat, z)
         xc = _concat(nobs, e, z, detach=critic_detach)
         return (actor_mlp.apply(pp["actor"], x), pp["log_std"],
@@ -316,11 +319,7 @@ def make_networks(
         """The actor's mean alone, on the latents ``actor_critic_latents`` would give it
         (the learner's mirror loss evaluates it on the mirrored observations)."""
         pp = params["policy"]
-        lat = teacher_latent(pp, nobs)
-        if lat is not None and student_mask is not None:
-            lat_s = jax.lax.stop_gradient(
-                student_latent(params["adapt"], nobs) if lat_s is None else lat_s)
-            lat = jnp.where(student_mask[..., None], lat_s, lat)
+        lat = _actor_latents(params, nobs, student_mask, lat_s)[0]
         return actor_mlp.apply(pp["actor"], _concat(nobs, lat, morph_latent(pp, nobs)))
 
     def actor_critic(params, nobs, student_mask=None):
