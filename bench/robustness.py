@@ -50,12 +50,19 @@ obs_noise_<sensor>     1x the training noise on one sensor only (ang_vel, gravit
                        obs_noise_x1 cell's draws): which sensor's noise a policy tolerates
 hardware_deploy        hardware, with 10 ms latency and 1x sensor noise: the vendor-grade
                        model as a robot's controller sees it
+rough_{1,2,5}cm        the nominal model on uneven ground (``sim2sim.rough_terrain``): the
+                       floor plane becomes a height field, heights uniform in +-1 / 2 / 5 cm
+                       on a 0.2 m grid, linear between the grid points, flat within 0.5 m of
+                       the start (legged_gym's rough terrain: +-5 cm on a 0.2 m grid,
+                       terrain_utils.random_uniform_terrain with downsampled_scale 0.2). The
+                       policies are blind and trained on flat ground: what a lawn, a cable
+                       or a floor mat does to them
 =====================  ======================================================================
 
 The push, latency, noise and hardware_deploy cells are the deployment cells (``kind``
-"deployment" in grid.json): launch/write_results.py reports them apart from the model cells, so
-a grid's count of entries meeting the targets in the model cells stays comparable with grids
-written before they existed.
+"deployment" in grid.json), the rough cells the terrain cells (``kind`` "terrain"):
+launch/write_results.py reports both apart from the model cells, so a grid's count of entries
+meeting the targets in the model cells stays comparable with grids written before they existed.
 
 Solver iterations with impratio 100: the model's MJX-tuned 4 / 8 iterations do not converge
 with impratio 100 in MuJoCo C and pump energy into the contacts (measured: a zero-action Go2
@@ -171,13 +178,18 @@ def chain(*edits: Callable) -> Callable:
 # cell arguments of the rollout, not of the model
 ROLLOUT_KEYS = ("push", "latency", "obs_noise", "noise_sensors")
 DEPLOYMENT_KIND = "deployment"
+TERRAIN_KIND = "terrain"
+# the terrain cells' height amplitudes (cm) and grid spacing (m): legged_gym's rough terrain
+# is +-5 cm on a 0.2 m grid (terrain_utils.random_uniform_terrain, downsampled_scale 0.2)
+ROUGH_CM = (1.0, 2.0, 5.0)
+ROUGH_SPACING = 0.2
 
 
 def cells() -> Dict[str, Tuple[str, dict]]:
     """name -> (description, prepare_model keyword arguments; ``ROLLOUT_KEYS``: the cell's
     ``sim2sim.Push``, latency (s), observation-noise scale and noisy sensors, passed to the
     rollout instead)."""
-    from mcarl.sim2sim import NOISE_SENSORS, Push
+    from mcarl.sim2sim import NOISE_SENSORS, Push, rough_terrain
 
     out = {"nominal": ("the project's model, full-body collisions", {})}
     for v in (0, 1, 2, 3):
@@ -222,13 +234,22 @@ def cells() -> Dict[str, Tuple[str, dict]]:
     hw = out["hardware"][1]
     out["hardware_deploy"] = ("hardware, 10 ms latency, 1x the training sensor noise",
                               dict(hw, latency=0.01, obs_noise=1.0))
+    for cm in ROUGH_CM:
+        out[f"rough_{cm:g}cm"] = (
+            f"nominal model on uneven ground: heights uniform in +-{cm:g} cm on a "
+            f"{ROUGH_SPACING:g} m grid, flat within 0.5 m of the start",
+            dict(model_edit=rough_terrain(cm / 100.0, spacing=ROUGH_SPACING),
+                 kind=TERRAIN_KIND))
     return out
 
 
-def is_deployment(kwargs: dict) -> bool:
-    """A cell that changes what the controller sees or when (pushes, latency, sensor noise),
-    not only the model."""
-    return any(k in kwargs for k in ROLLOUT_KEYS)
+def cell_kind(kwargs: dict) -> str:
+    """"deployment": a cell that changes what the controller sees or when (pushes, latency,
+    sensor noise), not only the model; "terrain": the ground is not the flat floor; else
+    "model"."""
+    if any(k in kwargs for k in ROLLOUT_KEYS):
+        return DEPLOYMENT_KIND
+    return kwargs.get("kind", "model")
 
 
 # ------------------------------------------------------------------------------ outputs
@@ -363,6 +384,34 @@ def grid_heatmap(grid: dict, robots, commands, path: str) -> None:
 
 
 # ------------------------------------------------------------------------------ main
+def run_cells(policy, names, robots, commands, *, vectors=None, num_envs=4, seconds=8.0,
+              settle_seconds=2.0, seed=0, threads=2, heading_hold=None):
+    """(grid.json's ``cells``: name -> description, kind and per robot the sim2sim result's
+    dict, the number of envs) of ``policy`` on the cells ``names`` (of ``cells()``) and
+    ``robots``, all in one batch (``sim2sim.evaluate``). ``vectors``: a bundle's robot
+    vectors (``BundlePolicy.model_kwargs`` without the robot)."""
+    from mcarl import sim2sim as s2s
+
+    all_cells = cells()
+    keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
+    kw = {c: {k: v for k, v in all_cells[c][1].items() if k not in ROLLOUT_KEYS + ("kind",)}
+          for c in names}
+    models = [s2s.prepare_model(r, name=f"{c}/{r}", **kw[c], **(vectors or {}))
+              for c, r in keys]
+    rollout = {k: [all_cells[c][1].get(k, default) for c, _ in keys]
+               for k, default in (("push", None), ("latency", 0.0), ("obs_noise", 0.0),
+                                  ("noise_sensors", s2s.NOISE_SENSORS))}
+    results = s2s.evaluate(policy, models, commands, num_envs=num_envs, seconds=seconds,
+                           settle_seconds=settle_seconds, seed=seed, threads=threads,
+                           heading_hold=heading_hold, **rollout)
+    out: Dict[str, dict] = {}
+    for (c, r), res in zip(keys, results):
+        cell = out.setdefault(c, dict(description=all_cells[c][0],
+                                      kind=cell_kind(all_cells[c][1]), robots={}))
+        cell["robots"][r] = res.to_dict()
+    return out, len(models) * len(commands) * num_envs
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     src = ap.add_mutually_exclusive_group(required=True)
@@ -430,21 +479,11 @@ def main(argv=None):
     else:
         out = args.out
     os.makedirs(out, exist_ok=True)
-    keys: List[Tuple[str, str]] = [(c, r) for c in names for r in robots]
-    kw = {c: {k: v for k, v in all_cells[c][1].items() if k not in ROLLOUT_KEYS}
-          for c in names}
-    models = [s2s.prepare_model(r, name=f"{c}/{r}", **kw[c], **vectors) for c, r in keys]
-    pushes = [all_cells[c][1].get("push") for c, _ in keys]
     t_sim = time.time()
-    results = s2s.evaluate(policy, models, commands, num_envs=args.num_envs,
-                           seconds=args.seconds, settle_seconds=args.settle_seconds,
-                           seed=args.seed, threads=args.threads, push=pushes,
-                           heading_hold=args.heading_hold,
-                           latency=[all_cells[c][1].get("latency", 0.0) for c, _ in keys],
-                           obs_noise=[all_cells[c][1].get("obs_noise", 0.0) for c, _ in keys],
-                           noise_sensors=[all_cells[c][1].get("noise_sensors",
-                                                              s2s.NOISE_SENSORS)
-                                          for c, _ in keys])
+    grid_cells, batch_envs = run_cells(policy, names, robots, commands, vectors=vectors,
+                                       num_envs=args.num_envs, seconds=args.seconds,
+                                       settle_seconds=args.settle_seconds, seed=args.seed,
+                                       threads=args.threads, heading_hold=args.heading_hold)
     sim_s = time.time() - t_sim
     grid = dict(run=os.path.abspath(args.run or args.bundle), bundle=bool(args.bundle),
                 policy_step=policy.step, robots=robots,
@@ -452,14 +491,8 @@ def main(argv=None):
                 settle_seconds=args.settle_seconds, seed=args.seed,
                 train_seed=None if args.bundle else args.train_seed,
                 heading_hold=args.heading_hold,
-                threads=args.threads,
-                batch_envs=len(models) * len(commands) * args.num_envs,
-                simulate_s=round(sim_s, 1), cells={})
-    for (c, r), res in zip(keys, results):
-        kind = DEPLOYMENT_KIND if is_deployment(all_cells[c][1]) else "model"
-        cell = grid["cells"].setdefault(c, dict(description=all_cells[c][0], kind=kind,
-                                                robots={}))
-        cell["robots"][r] = res.to_dict()
+                threads=args.threads, batch_envs=batch_envs,
+                simulate_s=round(sim_s, 1), cells=grid_cells)
     md = grid_markdown(grid, robots, commands)
     with open(os.path.join(out, "grid.json"), "w") as f:
         json.dump(grid, f, indent=1, allow_nan=False)

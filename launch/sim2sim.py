@@ -89,6 +89,10 @@ _PUSH_ANGLE = flags.DEFINE_float("push_angle", None, "push direction (deg from t
 _CONTACT = flags.DEFINE_list("contact_bodies", [], "body kinds whose geoms below the floor "
                              "end an episode as a fall, of trunk, hip, thigh, calf (the env's "
                              "termination: trunk,hip); default none: the height and tilt tests")
+_ROUGH = flags.DEFINE_float("rough", None, "uneven ground: the floor plane becomes a height "
+                            "field, heights uniform in +-ROUGH m on a 0.2 m grid, flat within "
+                            "0.5 m of the start (sim2sim.rough_terrain)")
+_ROUGH_SEED = flags.DEFINE_integer("rough_seed", 0, "seed of the --rough heights")
 _WATCH = flags.DEFINE_list("watch_bodies", ["trunk", "hip"], "body kinds whose floor contact is "
                            "reported (the '<kinds> on floor' column) without ending anything")
 
@@ -140,9 +144,16 @@ def main(argv):
     s2s.noise_mask(sensors)  # a bad name fails here, naming the allowed ones
     s2s.check_body_kinds("--contact_bodies", _CONTACT.value)
     s2s.check_body_kinds("--watch_bodies", _WATCH.value)
+    edit = None
+    if _ROUGH.value is not None:
+        try:
+            edit = s2s.rough_terrain(_ROUGH.value, seed=_ROUGH_SEED.value)
+        except ValueError as err:
+            raise app.UsageError(f"--rough: {err}") from None
     # the model first: a bad MJCF / joint map fails before the policy is loaded
     model = s2s.prepare_model(**vectors, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
-                              options=options or None, collisions=_COLLISIONS.value)
+                              options=options or None, collisions=_COLLISIONS.value,
+                              model_edit=edit)
     policy = bundle or mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
     (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,

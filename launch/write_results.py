@@ -163,26 +163,28 @@ def hacl_frontier(cfg: dict, metrics: List[Dict[str, str]],
             f"m/s): {'PASS' if ok else 'FAIL'} (target < 10 %).", ""]
 
 
-def _is_deployment(name: str, cell: dict) -> bool:
-    """A deployment cell of a robustness grid (pushes, action latency, sensor noise:
-    bench/robustness.py ``kind``); grids written before the kind existed had only push cells
-    of that sort."""
-    return cell.get("kind") == "deployment" or name.startswith("push_")
+def _is_model_cell(name: str, cell: dict) -> bool:
+    """A model cell of a robustness grid (bench/robustness.py ``kind`` "model": issue 10's
+    targets). The deployment cells (pushes, action latency, sensor noise) and the terrain cells
+    (uneven ground) are reported apart; grids written before the kind existed had only push
+    cells of those sorts."""
+    return cell.get("kind", "model") == "model" and not name.startswith("push_")
 
 
 def target_entries(grid: dict):
     """(cell name, command result) of every (cell, robot) of a robustness grid at the target
-    speeds, deployment cells (pushes, latency, sensor noise) included."""
+    speeds, deployment cells (pushes, latency, sensor noise) and terrain cells included."""
     return [(name, c) for name, cell in grid["cells"].items() for robot in grid["robots"]
             for c in cell["robots"][robot]["commands"] if float(c["command"][0]) in TARGET_SPEEDS]
 
 
 def grid_targets(grid: dict) -> List[str]:
     """Target lines for the MuJoCo C robustness grid: every model cell, per robot (the issue-10
-    targets), then one line per deployment cell (not a target: falls after a shove; speeds and
-    falls with latency or sensor noise, per robot), then the count of entries met."""
+    targets), then one line per deployment or terrain cell (not a target: falls after a shove;
+    speeds and falls with latency, sensor noise or uneven ground, per robot), then the count of
+    entries met."""
     lines = []
-    model_cells = {n: c for n, c in grid["cells"].items() if not _is_deployment(n, c)}
+    model_cells = {n: c for n, c in grid["cells"].items() if _is_model_cell(n, c)}
     for robot in grid["robots"]:
         worst_ratio, worst_fall, fails, drift = 1e9, 0.0, [], []
         for name, cell in model_cells.items():
@@ -211,7 +213,7 @@ def grid_targets(grid: dict) -> List[str]:
             txt += "; zero-command drift over target in: " + ", ".join(drift[:6])
         lines.append(txt)
     for name, cell in grid["cells"].items():
-        if not _is_deployment(name, cell):
+        if _is_model_cell(name, cell):
             continue
         speeds = " / ".join(f"{float(c['command'][0]):g}" for c in
                             cell["robots"][grid["robots"][0]]["commands"])
@@ -220,7 +222,7 @@ def grid_targets(grid: dict) -> List[str]:
             cs = cell["robots"][robot]["commands"]
             if name.startswith("push_"):  # falls after the shove
                 per.append(f"{robot} " + " / ".join(f"{c['fall_rate']:.0%}" for c in cs))
-            else:  # latency / sensor noise: speed and falls, as the model cells
+            else:  # latency / sensor noise / terrain: speed and falls, as the model cells
                 per.append(f"{robot} " + " / ".join(
                     f"{c['speed_mean'] + 0.0:.2f} {c['fall_rate']:.0%}".replace("-0.00", "0.00")
                     for c in cs))
@@ -228,13 +230,15 @@ def grid_targets(grid: dict) -> List[str]:
         lines.append(f"- {name} ({cell['description']}): {what} at {speeds} m/s: "
                      + "; ".join(per))
     # one number per grid, to compare runs: the (cell, robot, speed) entries at the target
-    # speeds that meet the speed and fall targets, model cells and all cells (deployment too)
+    # speeds that meet the speed and fall targets, model cells and all cells (deployment and
+    # terrain too)
     cells = grid["cells"]
     met = [(name, meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"]))
            for name, c in target_entries(grid)]
-    model = [ok for name, ok in met if not _is_deployment(name, cells[name])]
-    extra = ("push" if all(n.startswith("push_") for n, c in cells.items()
-                           if _is_deployment(n, c)) else "deployment")
+    model = [ok for name, ok in met if _is_model_cell(name, cells[name])]
+    kinds = sorted({c.get("kind", "deployment") for n, c in cells.items()
+                    if not _is_model_cell(n, c) and not n.startswith("push_")})
+    extra = " and ".join(kinds) if kinds else "push"
     lines.append(f"- entries meeting the speed and fall targets: {sum(model)} of {len(model)} "
                  f"in the model cells, {sum(ok for _, ok in met)} of {len(met)} with the {extra} "
                  "cells")
@@ -746,7 +750,7 @@ def _compare_entry(run: str, seed: Optional[int]) -> dict:
     with open(paths["grid"]) as f:
         grid = json.load(f)
     model = [c for name, c in target_entries(grid)
-             if not _is_deployment(name, grid["cells"][name])]
+             if _is_model_cell(name, grid["cells"][name])]
     met = sum(meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"])
               for c in model)
     falls = sum(c["fall_rate"] > MAX_FALL for c in model)
@@ -761,7 +765,7 @@ def grid_headings(grid: dict) -> Dict[str, Tuple[float, float]]:
     target speeds and the envs of |heading change| walking (deg; a yaw drift an operator has
     to steer against, which no target counts; envs that fell left out: their heading runs to
     the fall). NaN where the grid has no such entry."""
-    model = [c for n, c in grid["cells"].items() if not _is_deployment(n, c)]
+    model = [c for n, c in grid["cells"].items() if _is_model_cell(n, c)]
     out = {}
     for robot in grid["robots"]:
         zero, walk = [], []
@@ -976,7 +980,7 @@ def main(argv=None):
         return [f"## {title}", "", caption, "", _read(path).strip(), ""]
 
     lines += bench_section(args.bench, "Env throughput",
-                           "`python bench/env_throughput.py --envs 256 1024 --repeats 9`")
+                           "`python bench/env_throughput.py --envs 256 1024 --repeats 3`")
     lines += bench_section(
         args.bench_friction,
         "Joint dry friction: MJX's friction-loss rows against implicit damping",

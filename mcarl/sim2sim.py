@@ -93,6 +93,17 @@ or a list with one per model):
   so a run with one sensor's noise sees exactly that sensor's noise of the all-sensor run
   (which sensor's noise a policy tolerates, paired).
 
+Terrain
+-------
+The models' floor is a plane. ``rough_terrain(amplitude)`` is a ``model_edit`` that makes it
+uneven ground: every collidable unrotated plane of the worldbody becomes one height field
+(heights uniform in +-amplitude on a 0.2 m grid, linear in between, flat within 0.5 m of the
+start; the plane's contact parameters kept), the same heights for every robot and command of a
+seed. The start height over a height field is measured by ray casts (``mj_geomDistance`` has
+no height-field distance), the fall and contact tests read the floor height at the start, so
+they hold on ground whose mean height is the start's (as ``rough_terrain``'s), not on slopes.
+The policies never see the ground (no height scan): the project trains on flat ground.
+
 Initial state
 -------------
 Base level at the model's xy start, the default pose (``q_default``), plus a uniform joint-angle
@@ -504,6 +515,9 @@ def _standing_qpos(m, free_qpos: int, qadr, q_joint, floors, feet, label):
     qpos[qadr] = q_joint
     planes = [f for f in floors if int(m.geom_type[f]) == int(mujoco.mjtGeom.mjGEOM_PLANE)]
     floors = planes or floors
+    if not planes and any(int(m.geom_type[f]) == int(mujoco.mjtGeom.mjGEOM_HFIELD)
+                          for f in floors):
+        return _standing_qpos_hfield(m, d, qpos, free_qpos, floors, feet, label)
     fromto = np.zeros(6)
     floor_z = 0.0
     qpos[free_qpos + 2] += float(m.stat.extent)  # start clear of the floor
@@ -522,6 +536,49 @@ def _standing_qpos(m, free_qpos: int, qadr, q_joint, floors, feet, label):
                              "the robot's collision geoms and the floor)")
         qpos[free_qpos + 2] += CLEARANCE - best
     return qpos, floor_z
+
+
+def _standing_qpos_hfield(m, d, qpos, free_qpos: int, floors, feet, label):
+    """``_standing_qpos`` over a height field (``mj_geomDistance`` does not measure distances
+    to one): the gap of each robot geom (of ``contacts.SUPPORTED_GEOMS``) is its lowest point
+    (``contacts.lowest_point_z``) minus the floor's height straight below it (a ray cast on
+    the floor geoms); exact on level ground under the feet, as the start of
+    ``rough_terrain``."""
+    geoms = [g for g in feet if int(m.geom_type[g]) in contacts.SUPPORTED_GEOMS]
+    if not geoms:
+        raise ValueError(f"{label}: cannot compute the standing height over a height field (no "
+                         "sphere, capsule, cylinder, box or ellipsoid among the robot's "
+                         "collision geoms)")
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
+    top = float(np.max(d.geom_xpos[geoms, 2])) + 1.0
+    down = np.array([0.0, 0.0, -1.0])
+    best, floor_z = math.inf, 0.0
+    for g in geoms:
+        low = float(contacts.lowest_point_z(d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3),
+                                            m.geom_size[g], int(m.geom_type[g]), xp=np))
+        pnt = np.array([d.geom_xpos[g, 0], d.geom_xpos[g, 1], top])
+        hits = [_ray_geom(m, d, f, pnt, down) for f in floors]
+        hits = [h for h in hits if h >= 0]
+        if hits and low - (top - min(hits)) < best:
+            best, floor_z = low - (top - min(hits)), top - min(hits)
+    if not math.isfinite(best):
+        raise ValueError(f"{label}: cannot compute the standing height (the floor is not below "
+                         "the robot)")
+    qpos = qpos.copy()
+    qpos[free_qpos + 2] += CLEARANCE - best
+    return qpos, floor_z
+
+
+def _ray_geom(m, d, g: int, pnt, vec) -> float:
+    """Distance along ``vec`` from ``pnt`` to geom ``g`` (-1: no hit)."""
+    t = int(m.geom_type[g])
+    if t == int(mujoco.mjtGeom.mjGEOM_HFIELD):
+        return float(mujoco.mj_rayHfield(m, d, g, pnt, vec))
+    if t == int(mujoco.mjtGeom.mjGEOM_MESH):
+        return float(mujoco.mj_rayMesh(m, d, g, pnt, vec))
+    return float(mujoco.mju_rayGeom(d.geom_xpos[g], d.geom_xmat[g], m.geom_size[g], pnt, vec,
+                                    t))
 
 
 def prepare_model(robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, ctrl=None,
@@ -613,6 +670,59 @@ def prepare_model(robot: str = "go1", *, mjcf=None, joint_map=None, morph=None, 
         actuators=acts, base_body=base, free_qpos=fq, free_dof=int(m.jnt_dofadr[free]),
         morph=np.asarray(mv, np.float64), ctrl=np.asarray(cv, np.float64), q_default=q_default,
         standing_qpos=qpos, floor_z=floor_z, body_geoms=_body_geoms(m, base, jids))
+
+
+def rough_terrain(amplitude: float, *, spacing: float = 0.2, half_size: float = 15.0,
+                  flat_half_width: float = 0.5, seed: int = 0) -> Callable[[Any], None]:
+    """A ``model_edit`` that turns the model's floor into uneven ground (module docstring,
+    "Terrain"): every collidable unrotated plane of the worldbody becomes one height field over
+    [-half_size, half_size]^2 holding the ground of ``mcarl.envs.terrain`` (heights uniform in
+    [-amplitude, +amplitude] m on a lattice of ``spacing`` m, linear between the lattice points
+    as MuJoCo interpolates a height field, flat within ``flat_half_width`` m of the origin in
+    x and y, where the robot starts), the ground ``env.terrain`` trains on, drawn from
+    ``seed``. The plane's friction, priority, solref / solimp and collision flags stay. The
+    same arguments give the same ground, for every robot, command and policy.
+
+    legged_gym's rough terrain draws heights in +-5 cm (``random_uniform_terrain``,
+    min_height -0.05, max_height 0.05, downsampled_scale 0.2: a 0.2 m grid, as here)."""
+    from mcarl.envs import terrain
+
+    if not (math.isfinite(amplitude) and amplitude > 0):
+        raise ValueError(f"rough_terrain: amplitude must be > 0 m, got {amplitude}")
+    for name, v in (("spacing", spacing), ("half_size", half_size)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"rough_terrain: {name} must be > 0 m, got {v}")
+    if not 0 <= flat_half_width < half_size:
+        raise ValueError(f"rough_terrain: flat_half_width must lie in [0, half_size = "
+                         f"{half_size}) m, got {flat_half_width}")
+    half_size = spacing * round(half_size / spacing)
+    n, data, elevation, z0 = terrain.hfield_window(half_size, seed, amplitude, spacing,
+                                                   flat_half_width)
+
+    def edit(spec):
+        planes = [g for g in spec.worldbody.geoms if g.type == mujoco.mjtGeom.mjGEOM_PLANE
+                  and (g.contype or g.conaffinity) and _level(g)]
+        if not planes:
+            raise ValueError("rough_terrain: the model has no collidable level plane at world "
+                             "level (an unrotated plane geom of the worldbody) to replace")
+        name = "mcarl_rough_terrain"
+        # size: x / y half-extents, elevation range, base depth below the lowest point
+        spec.add_hfield(name=name, size=[half_size, half_size, elevation, 0.1],
+                        nrow=n, ncol=n, userdata=data.tolist())
+        for g in planes:
+            g.type = mujoco.mjtGeom.mjGEOM_HFIELD
+            g.hfieldname = name
+            pos = np.array(g.pos, np.float64)
+            pos[:2] = 0.0  # the window is centred on the lattice's origin
+            pos[2] += z0  # data 0 .. 1 -> heights -amplitude .. +amplitude
+            g.pos = pos
+    return edit
+
+
+def _level(g) -> bool:
+    """An MjSpec geom's orientation is the identity (its z axis the world's)."""
+    return (g.alt.type == mujoco.mjtOrientation.mjORIENTATION_QUAT
+            and abs(abs(float(np.asarray(g.quat)[0])) - 1.0) < 1e-9)
 
 
 # --------------------------------------------------------------------------------------------

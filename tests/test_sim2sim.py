@@ -264,6 +264,86 @@ def test_timestep_must_divide_the_policy_step(policy):
     assert s2s.prepare_model("go1", options={"timestep": 0.002}).substeps(DT) == 10
 
 
+# ------------------------------------------------------------------------------ terrain
+def _floor_heights(mm, xs, ys):
+    """The floor's height at each (x, y): a ray cast down onto the world's floor geoms."""
+    m, d = mm.model, mujoco.MjData(mm.model)
+    mujoco.mj_kinematics(m, d)
+    floors, _ = s2s._contact_geoms(m, mm.base_body)
+    out = np.empty((len(ys), len(xs)))
+    for i, y in enumerate(ys):
+        for j, x in enumerate(xs):
+            dist = min(s2s._ray_geom(m, d, f, np.array([x, y, 1.0]), np.array([0.0, 0, -1]))
+                       for f in floors)
+            out[i, j] = 1.0 - dist
+    return out
+
+
+def test_rough_terrain_heights_and_standing_start():
+    amp, grid = 0.02, np.arange(-2.0, 2.01, 0.2)
+    flat = s2s.prepare_model("go1")
+    rough = s2s.prepare_model("go1", model_edit=s2s.rough_terrain(amp, seed=3))
+    assert rough.model.nhfield == 1 and rough.model.geom_type[0] == mujoco.mjtGeom.mjGEOM_HFIELD
+    h = _floor_heights(rough, grid, grid)
+    patch = np.outer(np.abs(grid) <= 0.5 + 1e-9, np.abs(grid) <= 0.5 + 1e-9)
+    np.testing.assert_allclose(h[patch], 0.0, atol=1e-9)  # the start patch
+    out = h[~patch]
+    assert np.all(np.abs(out) <= amp + 1e-9)
+    assert np.std(out) == pytest.approx(amp / np.sqrt(3), rel=0.15)  # uniform in +-amp
+    # linear between the grid points (MuJoCo's height field): a midpoint of an edge
+    mid = _floor_heights(rough, [1.1], [1.0])[0, 0]
+    assert mid == pytest.approx(0.5 * (h[15, 15] + h[15, 16]), abs=1e-9)
+    # the same ground for a seed, another for another seed
+    np.testing.assert_array_equal(
+        _floor_heights(s2s.prepare_model("mini_cheetah", model_edit=s2s.rough_terrain(
+            amp, seed=3)), grid, grid), h)
+    other = _floor_heights(s2s.prepare_model("go1", model_edit=s2s.rough_terrain(
+        amp, seed=4)), grid, grid)
+    assert np.abs(other - h).max() > amp / 2
+    # on the flat start patch the robot stands as on the plane: 1 mm up, MuJoCo's contacts
+    # agree (2 mm lower it penetrates by 1 mm)
+    assert rough.floor_z == 0.0
+    np.testing.assert_allclose(rough.standing_qpos, flat.standing_qpos, atol=1e-9)
+    m, d = rough.model, mujoco.MjData(rough.model)
+    for dz, depth in ((0.0, None), (-2 * s2s.CLEARANCE, -s2s.CLEARANCE)):
+        d.qpos[:] = rough.standing_qpos
+        d.qpos[2] += dz
+        mujoco.mj_forward(m, d)
+        floor_d = [d.contact[i].dist for i in range(d.ncon) if 0 in d.contact[i].geom]
+        if depth is None:
+            assert all(x > 0 for x in floor_d)
+        else:
+            assert min(floor_d) == pytest.approx(depth, abs=1e-6)
+
+
+def test_rough_terrain_start_over_bumps_and_bad_input(policy):
+    """Without the flat patch the start height comes from the bumps under the feet: the
+    lowest foot 1 mm above the ground there (MuJoCo's contacts agree), and a rollout runs on
+    it; bad arguments and a model without a level plane fail naming the field."""
+    rough = s2s.prepare_model("go1", model_edit=s2s.rough_terrain(0.03, flat_half_width=0.0,
+                                                                  seed=1))
+    m, d = rough.model, mujoco.MjData(rough.model)
+    d.qpos[:] = rough.standing_qpos
+    d.qpos[2] -= 0.005
+    mujoco.mj_forward(m, d)
+    assert min(d.contact[i].dist for i in range(d.ncon) if 0 in d.contact[i].geom) < -0.003
+    flat = s2s.prepare_model("go1")
+    assert abs(rough.standing_qpos[2] - flat.standing_qpos[2]) > 1e-3
+    res = s2s.evaluate(policy, [rough], COMMANDS[:1], num_envs=1, seconds=0.5,
+                       settle_seconds=0.2)[0]
+    assert np.isfinite(res.commands[0].speed_mean)
+    for kw, field in ((dict(amplitude=0.0), "amplitude"), (dict(amplitude=0.01, spacing=-1),
+                                                          "spacing"),
+                      (dict(amplitude=0.01, flat_half_width=20.0), "flat_half_width")):
+        with pytest.raises(ValueError, match=field):
+            s2s.rough_terrain(**kw)
+    boxed = re.sub(r'(<geom name="floor" type=)"plane"([^>]*) size="0 0 0.05"',
+                   r'\1"box"\2 size="20 20 0.05" pos="0 0 -0.05"', systems.to_mjcf("go1"))
+    assert boxed.count('type="box"') == 1
+    with pytest.raises(ValueError, match="no collidable level plane"):
+        s2s.prepare_model("go1", mjcf=boxed, model_edit=s2s.rough_terrain(0.01))
+
+
 # ------------------------------------------------------------------------------ divergence
 def _explode(spec):
     for a in spec.actuators:

@@ -91,6 +91,27 @@ def test_latency_and_noise_cells_are_deployment_cells():
     assert "4 of 6 in the model cells" in count
 
 
+def test_terrain_cells_are_reported_apart_from_the_model_targets():
+    """bench/robustness.py's rough-ground cells (kind "terrain") get a line of their own and
+    stay out of the model cells' targets and count, beside the deployment cells."""
+    good = [_cmd(0.0, 0.0, 0.0), _cmd(0.5, 0.5, 0.0), _cmd(1.0, 1.0, 0.0), _cmd(1.5, 1.5, 0.0)]
+    rough = [_cmd(0.0, 0.0, 0.0, hd=40.0), _cmd(0.5, 0.5, 0.0), _cmd(1.0, 0.6, 0.5),
+             _cmd(1.5, 1.5, 0.0)]
+    grid = dict(robots=["go1"], cells={
+        "nominal": dict(description="-", kind="model", robots={"go1": dict(commands=good)}),
+        "latency_20ms": dict(description="20 ms late", kind="deployment",
+                             robots={"go1": dict(commands=good)}),
+        "rough_2cm": dict(description="+-2 cm", kind="terrain",
+                          robots={"go1": dict(commands=rough)})})
+    robot_line, late_line, rough_line, count = wr.grid_targets(grid)
+    assert robot_line.startswith("- go1: PASS") and "over 1 cells" in robot_line
+    assert rough_line == ("- rough_2cm (+-2 cm): speed (m/s) and fall rate at "
+                          "0 / 0.5 / 1 / 1.5 m/s: go1 0.00 0% / 0.50 0% / 0.60 50% / 1.50 0%")
+    assert count == ("- entries meeting the speed and fall targets: 3 of 3 in the model cells, "
+                     "8 of 9 with the deployment and terrain cells")
+    assert wr.grid_headings(grid)["go1"][0] == 0.0  # the model cells' only
+
+
 def test_archive_keeps_the_summaries_not_the_checkpoints(tmp_path):
     run = tmp_path / "runs" / "qs"
     for rel in ("config.json", "code.json", "metrics.csv", "eval/table.md", "eval/sweep.csv",
