@@ -12,8 +12,13 @@ generated Go1, feet-only collisions) and the same 4 substeps of 0.005 s per env 
                  factors are in both);
 * ``env/damp`` : the env with the dry friction as implicit damping
                  (``env.frictionloss_model = "damping"``: no friction-loss rows, envs/config.py);
+* ``env/rough``: the env on uneven ground (``env.terrain.amplitude = 0.03``: each foot's floor
+                 plane moved under it before every physics step, envs/terrain.py);
 * ``mjx``      : a bare ``jax.vmap(mjx.step)`` loop (lax.scan over T x fori_loop(4)) on the
                  base System with the same PD-target sequence, nothing else;
+* ``mjx/hfield``: the same bare loop with the floor a real height field (``sim2sim.rough_terrain``
+                 +-3 cm, 0.2 m grid: MJX's height-field collider, 4 contacts per foot), the
+                 alternative the env's foot planes avoid;
 * ``C``        : ``mujoco.rollout`` on the MjModel of the same MJCF, same controls, over
                  ``--threads`` threads (one MjData per thread).
 
@@ -29,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -39,8 +45,11 @@ from mcarl._quiet import import_mjx
 import_mjx()  # before mujoco.mjx's own import: its "Failed to import warp" lines go to DEBUG
 from mujoco import mjx, rollout  # noqa: E402
 
-from mcarl import systems
-from mcarl.envs import JoystickEnv, default_config
+from brax.io import mjcf as brax_mjcf  # noqa: E402
+
+from mcarl import systems  # noqa: E402
+from mcarl.envs import JoystickEnv, default_config  # noqa: E402
+from mcarl.sim2sim import rough_terrain  # noqa: E402
 
 
 def main():
@@ -65,7 +74,18 @@ def main():
     cfg_damp.morph_mode = args.morph_mode
     cfg_damp.frictionloss_model = "damping"
     env_damp = JoystickEnv(cfg_damp)
+    cfg_rough = default_config()
+    cfg_rough.morph_mode = args.morph_mode
+    cfg_rough.terrain.amplitude = 0.03
+    env_rough = JoystickEnv(cfg_rough)
     base = env.base_sys
+    spec = mujoco.MjSpec.from_string(systems.to_mjcf(cfg.robot, collisions=cfg.collisions))
+    rough_terrain(0.03)(spec)
+    hf_mj = spec.compile()
+    hf_mj.opt.timestep = float(cfg.sim_dt)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Brax System.*")
+        base_hf = brax_mjcf.load_model(hf_mj)
     mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions)
     q_default = np.asarray(mj.key_qpos[0, 7:19])
     c_true = np.asarray(env.true_ctrl)  # action_scale, hip_scale of the robot's control vector
@@ -97,15 +117,29 @@ def main():
         s0_damp = jax.jit(jax.vmap(env_damp.reset))(jax.random.split(jax.random.PRNGKey(2), n))
 
         @jax.jit
+        def rough_roll(s):
+            return jax.lax.scan(lambda s, a: (env_rough.batch_step(s, a), None), s, acts)[0]
+
+        s0_rough = jax.jit(jax.vmap(env_rough.reset))(
+            jax.random.split(jax.random.PRNGKey(2), n))
+
+        @jax.jit
         def vmap_roll(s):
             return jax.lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), s, acts)[0]
 
-        @jax.jit
-        def bare_roll(d):
-            def one(d, tgt):
-                d = d.replace(ctrl=tgt)
-                return jax.lax.fori_loop(0, env.cfg.decimation, lambda _, x: mjx.step(base, x), d)
-            return jax.lax.scan(lambda d, tgt: (jax.vmap(one)(d, tgt), None), d, targets)[0]
+        def bare(sys_):
+            @jax.jit
+            def roll(d):
+                def one(d, tgt):
+                    d = d.replace(ctrl=tgt)
+                    return jax.lax.fori_loop(0, env.cfg.decimation,
+                                             lambda _, x: mjx.step(sys_, x), d)
+                return jax.lax.scan(lambda d, tgt: (jax.vmap(one)(d, tgt), None), d,
+                                    targets)[0]
+            return roll
+
+        bare_roll, hf_roll = bare(base), bare(base_hf)
+        d_hf = jax.vmap(lambda q: mjx.make_data(base_hf).replace(qpos=q))(s0.pipeline_state.qpos)
 
         # MuJoCo C: same initial states and control sequence (each target held 4 substeps)
         d0 = mujoco.MjData(mj)
@@ -123,8 +157,8 @@ def main():
             rollout.rollout(mj, datas, init, ctrl)
 
         fns = {"env": (env_roll, s0), "env/nofl": (nofl_roll, s0_nofl),
-               "env/damp": (damp_roll, s0_damp),
-               "mjx": (bare_roll, s0.pipeline_state)}
+               "env/damp": (damp_roll, s0_damp), "env/rough": (rough_roll, s0_rough),
+               "mjx": (bare_roll, s0.pipeline_state), "mjx/hfield": (hf_roll, d_hf)}
         if args.vmap:
             fns["env/vmap"] = (vmap_roll, s0)
         compile_s = {}
@@ -151,15 +185,18 @@ def main():
 
     print("\n| envs | env steps/s | env, no joint friction | joint-friction cost | "
           "env, friction as damping | speed-up of damping | bare MJX | "
-          f"overhead vs MJX | MuJoCo C ({args.threads} thr) | env / C |"
+          f"overhead vs MJX | MuJoCo C ({args.threads} thr) | env / C | env, uneven ground | "
+          "its cost | bare MJX, height field | height field / plane |"
           + (" vmap(step) |" if args.vmap else ""))
-    print("|---|---|---|---|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
     for n, sps, _ in rows:
         line = (f"| {n} | {sps['env']:,.0f} | {sps['env/nofl']:,.0f} | "
                 f"{sps['env/nofl'] / sps['env'] - 1:+.1%} | {sps['env/damp']:,.0f} | "
                 f"{sps['env/damp'] / sps['env']:.2f}x | {sps['mjx']:,.0f} | "
                 f"{sps['mjx'] / sps['env'] - 1:+.1%} | {sps['C']:,.0f} | "
-                f"{sps['env'] / sps['C']:.2f} |")
+                f"{sps['env'] / sps['C']:.2f} | {sps['env/rough']:,.0f} | "
+                f"{sps['env'] / sps['env/rough'] - 1:+.1%} | {sps['mjx/hfield']:,.0f} | "
+                f"{sps['mjx/hfield'] / sps['mjx']:.2f}x |")
         if args.vmap:
             line += f" {sps['env/vmap']:,.0f} |"
         print(line)

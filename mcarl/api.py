@@ -454,7 +454,7 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
     ``env_config``: a base env config (e.g. a trained run's ``config.env``; default: the env's
     defaults). Sets ``morph_mode = "fixed"``, ``robot``, no mid-episode command resampling; with
     ``noisy=False`` also observation noise off, nominal env factors (no domain
-    randomisation) and no pushes. ``episode_seconds`` raises the episode length to at least
+    randomisation), no pushes and the flat floor. ``episode_seconds`` raises the episode length to at least
     that (so a rollout of that length has no time-outs).
     """
     from mcarl.envs import config as ecfg
@@ -472,6 +472,8 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
         c.factors.randomize = False
         if "push" in c:
             c.push.interval_s = 0.0  # no training shoves (a 10 s evaluation would meet one)
+        if "terrain" in c:
+            c.terrain.amplitude = 0.0  # the flat floor (bench/terrain.py: uneven ground)
     if episode_seconds is not None:
         c.episode_length_s = float(max(c.episode_length_s, episode_seconds))
     ecfg.validate(c)

@@ -33,6 +33,10 @@ from mcarl.envs import factors
     (lambda c: setattr(c, "frictionloss_model", "tanh"), "frictionloss_model.*rows"),
     (lambda c: setattr(c, "frictionloss_delta", 0.0), "frictionloss_delta"),
     (lambda c: setattr(c.rewards, "negative_sigma", -0.02), "rewards.negative_sigma"),
+    (lambda c: setattr(c.terrain, "amplitude", -0.01), "terrain.amplitude"),
+    (lambda c: setattr(c.terrain, "amplitude", 0.5), "terrain.amplitude"),
+    (lambda c: setattr(c.terrain, "spacing", 0.0), "terrain.spacing"),
+    (lambda c: setattr(c.terrain, "flat_half_width", float("nan")), "terrain.flat_half_width"),
     # the ji22-style product with the clip of the plain sum (default only_positive = True)
     (lambda c: setattr(c.rewards, "negative_sigma", 0.02), "rewards.only_positive = False"),
 ])
@@ -170,6 +174,8 @@ def test_evaluation_backend_per_scale_and_for_older_runs():
     assert qs.env.push.interval_s > 0
     assert api.env_config_for("go2", qs.env).push.interval_s == 0.0
     assert api.env_config_for("go2", qs.env, noisy=True).push.interval_s == qs.env.push.interval_s
+    qs.env.terrain.amplitude = 0.04  # a run trained on uneven ground is evaluated on the floor
+    assert api.env_config_for("go2", qs.env).terrain.amplitude == 0.0
 
 
 def test_damping_zero_prob_zeroes_whole_episodes_and_nothing_else():

@@ -77,3 +77,102 @@ def test_heights_in_jax_and_numpy_and_their_distribution():
     z, n = terrain.surface(xs, xs[::-1], SEED, AMP, SPACING, FLAT, xp=np)
     np.testing.assert_array_equal(z, 0.0)
     np.testing.assert_allclose(n, [[0, 0, 1]] * 3, atol=0)
+
+
+# ------------------------------------------------------------------------------ the env on it
+START_XY = (2.3, 0.7)
+DROP_STEPS = 40  # 0.8 s of policy steps: landing on the bumps and settling
+
+
+def test_env_feet_on_uneven_ground_match_mujoco_c_on_the_height_field():
+    """A Go1 holding its default pose (zero action) dropped 4 cm onto the bumps away from the
+    start patch: the MJX env with the foot planes and MuJoCo C with the real height field
+    (sim2sim.rough_terrain of the same lattice) land and settle alike; on the flat floor
+    (the same env, the episode's amplitude 0) it does not; on the mirrored lattice
+    (``terrain_flip`` -1) the mirrored robot moves as the mirror image."""
+    import jax
+    from mujoco import mjx
+
+    from mcarl import api
+    from mcarl import sim2sim as s2s
+    from mcarl import systems
+    from mcarl.envs import JoystickEnv
+
+    amp = 0.04
+    cfg = api.env_config_for("go1")
+    cfg.terrain.amplitude = 0.05  # > 0: the foot floors (the episode's own draw replaced below)
+    env = JoystickEnv(cfg)
+    state0 = env.reset(jax.random.PRNGKey(0))
+    qpos = state0.pipeline_state.qpos.at[0:2].set(jnp.array(START_XY)).at[2].add(0.04)
+    # fresh geom positions, not the first step of an episode (whose feet are on the patch)
+    data0 = mjx.forward(env.system(state0), state0.pipeline_state.replace(qpos=qpos))
+    # the mirrored episode (terrain_flip -1): the robot's mirror image at (x, -y)
+    from mcarl.envs import symmetry
+    q_m = qpos.at[1].multiply(-1.0).at[4].multiply(-1.0).at[6].multiply(-1.0)
+    q_m = q_m.at[7:].set(symmetry.mirror_joints(qpos[7:]))
+    data0_m = mjx.forward(env.system(state0), state0.pipeline_state.replace(qpos=q_m))
+    step = jax.jit(env.step)
+    traj = {}
+    for name, a, flip, d0 in (("rough", amp, 1.0, data0), ("flat", 0.0, 1.0, data0),
+                              ("mirror", amp, -1.0, data0_m)):
+        info = dict(state0.info, terrain_seed=jnp.uint32(SEED), terrain_amp=jnp.float32(a),
+                    terrain_flip=jnp.float32(flip), step=jnp.int32(1))
+        state = state0.replace(pipeline_state=d0, info=info)
+        qs = []
+        for _ in range(DROP_STEPS):
+            state = step(state, jnp.zeros(12))
+            qs.append(np.asarray(state.pipeline_state.qpos))
+        assert not bool(state.done)
+        traj[name] = np.array(qs)
+    spec = mujoco.MjSpec.from_string(systems.to_mjcf("go1"))
+    s2s.rough_terrain(amp, seed=SEED, half_size=HALF, spacing=SPACING,
+                      flat_half_width=FLAT)(spec)
+    m = spec.compile()
+    m.opt.timestep = float(cfg.sim_dt)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(qpos, np.float64)
+    d.ctrl[:] = np.asarray(env.q_default)
+    ref = []
+    for _ in range(DROP_STEPS):
+        mujoco.mj_step(m, d, nstep=int(cfg.decimation))
+        ref.append(d.qpos.copy())
+    ref = np.array(ref)
+
+    def tilt_deg(q):
+        x, y = q[:, 4], q[:, 5]
+        return np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1)))
+
+    err = np.abs(traj["rough"][:, :3] - ref[:, :3]).max()
+    err_flat = np.abs(traj["flat"][:, :3] - ref[:, :3]).max()
+    assert err < 4e-3, err  # base position, every policy step
+    assert np.abs(tilt_deg(traj["rough"]) - tilt_deg(ref)).max() < 1.0
+    assert np.abs(traj["rough"][:, 7:] - ref[:, 7:]).max() < 0.03  # joints (rad)
+    assert err_flat > 3 * err and tilt_deg(ref)[-1] > 1.0, (err_flat, tilt_deg(ref)[-1])
+    # on the mirrored ground the mirrored robot moves as the mirror image (to Go1's trunk
+    # asymmetry: a 2 mm COM offset in y, tests/test_symmetry.py)
+    mirrored = traj["mirror"][:, :3] * np.array([1.0, -1.0, 1.0])
+    assert np.abs(mirrored - traj["rough"][:, :3]).max() < 4e-3
+    assert np.abs(tilt_deg(traj["mirror"]) - tilt_deg(traj["rough"])).max() < 1.0
+
+
+def test_foot_floors_at_rest_are_the_flat_floor():
+    """to_mjcf(foot_floors=True) with the planes left at z = 0 (MuJoCo C) walks the same
+    trajectory as the plain model under the same PD targets: each foot on its own plane is the
+    flat floor."""
+    from mcarl import systems
+
+    out = []
+    for ff in (False, True):
+        m = systems.load_mj_model("go1", foot_floors=ff)
+        d = mujoco.MjData(m)
+        d.qpos[:] = m.key_qpos[0]
+        rng = np.random.default_rng(0)
+        qs = []
+        for _ in range(100):
+            d.ctrl[:] = m.key_qpos[0, 7:] + 0.3 * rng.standard_normal(12)
+            mujoco.mj_step(m, d, nstep=4)
+            qs.append(d.qpos.copy())
+        out.append(np.array(qs))
+        assert m.ngeom == systems.load_mj_model("go1").ngeom + 4 * ff
+    np.testing.assert_allclose(out[1], out[0], atol=1e-9)
+    assert np.ptp(out[0][:, 2]) > 0.01  # it moved

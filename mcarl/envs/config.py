@@ -168,6 +168,20 @@ def default_config() -> ml_collections.ConfigDict:
     c.push = ml_collections.ConfigDict()
     c.push.interval_s = 0.0
     c.push.max_vel_xy = 1.0          # m/s per axis (legged_gym max_push_vel_xy)
+    # Uneven ground (not in the paper, off by default; mcarl/envs/terrain.py): each episode
+    # walks on its own random height lattice (heights uniform in +-a on a `spacing` m grid,
+    # linear between the points as MuJoCo's height field, flat around the start), a drawn
+    # uniformly in [0, amplitude] per episode. MJX does not collide with the lattice itself:
+    # before every physics step each foot's floor plane (to_mjcf foot_floors) is moved to the
+    # ground's triangle under that foot, so a foot sphere meets the height field's surface at
+    # the cost of the flat floor (a height field in MJX: bench/env_throughput.py). Only the
+    # feet feel the ground; the trunk / hip termination, the collision penalty and the base
+    # height read z = 0. The policies stay blind to it (no height scan, nothing privileged).
+    # legged_gym's rough terrain: +-5 cm on a 0.2 m grid (random_uniform_terrain).
+    c.terrain = ml_collections.ConfigDict()
+    c.terrain.amplitude = 0.0        # m; 0 = the flat floor
+    c.terrain.spacing = 0.2          # m between lattice points
+    c.terrain.flat_half_width = 0.5  # m: lattice points within it of the start are at 0
     # Initial state.
     c.init = ml_collections.ConfigDict()
     c.init.joint_noise = 0.05        # rad, uniform +- around the default pose
@@ -303,6 +317,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
         raise ValueError(f"push.interval_s: must be 0 (off) or at least one policy step "
                          f"({c.decimation * c.sim_dt:g} s), got {c.push.interval_s}")
     _number("push.max_vel_xy", c.push.max_vel_xy, low=0)
+    if "terrain" in c:  # (run configs written before it have none: the flat floor)
+        _number("terrain.amplitude", c.terrain.amplitude, low=0, high=0.2)
+        _number("terrain.spacing", c.terrain.spacing, low=0, low_open=True)
+        _number("terrain.flat_half_width", c.terrain.flat_half_width, low=0)
     for f in ("low", "high", "bins"):
         if len(c.command[f]) != 3:
             raise ValueError(f"command.{f}: need 3 values (vx, vy, wz), got {c.command[f]!r}")

@@ -30,10 +30,11 @@ _BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
 SUPPORTED_GEOMS = (_SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX)
 
 
-def foot_contact_layout(data, floor_geom: int, foot_geoms: Sequence[int]):
+def foot_contact_layout(data, floor_geom, foot_geoms: Sequence[int]):
     """Static (contact index, efc address, dim, sign) of each foot-floor contact, from a concrete
     Data. ``sign`` is +1 when the foot is the contact's geom2 (MuJoCo's contact force acts on
-    geom2, its normal points from geom1 to geom2), -1 when it is geom1.
+    geom2, its normal points from geom1 to geom2), -1 when it is geom1. ``floor_geom``: the
+    floor's geom id, or one per foot (to_mjcf foot_floors: each foot on its own plane).
 
     MJX (3.17) has no public accessor of its contact list or constraint forces (its own
     ``contact_force`` sits in ``mujoco.mjx._src.support``), so this reads ``data._impl``.
@@ -42,10 +43,12 @@ def foot_contact_layout(data, floor_geom: int, foot_geoms: Sequence[int]):
     geom = np.asarray(data._impl.contact.geom)
     adr = np.asarray(data._impl.contact.efc_address)
     dim = np.asarray(data._impl.contact.dim)
+    floors = ([int(floor_geom)] * len(foot_geoms) if np.ndim(floor_geom) == 0
+              else [int(f) for f in floor_geom])
     out = []
-    for g in foot_geoms:
-        hit = np.flatnonzero(((geom[:, 0] == floor_geom) & (geom[:, 1] == g))
-                             | ((geom[:, 0] == g) & (geom[:, 1] == floor_geom)))
+    for g, floor in zip(foot_geoms, floors):
+        hit = np.flatnonzero(((geom[:, 0] == floor) & (geom[:, 1] == g))
+                             | ((geom[:, 0] == g) & (geom[:, 1] == floor)))
         if hit.size != 1:
             raise ValueError(f"foot geom {g}: expected one contact slot with the floor, found "
                              f"{hit.size}")

@@ -22,6 +22,15 @@ Pushes (``push.interval_s`` > 0): before the physics of every step whose episode
 a positive multiple of the interval, the base's world xy velocity gets a uniform random change
 in [-push.max_vel_xy, push.max_vel_xy] per axis.
 
+Uneven ground (``terrain.amplitude`` > 0; envs/terrain.py): each episode draws a lattice seed,
+an amplitude in [0, terrain.amplitude] and a side (the lattice or its mirror image in y, so
+that the ground has no handedness); before every physics step each foot's own floor
+plane (to_mjcf foot_floors) goes through the ground's triangle under that foot, so the feet
+walk on the height field's surface while MJX still solves one sphere-plane contact per foot
+(tests/test_env_terrain.py checks the contacts against MuJoCo C on the height field). The foot
+heights of the gait reward are measured from the ground under each foot; the termination and
+collision tests and the base height read z = 0 (the ground's mean).
+
 Done and reset. ``done`` = terminated | time-out | physics blow-up:
 * terminated: trunk/hip (``termination.contact_bodies``) geom lowest point below the floor,
   tilt above ``termination.max_tilt`` or base height below ``termination.min_base_height``;
@@ -69,7 +78,7 @@ from mcarl import _diskcache, systems
 from mcarl.envs import commands as cmdlib
 from mcarl.envs import config as cfglib
 from mcarl.envs import contacts, factors as faclib, observations as obslib, rewards as rw
-from mcarl.envs import symmetry, sysbatch
+from mcarl.envs import symmetry, sysbatch, terrain as terlib
 from mcarl.systems import morphology
 
 ACTION_SIZE = 12
@@ -106,6 +115,18 @@ def _where(c, a, b):
     return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
+def _quat_z_to(n):
+    """Unit quaternions [..., 4] (w, x, y, z) turning the z axis onto unit vectors n [..., 3]
+    with n_z > 0 (axis z x n, the shortest rotation)."""
+    q = jnp.stack([1.0 + n[..., 2], -n[..., 1], n[..., 0], jnp.zeros_like(n[..., 0])], axis=-1)
+    return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def terrain_on(cfg) -> bool:
+    """Does the env walk on uneven ground (config ``terrain.amplitude`` > 0)?"""
+    return "terrain" in cfg and float(cfg.terrain.amplitude) > 0.0
+
+
 def friction_as_damping(cfg) -> bool:
     """Does the env simulate the joints' dry friction as implicit damping (config
     ``frictionloss_model = "damping"``) rather than MJX's friction-loss rows?"""
@@ -120,10 +141,11 @@ def robot_models(cfg):
     (the per-env friction factors scale it as before) but MJX's static friction-loss flags are
     cleared, so its solver has no friction rows; ``JoystickEnv`` applies that friction as
     damping (config.py). The MjModel (MuJoCo C) always has the rows."""
+    ff = terrain_on(cfg)  # uneven ground: a floor plane per foot (to_mjcf foot_floors)
     mj = systems.load_mj_model(cfg.robot, collisions=cfg.collisions,
-                               frictionloss=cfg.frictionloss)
+                               frictionloss=cfg.frictionloss, foot_floors=ff)
     base = systems.load_system(cfg.robot, collisions=cfg.collisions,
-                               frictionloss=cfg.frictionloss)
+                               frictionloss=cfg.frictionloss, foot_floors=ff)
     base = base.replace(opt=base.opt.replace(timestep=cfg.sim_dt))
     if friction_as_damping(cfg):
         impl = base._impl
@@ -200,7 +222,12 @@ class JoystickEnv(Env):
 
         self.term_geoms, self.term_types = body_geoms(cfg.termination.contact_bodies)
         self.coll_geoms, self.coll_types = body_geoms(cfg.rewards.collision_bodies)
-        self.contact_param_geoms = (self.floor_geom,) + self.foot_geoms
+        # uneven ground (config terrain): each foot touches only its own floor plane, moved
+        # under it before every physics step (_ground_under_feet)
+        self.terrain_on = terrain_on(cfg)
+        self.foot_floors = (tuple(gid(f"{leg}_floor") for leg in legs) if self.terrain_on
+                            else ())
+        self.contact_param_geoms = (self.floor_geom,) + self.foot_floors + self.foot_geoms
 
         # --- vectors, ranges, defaults
         self.ranges = morphology.ranges(cfg.morph_preset)
@@ -235,7 +262,8 @@ class JoystickEnv(Env):
         self.friction_delta = float(cfg.get("frictionloss_delta", 0.1))
         self.action_filter = float(cfg.get("action_filter", 1.0))
         key = (cfg.robot, repr(cfg.collisions), bool(cfg.frictionloss), float(cfg.sim_dt),
-               self.random_morph) + (("damping",) if self.friction_damping else ())
+               self.random_morph) + (("damping",) if self.friction_damping else ()) + (
+                   ("foot_floors",) if self.terrain_on else ())
         if key not in _MODEL_ANALYSIS:
             _MODEL_ANALYSIS[key] = self._cached_analysis(mj, base, data0, key)
         per_env, self.foot_layout = _MODEL_ANALYSIS[key]
@@ -274,7 +302,8 @@ class JoystickEnv(Env):
                         if e and (r or n in env_reads)}
         # contact geom ids are filled in by the collision pass (static per model)
         layout = contacts.foot_contact_layout(
-            jax.jit(mjx.collision)(base, data0), self.floor_geom, self.foot_geoms)
+            jax.jit(mjx.collision)(base, data0), self.foot_floors or self.floor_geom,
+            self.foot_geoms)
         return tuple(sorted(per_env)), layout
 
     # ------------------------------------------------------------------ brax Env properties
@@ -341,6 +370,35 @@ class JoystickEnv(Env):
             qvel = qvel.at[:6].set(jax.random.uniform(k_v, (6,), minval=-vn, maxval=vn))
         return morph, ctrl, fields, fac, qpos, qvel, height
 
+    def _ground(self, xy, info):
+        """(height [n], unit normal [n, 3]) of this episode's ground at world points xy [n, 2]
+        (envs/terrain.py), mirrored in y on the episodes with ``terrain_flip`` = -1: a height
+        field's cells are all split along the same diagonal, so its ground is not its own
+        mirror image; half the episodes walk on the mirrored lattice, and the ground a policy
+        trains on has no side."""
+        t = self.cfg.terrain
+        f = info["terrain_flip"]
+        z, n = terlib.surface(xy[:, 0], f * xy[:, 1], info["terrain_seed"], info["terrain_amp"],
+                              float(t.spacing), float(t.flat_half_width))
+        return z, n * jnp.stack([1.0, f, 1.0])
+
+    def _ground_under_feet(self, sys, d, info):
+        """``sys`` with each foot's floor plane through the ground's triangle under the foot
+        (its position ``d.geom_xpos``, the last physics step's): a foot sphere then meets the
+        height field's surface there (exactly, away from the triangle's edges). At an episode's
+        first policy step the positions are the last episode's, and the feet stand on the flat
+        start patch: the planes stay level at z = 0."""
+        fg, ff = np.asarray(self.foot_geoms), np.asarray(self.foot_floors)
+        xy = d.geom_xpos[fg, :2]
+        z, n = self._ground(xy, info)
+        first = info["step"] == 0
+        z = jnp.where(first, 0.0, z)
+        n = jnp.where(first, jnp.array([0.0, 0.0, 1.0], n.dtype), n)
+        pos = jnp.concatenate([xy, z[:, None]], axis=-1).astype(sys.geom_pos.dtype)
+        return sys.replace(geom_pos=sys.geom_pos.at[ff].set(pos),
+                           geom_quat=sys.geom_quat.at[ff].set(_quat_z_to(n)
+                                                              .astype(sys.geom_quat.dtype)))
+
     def default_pose(self, factors):
         """The episode's default joint pose [12]: the model's, plus the default-pose factor's
         offsets (factors.pose_offset; zero unless that factor is randomised)."""
@@ -386,6 +444,8 @@ class JoystickEnv(Env):
         qacc_warmstart, time); every other Data leaf is derived and recomputed by mjx.step.
         """
         k_ep, k_cmd, k_obs, k_rng = jax.random.split(key, 4)
+        if self.terrain_on:  # (the split only then: the flat floor keeps the key stream)
+            k_ep, k_ter = jax.random.split(k_ep)
         morph, ctrl, fields, fac, qpos, qvel, height = self._episode_params(k_ep)
         if self.zero_prob > 0:  # (the split only then: zero_prob 0 keeps the key stream)
             k_cmd, k_stand = jax.random.split(k_cmd)
@@ -429,6 +489,13 @@ class JoystickEnv(Env):
         }
         if self.resample_steps > 0:  # only then: older runs' checkpoints resume as they are
             info["resample"] = jnp.float32(0.0)
+        if self.terrain_on:  # this episode's ground: a lattice seed and amplitude
+            k_seed, k_amp, k_flip = jax.random.split(k_ter, 3)
+            info["terrain_seed"] = jax.random.bits(k_seed, (), jnp.uint32)
+            info["terrain_amp"] = jax.random.uniform(
+                k_amp, (), jnp.float32, 0.0, float(self.cfg.terrain.amplitude))
+            info["terrain_flip"] = jnp.where(jax.random.bernoulli(k_flip), 1.0, -1.0).astype(
+                jnp.float32)
         return dfields, obs, info
 
     def _reset_parts(self, key, rng, prev_bin, timeout):
@@ -533,6 +600,8 @@ class JoystickEnv(Env):
                 extra = sys.dof_frictionloss[legs] / jnp.maximum(jnp.abs(d.qvel[legs]),
                                                                  self.friction_delta)
                 s_i = sys.replace(dof_damping=sys.dof_damping.at[legs].add(extra))
+            if self.terrain_on:
+                s_i = self._ground_under_feet(s_i, d, info)
             return mjx.step(s_i, d.replace(ctrl=jnp.where(i < hold, prev_target, target)))
 
         data = jax.lax.fori_loop(0, cfg.decimation, substep, data)
@@ -577,6 +646,8 @@ class JoystickEnv(Env):
         if self.gait_on:
             fg = np.asarray(self.foot_geoms)
             foot_z = data.geom_xpos[fg, 2] - geom_size[fg, 0]
+            if self.terrain_on:  # above the ground under the foot
+                foot_z = foot_z - self._ground(data.geom_xpos[fg, :2], info)[0]
             foot_z = jnp.where(bad, 0.0, foot_z)
             foot_z_target = self._foot_targets(phase, info["command"])
         else:

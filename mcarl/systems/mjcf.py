@@ -186,13 +186,17 @@ def _leg_xml(r: Resolved, leg: str, geom_attr: dict, frictionloss: bool) -> str:
 
 
 def to_mjcf(robot, morph=None, ctrl=None, collisions: str = "feet", *,
-            frictionloss: bool = True, options: Optional[SimOptions] = None) -> str:
+            frictionloss: bool = True, options: Optional[SimOptions] = None,
+            foot_floors: bool = False) -> str:
     """MJCF string of ``robot`` (name in ROBOTS or a RobotSpec) with optional overrides.
 
     morph: [14] (MORPH_FIELDS) or None for the robot's true vector; ctrl: [8] (CTRL_FIELDS) or
     None. collisions: "feet" (only foot-floor contacts) or "all" (trunk/thigh/calf also touch
     the floor). frictionloss: write the spec's joint dry friction (default; adds 12 constraint
-    rows in MJX).
+    rows in MJX). foot_floors: one more floor plane per foot, ``{LEG}_floor`` (the floor's
+    contact parameters), that only that foot touches (the foot no longer touches the floor,
+    which the other collision geoms still do): the env's uneven ground moves each foot's plane
+    under it (envs/terrain.py); where they stay at z = 0 the model is the flat floor's.
     """
     if collisions not in COLLISIONS:
         raise ValueError(f"collisions must be one of {COLLISIONS}, got {collisions!r}")
@@ -204,7 +208,18 @@ def to_mjcf(robot, morph=None, ctrl=None, collisions: str = "feet", *,
     touch = 'contype="0" conaffinity="1" condim="3" group="3"'
     body_geom = touch if collisions == "all" else 'contype="0" conaffinity="0" group="3"'
     geom_attr = {"hip": body_geom, "thigh": body_geom, "calf": body_geom, "foot": touch}
-    legs = "".join(_leg_xml(r, leg, geom_attr, frictionloss) for leg in LEGS)
+    floor_attr = (f'size="0 0 0.05" condim="3" priority="1" '
+                  f'friction="{_f([opt.floor_friction, 0.005, 0.0001])}"')
+    floors = ""
+    if foot_floors:  # collision bit 2 << k: foot k and its floor only
+        legs = "".join(_leg_xml(r, leg, dict(geom_attr, foot=touch.replace(
+            'conaffinity="1"', f'conaffinity="{2 << k}"')), frictionloss)
+            for k, leg in enumerate(LEGS))
+        floors = "".join(f'\n    <geom name="{leg}_floor" type="plane" contype="{2 << k}" '
+                         f'conaffinity="0" group="4" {floor_attr}/>'
+                         for k, leg in enumerate(LEGS))
+    else:
+        legs = "".join(_leg_xml(r, leg, geom_attr, frictionloss) for leg in LEGS)
     t = s.trunk
     gain, bq, bqd = r.gains
     acts = []
@@ -223,7 +238,7 @@ def to_mjcf(robot, morph=None, ctrl=None, collisions: str = "feet", *,
   <option timestep="{_f(opt.timestep)}" integrator="Euler" solver="Newton" iterations="{opt.iterations}" ls_iterations="{opt.ls_iterations}" cone="{opt.cone}" impratio="{_f(opt.impratio)}"/>
   <worldbody>
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>
-    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="0" condim="3" priority="1" friction="{_f([opt.floor_friction, 0.005, 0.0001])}"/>
+    <geom name="floor" type="plane" contype="1" conaffinity="0" {floor_attr}/>{floors}
     <body name="trunk" pos="{_f([0.0, 0.0, r.height])}">
       <freejoint name="root"/>
       <inertial pos="{_f(t.com)}" mass="{_f(r.masses["trunk"])}" fullinertia="{_f(r.inertias["trunk"])}"/>
