@@ -27,7 +27,7 @@ the fixed-rule grid, which shares HACL's bins; ``--config.curriculum.kind`` is n
 Scales:
 
 * ``quickstart``: CPU (2 cores), 3.6M steps, about 30 minutes end to end (train -> evaluate ->
-  plot; 27-36 min measured and projected on the 2-core machines used, runs/qs18, runs/qs19).
+  plot; 22-36 min measured on the 2-core machines used, runs/qs39, runs/qs19).
 * ``long``: CPU, 512 envs and 16M steps (~3 h on 2 cores: 8.3 s per 12,288-step iteration, runs/long_p3).
 * ``paper``: the paper's 4000 envs (4096 here: a power of two shards evenly) and 400M steps.
 
@@ -245,8 +245,8 @@ def _apply_scale(c: ml_collections.ConfigDict, scale: str) -> None:
         # with a mean error of 0.09-0.11 on Go1 / Go2 / A1 against 0.23-0.27 and fell at none
         # of those commands on them (runs/qs36, docs/results_notes.md); the README command at
         # 3.6M (seed 0, runs/qs19) fell at none of them either (qs18 at 3.0M: all three at 1.5).
-        # Its cost: 36 min end to end on 2 cores in session 28 (3.39 s an iteration), ~27 min
-        # at qs18's 2.68 s an iteration (3.0M: 22.5 min there, ~29 min on session 28's cores).
+        # Its cost: 36 min end to end on 2 cores in session 28 (3.39 s an iteration), 21.9 min
+        # on a fresh clone at f2742be (runs/qs39: 2.09 s an iteration, pip install included).
         c.total_env_steps = 3_600_000
         # smaller MLPs than the paper's [512, 256, 128]: ~2x cheaper updates on 2 CPU cores
         c.network.actor_hidden = (256, 128, 64)
