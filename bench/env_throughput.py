@@ -188,7 +188,7 @@ def main():
           f"overhead vs MJX | MuJoCo C ({args.threads} thr) | env / C | env, uneven ground | "
           "its cost | bare MJX, height field | height field / plane |"
           + (" vmap(step) |" if args.vmap else ""))
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if args.vmap else ""))
+    print("|" + "---|" * (14 + bool(args.vmap)))
     for n, sps, _ in rows:
         line = (f"| {n} | {sps['env']:,.0f} | {sps['env/nofl']:,.0f} | "
                 f"{sps['env/nofl'] / sps['env'] - 1:+.1%} | {sps['env/damp']:,.0f} | "

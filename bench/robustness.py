@@ -387,9 +387,10 @@ def grid_heatmap(grid: dict, robots, commands, path: str) -> None:
 def run_cells(policy, names, robots, commands, *, vectors=None, num_envs=4, seconds=8.0,
               settle_seconds=2.0, seed=0, threads=2, heading_hold=None):
     """(grid.json's ``cells``: name -> description, kind and per robot the sim2sim result's
-    dict, the number of envs) of ``policy`` on the cells ``names`` (of ``cells()``) and
-    ``robots``, all in one batch (``sim2sim.evaluate``). ``vectors``: a bundle's robot
-    vectors (``BundlePolicy.model_kwargs`` without the robot)."""
+    dict, the number of envs, the seconds the rollouts took, models built before) of
+    ``policy`` on the cells ``names`` (of ``cells()``) and ``robots``, all in one batch
+    (``sim2sim.evaluate``). ``vectors``: a bundle's robot vectors
+    (``BundlePolicy.model_kwargs`` without the robot)."""
     from mcarl import sim2sim as s2s
 
     all_cells = cells()
@@ -401,15 +402,17 @@ def run_cells(policy, names, robots, commands, *, vectors=None, num_envs=4, seco
     rollout = {k: [all_cells[c][1].get(k, default) for c, _ in keys]
                for k, default in (("push", None), ("latency", 0.0), ("obs_noise", 0.0),
                                   ("noise_sensors", s2s.NOISE_SENSORS))}
+    t_sim = time.time()
     results = s2s.evaluate(policy, models, commands, num_envs=num_envs, seconds=seconds,
                            settle_seconds=settle_seconds, seed=seed, threads=threads,
                            heading_hold=heading_hold, **rollout)
+    sim_s = time.time() - t_sim
     out: Dict[str, dict] = {}
     for (c, r), res in zip(keys, results):
         cell = out.setdefault(c, dict(description=all_cells[c][0],
                                       kind=cell_kind(all_cells[c][1]), robots={}))
         cell["robots"][r] = res.to_dict()
-    return out, len(models) * len(commands) * num_envs
+    return out, len(models) * len(commands) * num_envs, sim_s
 
 
 def main(argv=None):
@@ -479,12 +482,10 @@ def main(argv=None):
     else:
         out = args.out
     os.makedirs(out, exist_ok=True)
-    t_sim = time.time()
-    grid_cells, batch_envs = run_cells(policy, names, robots, commands, vectors=vectors,
-                                       num_envs=args.num_envs, seconds=args.seconds,
-                                       settle_seconds=args.settle_seconds, seed=args.seed,
-                                       threads=args.threads, heading_hold=args.heading_hold)
-    sim_s = time.time() - t_sim
+    grid_cells, batch_envs, sim_s = run_cells(
+        policy, names, robots, commands, vectors=vectors, num_envs=args.num_envs,
+        seconds=args.seconds, settle_seconds=args.settle_seconds, seed=args.seed,
+        threads=args.threads, heading_hold=args.heading_hold)
     grid = dict(run=os.path.abspath(args.run or args.bundle), bundle=bool(args.bundle),
                 policy_step=policy.step, robots=robots,
                 commands=commands, num_envs=args.num_envs, seconds=args.seconds,

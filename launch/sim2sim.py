@@ -35,6 +35,7 @@ fall rate, time to fall); ``--out=DIR`` also writes ``DIR/sim2sim.json`` (settin
 number) and ``DIR/sim2sim.md``.
 """
 import json
+import math
 import os
 import sys
 
@@ -147,13 +148,19 @@ def main(argv):
     edit = None
     if _ROUGH.value is not None:
         try:
-            edit = s2s.rough_terrain(_ROUGH.value, seed=_ROUGH_SEED.value)
+            # a height field ends: large enough for the fastest command over the rollout
+            reach = max(math.hypot(c[0], c[1]) for c in commands) * _SECONDS.value
+            edit = s2s.rough_terrain(_ROUGH.value, seed=_ROUGH_SEED.value,
+                                     half_size=max(15.0, reach + 5.0))
         except ValueError as err:
             raise app.UsageError(f"--rough: {err}") from None
     # the model first: a bad MJCF / joint map fails before the policy is loaded
+    name = None if edit is None else (
+        f"{_MJCF.value or vectors['robot']} on uneven ground (+-{_ROUGH.value:g} m, seed "
+        f"{_ROUGH_SEED.value})")
     model = s2s.prepare_model(**vectors, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
                               options=options or None, collisions=_COLLISIONS.value,
-                              model_edit=edit)
+                              model_edit=edit, name=name)
     policy = bundle or mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
     (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,

@@ -236,9 +236,11 @@ def grid_targets(grid: dict) -> List[str]:
     met = [(name, meets_target(c["speed_mean"], float(c["command"][0]), c["fall_rate"]))
            for name, c in target_entries(grid)]
     model = [ok for name, ok in met if _is_model_cell(name, cells[name])]
-    kinds = sorted({c.get("kind", "deployment") for n, c in cells.items()
-                    if not _is_model_cell(n, c) and not n.startswith("push_")})
-    extra = " and ".join(kinds) if kinds else "push"
+    # grids written before the kinds existed had push cells without one
+    kinds = {c.get("kind", "push") for n, c in cells.items() if not _is_model_cell(n, c)}
+    if "deployment" in kinds:
+        kinds.discard("push")  # push cells are deployment cells
+    extra = " and ".join(sorted(kinds)) or "push"
     lines.append(f"- entries meeting the speed and fall targets: {sum(model)} of {len(model)} "
                  f"in the model cells, {sum(ok for _, ok in met)} of {len(met)} with the {extra} "
                  "cells")

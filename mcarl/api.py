@@ -454,8 +454,9 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
     ``env_config``: a base env config (e.g. a trained run's ``config.env``; default: the env's
     defaults). Sets ``morph_mode = "fixed"``, ``robot``, no mid-episode command resampling; with
     ``noisy=False`` also observation noise off, nominal env factors (no domain
-    randomisation), no pushes and the flat floor. ``episode_seconds`` raises the episode length to at least
-    that (so a rollout of that length has no time-outs).
+    randomisation), no pushes and the flat floor (``noisy=True`` keeps the training's uneven
+    ground, config terrain). ``episode_seconds`` raises the episode length to at least that
+    (so a rollout of that length has no time-outs).
     """
     from mcarl.envs import config as ecfg
 
@@ -716,9 +717,9 @@ _STATIC_OK = ("names", "name_bodyadr", "name_jntadr", "name_geomadr", "name_site
 _STATIC_OK_IMPL = ("geom_rbound_hfield",)
 # env attributes that must be equal for all robots of one program (the rest is rebuilt by
 # _robot_env or traced per robot)
-_SHARED_ATTRS = ("floor_geom", "foot_geoms", "trunk_body", "actuators", "joint_ids", "leg_dofs",
-                 "term_geoms", "term_types", "coll_geoms", "coll_types", "contact_param_geoms",
-                 "pyramidal", "foot_layout", "dt", "episode_steps")
+_SHARED_ATTRS = ("floor_geom", "foot_geoms", "foot_floors", "trunk_body", "actuators",
+                 "joint_ids", "leg_dofs", "term_geoms", "term_types", "coll_geoms", "coll_types",
+                 "contact_param_geoms", "pyramidal", "foot_layout", "dt", "episode_steps")
 
 
 def _robot_env(template, env_cfg):

@@ -676,7 +676,7 @@ def rough_terrain(amplitude: float, *, spacing: float = 0.2, half_size: float = 
                   flat_half_width: float = 0.5, seed: int = 0) -> Callable[[Any], None]:
     """A ``model_edit`` that turns the model's floor into uneven ground (module docstring,
     "Terrain"): every collidable unrotated plane of the worldbody becomes one height field over
-    [-half_size, half_size]^2 holding the ground of ``mcarl.envs.terrain`` (heights uniform in
+    [-half_size, half_size]^2 (beyond it there is no floor: a robot walking off falls) holding the ground of ``mcarl.envs.terrain`` (heights uniform in
     [-amplitude, +amplitude] m on a lattice of ``spacing`` m, linear between the lattice points
     as MuJoCo interpolates a height field, flat within ``flat_half_width`` m of the origin in
     x and y, where the robot starts), the ground ``env.terrain`` trains on, drawn from
@@ -720,7 +720,9 @@ def rough_terrain(amplitude: float, *, spacing: float = 0.2, half_size: float = 
 
 
 def _level(g) -> bool:
-    """An MjSpec geom's orientation is the identity (its z axis the world's)."""
+    """An MjSpec geom's orientation is the identity (its z axis the world's); given as a
+    quaternion (MJCF's default): a plane oriented by euler / axisangle / zaxis is not
+    replaced."""
     return (g.alt.type == mujoco.mjtOrientation.mjORIENTATION_QUAT
             and abs(abs(float(np.asarray(g.quat)[0])) - 1.0) < 1e-9)
 

@@ -128,7 +128,7 @@ MODULE_ORDER = (
     "test_evaluate.py", "test_ppo_sharding.py", "test_paper_recipe.py", "test_run.py",
     "test_safety.py", "test_ppo_train.py", "test_api.py", "test_env.py",
     "test_sim2sim.py", "test_deploy.py", "test_systems_physics.py", "test_curriculum_in_learner.py",
-    "test_curriculum.py", "test_systems_edit.py", "test_env_actuators.py",
+    "test_curriculum.py", "test_env_terrain.py", "test_systems_edit.py", "test_env_actuators.py",
     "test_env_contacts.py", "test_networks.py", "test_checkpoint.py", "test_ppo_losses.py",
     "test_render.py", "test_rewards.py", "test_systems_specs.py", "test_env_config.py",
     "test_ablation.py", "test_write_results.py")

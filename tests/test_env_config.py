@@ -37,6 +37,7 @@ from mcarl.envs import factors
     (lambda c: setattr(c.terrain, "amplitude", 0.5), "terrain.amplitude"),
     (lambda c: setattr(c.terrain, "spacing", 0.0), "terrain.spacing"),
     (lambda c: setattr(c.terrain, "flat_half_width", float("nan")), "terrain.flat_half_width"),
+    (lambda c: setattr(c.terrain, "flat_half_width", 0.1), "terrain.flat_half_width"),
     # the ji22-style product with the clip of the plain sum (default only_positive = True)
     (lambda c: setattr(c.rewards, "negative_sigma", 0.02), "rewards.only_positive = False"),
 ])

@@ -124,19 +124,25 @@ def test_env_feet_on_uneven_ground_match_mujoco_c_on_the_height_field():
             qs.append(np.asarray(state.pipeline_state.qpos))
         assert not bool(state.done)
         traj[name] = np.array(qs)
-    spec = mujoco.MjSpec.from_string(systems.to_mjcf("go1"))
-    s2s.rough_terrain(amp, seed=SEED, half_size=HALF, spacing=SPACING,
-                      flat_half_width=FLAT)(spec)
-    m = spec.compile()
-    m.opt.timestep = float(cfg.sim_dt)
-    d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(qpos, np.float64)
-    d.ctrl[:] = np.asarray(env.q_default)
-    ref = []
-    for _ in range(DROP_STEPS):
-        mujoco.mj_step(m, d, nstep=int(cfg.decimation))
-        ref.append(d.qpos.copy())
-    ref = np.array(ref)
+    def mujoco_c(edit):
+        spec = mujoco.MjSpec.from_string(systems.to_mjcf("go1"))
+        if edit is not None:
+            edit(spec)
+        m = spec.compile()
+        m.opt.timestep = float(cfg.sim_dt)
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(qpos, np.float64)
+        d.ctrl[:] = np.asarray(env.q_default)
+        out = []
+        for _ in range(DROP_STEPS):
+            mujoco.mj_step(m, d, nstep=int(cfg.decimation))
+            out.append(d.qpos.copy())
+        return np.array(out)
+
+    ref = mujoco_c(s2s.rough_terrain(amp, seed=SEED, half_size=HALF, spacing=SPACING,
+                                     flat_half_width=FLAT))
+    # the episode's amplitude 0: the flat floor, as MuJoCo C's plane
+    np.testing.assert_allclose(traj["flat"][:, :3], mujoco_c(None)[:, :3], atol=4e-3)
 
     def tilt_deg(q):
         x, y = q[:, 4], q[:, 5]
@@ -153,6 +159,16 @@ def test_env_feet_on_uneven_ground_match_mujoco_c_on_the_height_field():
     mirrored = traj["mirror"][:, :3] * np.array([1.0, -1.0, 1.0])
     assert np.abs(mirrored - traj["rough"][:, :3]).max() < 4e-3
     assert np.abs(tilt_deg(traj["mirror"]) - tilt_deg(traj["rough"])).max() < 1.0
+    # an episode's first step after a blown-up one: a reset rewrites qpos, not the geom
+    # positions, which hold NaN; the foot planes must not take them on
+    fg = np.asarray(env.foot_geoms)
+    stale = state0.pipeline_state.replace(
+        geom_xpos=state0.pipeline_state.geom_xpos.at[fg].set(jnp.nan))
+    info = dict(state0.info, terrain_seed=jnp.uint32(SEED), terrain_amp=jnp.float32(amp),
+                terrain_flip=jnp.float32(1.0), step=jnp.int32(0))
+    nxt = step(state0.replace(pipeline_state=stale, info=info), jnp.zeros(12))
+    assert np.all(np.isfinite(np.asarray(nxt.pipeline_state.qpos)))
+    assert float(nxt.metrics["nan_resets"]) == 0.0
 
 
 def test_foot_floors_at_rest_are_the_flat_floor():

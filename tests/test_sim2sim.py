@@ -339,7 +339,7 @@ def test_rough_terrain_start_over_bumps_and_bad_input(policy):
             s2s.rough_terrain(**kw)
     boxed = re.sub(r'(<geom name="floor" type=)"plane"([^>]*) size="0 0 0.05"',
                    r'\1"box"\2 size="20 20 0.05" pos="0 0 -0.05"', systems.to_mjcf("go1"))
-    assert boxed.count('type="box"') == 1
+    assert '<geom name="floor" type="box"' in boxed
     with pytest.raises(ValueError, match="no collidable level plane"):
         s2s.prepare_model("go1", mjcf=boxed, model_edit=s2s.rough_terrain(0.01))
 

@@ -182,6 +182,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.terrain.amplitude = 0.0        # m; 0 = the flat floor
     c.terrain.spacing = 0.2          # m between lattice points
     c.terrain.flat_half_width = 0.5  # m: lattice points within it of the start are at 0
+    #                                  (>= 0.3: the four robots' standing feet lie within it)
     # Initial state.
     c.init = ml_collections.ConfigDict()
     c.init.joint_noise = 0.05        # rad, uniform +- around the default pose
@@ -320,7 +321,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
     if "terrain" in c:  # (run configs written before it have none: the flat floor)
         _number("terrain.amplitude", c.terrain.amplitude, low=0, high=0.2)
         _number("terrain.spacing", c.terrain.spacing, low=0, low_open=True)
-        _number("terrain.flat_half_width", c.terrain.flat_half_width, low=0)
+        # an episode's first step keeps the foot planes level (joystick._ground_under_feet):
+        # the standing feet (at most ~0.2 m from the base in x, 0.15 in y) must be on the flat
+        _number("terrain.flat_half_width", c.terrain.flat_half_width, low=0.3)
     for f in ("low", "high", "bins"):
         if len(c.command[f]) != 3:
             raise ValueError(f"command.{f}: need 3 values (vx, vy, wz), got {c.command[f]!r}")

@@ -27,7 +27,8 @@ an amplitude in [0, terrain.amplitude] and a side (the lattice or its mirror ima
 that the ground has no handedness); before every physics step each foot's own floor
 plane (to_mjcf foot_floors) goes through the ground's triangle under that foot, so the feet
 walk on the height field's surface while MJX still solves one sphere-plane contact per foot
-(tests/test_env_terrain.py checks the contacts against MuJoCo C on the height field). The foot
+(tests/test_env_terrain.py: a robot dropped onto the bumps moves as in MuJoCo C on the height
+field). The foot
 heights of the gait reward are measured from the ground under each foot; the termination and
 collision tests and the base height read z = 0 (the ground's mean).
 
@@ -387,11 +388,14 @@ class JoystickEnv(Env):
         (its position ``d.geom_xpos``, the last physics step's): a foot sphere then meets the
         height field's surface there (exactly, away from the triangle's edges). At an episode's
         first policy step the positions are the last episode's, and the feet stand on the flat
-        start patch: the planes stay level at z = 0."""
+        start patch: the planes stay level at z = 0 (config terrain.flat_half_width >= 0.3
+        m holds every robot's standing feet)."""
         fg, ff = np.asarray(self.foot_geoms), np.asarray(self.foot_floors)
-        xy = d.geom_xpos[fg, :2]
-        z, n = self._ground(xy, info)
         first = info["step"] == 0
+        # (a reset rewrites qpos, not geom_xpos: after a blown-up step they hold NaN, which
+        # a level plane through them would pass on to the next step)
+        xy = jnp.where(first, 0.0, d.geom_xpos[fg, :2])
+        z, n = self._ground(xy, info)
         z = jnp.where(first, 0.0, z)
         n = jnp.where(first, jnp.array([0.0, 0.0, 1.0], n.dtype), n)
         pos = jnp.concatenate([xy, z[:, None]], axis=-1).astype(sys.geom_pos.dtype)

@@ -6,15 +6,15 @@ mapped to [0, 1), so the heights are uniform in [-amplitude, +amplitude], indepe
 point to point and from seed to seed (legged_gym's rough terrain: heights uniform in +-5 cm on
 a 0.2 m grid, terrain_utils.random_uniform_terrain with downsampled_scale 0.2), and 0 at the
 lattice points within ``flat_half_width`` of the origin in x and y (where an episode starts:
-the ground is flat over the square of those points, +-0.4 m for 0.5 m and s = 0.2 m). The lattice has no
-edge: the ground is defined everywhere, so a robot cannot walk off it.
+the ground is flat over the square of those points, +-0.4 m for 0.5 m and s = 0.2 m). The
+lattice has no edge: the ground is defined everywhere, so a robot cannot walk off it.
 
 Between lattice points the ground is MuJoCo's height-field surface: cell (i, j) (x in
 [i s, (i+1) s], y in [j s, (j+1) s]) is split along the diagonal from (i, j) to (i+1, j+1)
 into two planar triangles (checked against ``mj_rayHfield``: tests/test_env_terrain.py). So
-``heights(...)`` on the lattice points of a window is exactly the data of an MuJoCo height
-field of that window (``hfield_data``), and ``surface(x, y)`` is that height field's height
-and normal at (x, y).
+``heights(...)`` on the lattice points of a window is the data of an MuJoCo height field of
+that window (``hfield_window``; all but its two pinned far corners), and ``surface(x, y)`` is
+that height field's height and normal at (x, y).
 
 ``xp``: ``jnp`` (the env, traced) or ``np`` (MuJoCo C models, tests).
 """
@@ -60,8 +60,8 @@ def _hash_uniform(i, j, seed, xp):
 def heights(i, j, seed, amplitude, spacing, flat_half_width, xp=jnp):
     """Ground height (m) at lattice points (i, j) (integer arrays, broadcast together)."""
     h = xp.asarray(amplitude, xp.float32) * (2.0 * hash_uniform(i, j, seed, xp) - 1.0)
-    flat = ((xp.abs(xp.asarray(i)) * spacing <= flat_half_width)
-            & (xp.abs(xp.asarray(j)) * spacing <= flat_half_width))
+    k = int(np.floor(flat_half_width / spacing + 1e-6))  # in integers: the same in JAX and NumPy
+    flat = (xp.abs(xp.asarray(i)) <= k) & (xp.abs(xp.asarray(j)) <= k)
     return xp.where(flat, xp.float32(0.0), h).astype(xp.float32)
 
 
