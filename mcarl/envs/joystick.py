@@ -28,9 +28,8 @@ that the ground has no handedness); before every physics step each foot's own fl
 plane (to_mjcf foot_floors) goes through the ground's triangle under that foot, so the feet
 walk on the height field's surface while MJX still solves one sphere-plane contact per foot
 (tests/test_env_terrain.py: a robot dropped onto the bumps moves as in MuJoCo C on the height
-field). The foot
-heights of the gait reward are measured from the ground under each foot; the termination and
-collision tests and the base height read z = 0 (the ground's mean).
+field). The foot heights of the gait reward are measured from the ground under each foot; the
+termination and collision tests and the base height read z = 0 (the ground's mean).
 
 Done and reset. ``done`` = terminated | time-out | physics blow-up:
 * terminated: trunk/hip (``termination.contact_bodies``) geom lowest point below the floor,
