@@ -329,9 +329,9 @@ def test_rough_terrain_start_over_bumps_and_bad_input(policy):
     assert min(d.contact[i].dist for i in range(d.ncon) if 0 in d.contact[i].geom) < -0.003
     flat = s2s.prepare_model("go1")
     assert abs(rough.standing_qpos[2] - flat.standing_qpos[2]) > 1e-3
-    res = s2s.evaluate(policy, [rough], COMMANDS[:1], num_envs=1, seconds=0.5,
-                       settle_seconds=0.2)[0]
-    assert np.isfinite(res.commands[0].speed_mean)
+    res = s2s.evaluate(policy, [rough], COMMANDS, num_envs=1, seconds=0.5,
+                       settle_seconds=0.2)[0]  # (the batch size of the module's other tests)
+    assert all(np.isfinite(c.speed_mean) for c in res.commands)
     for kw, field in ((dict(amplitude=0.0), "amplitude"), (dict(amplitude=0.01, spacing=-1),
                                                           "spacing"),
                       (dict(amplitude=0.01, flat_half_width=20.0), "flat_half_width")):
