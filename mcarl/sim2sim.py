@@ -558,10 +558,10 @@ def _standing_qpos_hfield(m, d, qpos, free_qpos: int, floors, feet, label):
         low = float(contacts.lowest_point_z(d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3),
                                             m.geom_size[g], int(m.geom_type[g]), xp=np))
         pnt = np.array([d.geom_xpos[g, 0], d.geom_xpos[g, 1], top])
-        hits = [_ray_geom(m, d, f, pnt, down) for f in floors]
-        hits = [h for h in hits if h >= 0]
+        hits = [h for h in (_ray_geom(m, d, f, pnt, down) for f in floors) if h >= 0]
         if hits and low - (top - min(hits)) < best:
-            best, floor_z = low - (top - min(hits)), top - min(hits)
+            floor_z = top - min(hits)
+            best = low - floor_z
     if not math.isfinite(best):
         raise ValueError(f"{label}: cannot compute the standing height (the floor is not below "
                          "the robot)")
@@ -676,8 +676,9 @@ def rough_terrain(amplitude: float, *, spacing: float = 0.2, half_size: float = 
                   flat_half_width: float = 0.5, seed: int = 0) -> Callable[[Any], None]:
     """A ``model_edit`` that turns the model's floor into uneven ground (module docstring,
     "Terrain"): every collidable unrotated plane of the worldbody becomes one height field over
-    [-half_size, half_size]^2 (beyond it there is no floor: a robot walking off falls) holding the ground of ``mcarl.envs.terrain`` (heights uniform in
-    [-amplitude, +amplitude] m on a lattice of ``spacing`` m, linear between the lattice points
+    [-half_size, half_size]^2 (beyond it there is no floor: a robot walking off falls) holding
+    the ground of ``mcarl.envs.terrain`` (heights uniform in [-amplitude, +amplitude] m on a
+    lattice of ``spacing`` m, linear between the lattice points
     as MuJoCo interpolates a height field, flat within ``flat_half_width`` m of the origin in
     x and y, where the robot starts), the ground ``env.terrain`` trains on, drawn from
     ``seed``. The plane's friction, priority, solref / solimp and collision flags stay. The

@@ -210,16 +210,14 @@ def to_mjcf(robot, morph=None, ctrl=None, collisions: str = "feet", *,
     geom_attr = {"hip": body_geom, "thigh": body_geom, "calf": body_geom, "foot": touch}
     floor_attr = (f'size="0 0 0.05" condim="3" priority="1" '
                   f'friction="{_f([opt.floor_friction, 0.005, 0.0001])}"')
-    floors = ""
-    if foot_floors:  # collision bit 2 << k: foot k and its floor only
-        legs = "".join(_leg_xml(r, leg, dict(geom_attr, foot=touch.replace(
-            'conaffinity="1"', f'conaffinity="{2 << k}"')), frictionloss)
-            for k, leg in enumerate(LEGS))
-        floors = "".join(f'\n    <geom name="{leg}_floor" type="plane" contype="{2 << k}" '
-                         f'conaffinity="0" group="4" {floor_attr}/>'
-                         for k, leg in enumerate(LEGS))
-    else:
-        legs = "".join(_leg_xml(r, leg, geom_attr, frictionloss) for leg in LEGS)
+    # foot_floors: collision bit 2 << k for foot k and its own floor only
+    foot_attr = [touch.replace('conaffinity="1"', f'conaffinity="{2 << k}"') if foot_floors
+                 else touch for k in range(len(LEGS))]
+    legs = "".join(_leg_xml(r, leg, dict(geom_attr, foot=foot_attr[k]), frictionloss)
+                   for k, leg in enumerate(LEGS))
+    floors = "".join(f'\n    <geom name="{leg}_floor" type="plane" contype="{2 << k}" '
+                     f'conaffinity="0" group="4" {floor_attr}/>'
+                     for k, leg in enumerate(LEGS) if foot_floors)
     t = s.trunk
     gain, bq, bqd = r.gains
     acts = []
