@@ -102,15 +102,17 @@ def test_env_feet_on_uneven_ground_match_mujoco_c_on_the_height_field():
     cfg = api.env_config_for("go1")
     cfg.terrain.amplitude = 0.05  # > 0: the foot floors (the episode's own draw replaced below)
     env = JoystickEnv(cfg)
-    state0 = env.reset(jax.random.PRNGKey(0))
+    state0 = jax.jit(env.reset)(jax.random.PRNGKey(0))
     qpos = state0.pipeline_state.qpos.at[0:2].set(jnp.array(START_XY)).at[2].add(0.04)
-    # fresh geom positions, not the first step of an episode (whose feet are on the patch)
-    data0 = mjx.forward(env.system(state0), state0.pipeline_state.replace(qpos=qpos))
+    # fresh geom positions, not the first step of an episode (whose feet are on the patch);
+    # jitted: MJX run op by op compiles each primitive on its own (~40 s on 2 cores)
+    forward = jax.jit(mjx.forward)
+    data0 = forward(env.system(state0), state0.pipeline_state.replace(qpos=qpos))
     # the mirrored episode (terrain_flip -1): the robot's mirror image at (x, -y)
     from mcarl.envs import symmetry
     q_m = qpos.at[1].multiply(-1.0).at[4].multiply(-1.0).at[6].multiply(-1.0)
     q_m = q_m.at[7:].set(symmetry.mirror_joints(qpos[7:]))
-    data0_m = mjx.forward(env.system(state0), state0.pipeline_state.replace(qpos=q_m))
+    data0_m = forward(env.system(state0), state0.pipeline_state.replace(qpos=q_m))
     step = jax.jit(env.step)
     traj = {}
     for name, a, flip, d0 in (("rough", amp, 1.0, data0), ("flat", 0.0, 1.0, data0),
