@@ -57,10 +57,15 @@ rough_{1,2,5}cm        the nominal model on uneven ground (``sim2sim.rough_terra
                        terrain_utils.random_uniform_terrain with downsampled_scale 0.2). The
                        policies are blind and trained on flat ground: what a lawn, a cable
                        or a floor mat does to them
+slope_up/down_5/10deg  the nominal model on a ramp of 5 / 10 deg rising (up) or falling
+                       (down) along the start heading (``sim2sim.slope``: gravity turned
+                       about the world y axis, the floor unchanged; the IMU's gravity input
+                       turns with it). A 10 % grade is 5.7 deg; legged_gym's slope terrain
+                       reaches 23 deg. The policies never train on a slope
 =====================  ======================================================================
 
 The push, latency, noise and hardware_deploy cells are the deployment cells (``kind``
-"deployment" in grid.json), the rough cells the terrain cells (``kind`` "terrain"):
+"deployment" in grid.json), the rough and slope cells the terrain cells (``kind`` "terrain"):
 launch/write_results.py reports both apart from the model cells, so a grid's count of entries
 meeting the targets in the model cells stays comparable with grids written before they existed.
 
@@ -183,13 +188,16 @@ TERRAIN_KIND = "terrain"
 # is +-5 cm on a 0.2 m grid (terrain_utils.random_uniform_terrain, downsampled_scale 0.2)
 ROUGH_CM = (1.0, 2.0, 5.0)
 ROUGH_SPACING = 0.2
+# the slope cells' ramps (deg; > 0 uphill along the start heading): a 10 % grade is 5.7 deg,
+# legged_gym's slope terrain reaches 0.4 rad (23 deg) at the top of its curriculum
+SLOPE_DEG = (-10.0, -5.0, 5.0, 10.0)
 
 
 def cells() -> Dict[str, Tuple[str, dict]]:
     """name -> (description, prepare_model keyword arguments; ``ROLLOUT_KEYS``: the cell's
     ``sim2sim.Push``, latency (s), observation-noise scale and noisy sensors, passed to the
     rollout instead)."""
-    from mcarl.sim2sim import NOISE_SENSORS, Push, rough_terrain
+    from mcarl.sim2sim import NOISE_SENSORS, Push, rough_terrain, slope
 
     out = {"nominal": ("the project's model, full-body collisions", {})}
     for v in (0, 1, 2, 3):
@@ -240,6 +248,12 @@ def cells() -> Dict[str, Tuple[str, dict]]:
             f"{ROUGH_SPACING:g} m grid, flat within 0.5 m of the start",
             dict(model_edit=rough_terrain(cm / 100.0, spacing=ROUGH_SPACING),
                  kind=TERRAIN_KIND))
+    for deg in SLOPE_DEG:
+        way = "up" if deg > 0 else "down"
+        out[f"slope_{way}_{abs(deg):g}deg"] = (
+            f"nominal model on a {abs(deg):g} deg ramp, walking {way}hill (gravity turned "
+            "about the world y axis, sim2sim.slope)",
+            dict(model_edit=slope(deg), kind=TERRAIN_KIND))
     return out
 
 

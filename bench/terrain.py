@@ -1,11 +1,12 @@
-"""Uneven ground: runs' deployed policies on the robustness grid's terrain cells (a benchmark).
+"""Uneven ground and ramps: runs' deployed policies on the robustness grid's terrain cells.
 
-The project trains on flat ground and its policies are blind (no height scan). This runs each
+A benchmark. The project's policies are blind (no height scan). This runs each
 run's deterministic student policy in MuJoCo C (bench/robustness.py's ``run_cells``: the
 project's model of each robot, full-body collisions) on the flat floor (cell ``nominal``) and
 on the height fields of the ``rough_*`` cells (``sim2sim.rough_terrain``: heights uniform in
 +-1 / 2 / 5 cm on a 0.2 m grid, flat within 0.5 m of the start; legged_gym's rough terrain is
-+-5 cm), and prints per run, cell, robot and command the forward speed and fall rate, and per
++-5 cm) and on the ramps of the ``slope_*`` cells (``sim2sim.slope``: 5 and 10 deg up and
+down), and prints per run, cell, robot and command the forward speed and fall rate, and per
 run and cell the entries meeting issue 10's targets at its speeds 0.5 / 1.0 / 1.5 m/s
 (launch/write_results.py ``meets_target``: >= 85 % of the command, <= 5 % falls):
 

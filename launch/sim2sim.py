@@ -94,6 +94,9 @@ _ROUGH = flags.DEFINE_float("rough", None, "uneven ground: the floor plane becom
                             "field, heights uniform in +-ROUGH m on a 0.2 m grid, flat within "
                             "0.5 m of the start (sim2sim.rough_terrain)")
 _ROUGH_SEED = flags.DEFINE_integer("rough_seed", 0, "seed of the --rough heights")
+_SLOPE = flags.DEFINE_float("slope", None, "a ramp of SLOPE deg rising along the start heading "
+                            "(< 0: downhill; gravity turned, the floor kept: sim2sim.slope); "
+                            "with --rough, uneven ground on the ramp")
 _WATCH = flags.DEFINE_list("watch_bodies", ["trunk", "hip"], "body kinds whose floor contact is "
                            "reported (the '<kinds> on floor' column) without ending anything")
 
@@ -145,22 +148,33 @@ def main(argv):
     s2s.noise_mask(sensors)  # a bad name fails here, naming the allowed ones
     s2s.check_body_kinds("--contact_bodies", _CONTACT.value)
     s2s.check_body_kinds("--watch_bodies", _WATCH.value)
-    edit = None
+    edits, grounds = [], []
     if _ROUGH.value is not None:
         try:
             # a height field ends: large enough for the fastest command over the rollout
             reach = max(math.hypot(c[0], c[1]) for c in commands) * _SECONDS.value
-            edit = s2s.rough_terrain(_ROUGH.value, seed=_ROUGH_SEED.value,
-                                     half_size=max(15.0, reach + 5.0))
+            edits.append(s2s.rough_terrain(_ROUGH.value, seed=_ROUGH_SEED.value,
+                                           half_size=max(15.0, reach + 5.0)))
         except ValueError as err:
             raise app.UsageError(f"--rough: {err}") from None
+        grounds.append(f"uneven ground (+-{_ROUGH.value:g} m, seed {_ROUGH_SEED.value})")
+    if _SLOPE.value is not None:
+        try:
+            edits.append(s2s.slope(_SLOPE.value))
+        except ValueError as err:
+            raise app.UsageError(f"--slope: {err}") from None
+        grounds.append(f"a {abs(_SLOPE.value):g} deg ramp "
+                       f"({'up' if _SLOPE.value >= 0 else 'down'}hill)")
+
+    def edit(spec):
+        for e in edits:
+            e(spec)
     # the model first: a bad MJCF / joint map fails before the policy is loaded
-    name = None if edit is None else (
-        f"{_MJCF.value or vectors['robot']} on uneven ground (+-{_ROUGH.value:g} m, seed "
-        f"{_ROUGH_SEED.value})")
+    name = (f"{_MJCF.value or vectors['robot']} on {' on '.join(grounds)}" if grounds
+            else None)
     model = s2s.prepare_model(**vectors, mjcf=_MJCF.value, joint_map=_JOINT_MAP.value,
                               options=options or None, collisions=_COLLISIONS.value,
-                              model_edit=edit, name=name)
+                              model_edit=edit if edits else None, name=name)
     policy = bundle or mcarl.load_policy(_RUN.value, seed=_SEED.value, step=_STEP.value)
     (res,) = s2s.evaluate(policy, [model], commands, num_envs=_NUM_ENVS.value,
                           seconds=_SECONDS.value, settle_seconds=_SETTLE.value,

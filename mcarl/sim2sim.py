@@ -101,8 +101,12 @@ uneven ground: every collidable unrotated plane of the worldbody becomes one hei
 start; the plane's contact parameters kept), the same heights for every robot and command of a
 seed. The start height over a height field is measured by ray casts (``mj_geomDistance`` has
 no height-field distance), the fall and contact tests read the floor height at the start, so
-they hold on ground whose mean height is the start's (as ``rough_terrain``'s), not on slopes.
-The policies never see the ground (no height scan): the project trains on flat ground.
+they hold on ground whose mean height is the start's (as ``rough_terrain``'s).
+``slope(degrees)`` makes the floor a ramp rising along +x by turning gravity instead of the
+floor (so the start, the height and the tilt tests stay as they are; the policy's gravity
+input is the IMU's, the body-frame direction of the turned gravity); the two compose. The
+policies never see the ground (no height scan); they train on the flat floor or, with
+``env.terrain``, on uneven ground, never on a slope.
 
 Initial state
 -------------
@@ -720,6 +724,31 @@ def rough_terrain(amplitude: float, *, spacing: float = 0.2, half_size: float = 
     return edit
 
 
+def slope(degrees: float) -> Callable[[Any], None]:
+    """A ``model_edit`` that makes the floor a ramp of ``degrees`` rising along the world's +x
+    axis (the direction the robots start facing): > 0 uphill, < 0 downhill. The floor stays
+    where it is and gravity is turned instead, by ``degrees`` about the world y axis
+    (``opt.gravity`` = |g| (-sin a, 0, -cos a)): the same physics as a ramp under upright
+    gravity, with the floor's geometry, the standing start and the height and tilt tests (both
+    against the floor) unchanged. The policy's gravity input is the IMU's, the body-frame
+    direction of that gravity, so the robot feels the ramp as it would on hardware. A robot
+    whose heading drifts by psi meets the ramp's gradient at cos(psi) of it, as on a real ramp.
+    It composes with ``rough_terrain`` (uneven ground on the ramp).
+
+    legged_gym's slope terrain rises to 0.4 rad (23 deg) over its curriculum; a 10 % grade
+    (5.7 deg) is a typical wheelchair-ramp limit."""
+    if not (math.isfinite(degrees) and abs(degrees) < 45.0):
+        raise ValueError(f"slope: degrees must lie in (-45, 45), got {degrees}")
+    a = math.radians(degrees)
+
+    def edit(spec):
+        g = float(np.linalg.norm(np.asarray(spec.option.gravity, np.float64)))
+        if g == 0.0:
+            raise ValueError("slope: the model has no gravity (option gravity 0 0 0) to turn")
+        spec.option.gravity = [-g * math.sin(a), 0.0, -g * math.cos(a)]
+    return edit
+
+
 def _level(g) -> bool:
     """An MjSpec geom's orientation is the identity (its z axis the world's); given as a
     quaternion (MJCF's default): a plane oriented by euler / axisangle / zaxis is not
@@ -1019,14 +1048,26 @@ def _read(mm: Sim2SimModel, d, out) -> bool:
     return True
 
 
-def _kinematics(raw):
+def _kinematics(raw, down=None):
     """(body-frame linear velocity, body-frame angular velocity, gravity in the body frame,
-    unit quaternion) of raw state rows [N, 37]."""
+    unit quaternion) of raw state rows [N, 37]. ``down`` [N, 3]: each env's unit gravity
+    direction in the world (the model's ``opt.gravity``; None: (0, 0, -1)); the body-frame
+    gravity is what an IMU reads, R^T down (on a ``slope`` model it is not -R^T e_z)."""
     quat = raw[:, _QUAT] / np.linalg.norm(raw[:, _QUAT], axis=1, keepdims=True)
     R = _quat_to_mat(quat)
     v_base = np.einsum("nji,nj->ni", R, raw[:, _LIN])  # R^T v
-    gravity = -R[:, 2, :]                              # R^T (0, 0, -1)
+    if down is None:
+        gravity = -R[:, 2, :]                          # R^T (0, 0, -1)
+    else:
+        gravity = np.einsum("nji,nj->ni", R, down)     # R^T down
     return v_base, raw[:, _ANG], gravity, quat
+
+
+def _gravity_direction(m) -> np.ndarray:
+    """The unit direction of a model's gravity (``opt.gravity``); (0, 0, -1) without one."""
+    g = np.asarray(m.opt.gravity, np.float64)
+    norm = float(np.linalg.norm(g))
+    return g / norm if norm > 0 else np.array([0.0, 0.0, -1.0])
 
 
 class _Batch:
@@ -1065,6 +1106,8 @@ class _Batch:
             self.datas.append(d)
         self.q_default = np.stack([self.models[k].q_default for k in self.model_of]
                                   ).astype(np.float32)
+        # each env's gravity direction (the IMU's reference; a slope model's is tilted)
+        self.down = np.stack([_gravity_direction(self.models[k].model) for k in self.model_of])
         # the robots' control-parameter vectors (8; not MuJoCo's actuator inputs data.ctrl)
         ctrl_vecs = np.stack([self.models[k].ctrl for k in self.model_of]).astype(np.float32)
         self.scale = action_scales(ctrl_vecs)
@@ -1086,7 +1129,7 @@ class _Batch:
     def raw_obs(self, last_action, commands=None) -> Dict[str, np.ndarray]:
         """The policy's state inputs of every env (float32) from the raw rows; ``commands``
         [N, 3] replaces the envs' commands (heading hold)."""
-        v_base, w_base, gravity, _ = _kinematics(self.raw)
+        v_base, w_base, gravity, _ = _kinematics(self.raw, self.down)
         cmd = self.commands if commands is None else np.asarray(commands, np.float32)
         return dict(w_base=w_base.astype(np.float32), gravity=gravity.astype(np.float32),
                     command=cmd,
@@ -1722,9 +1765,10 @@ def evaluate(policy, models: Sequence[Sim2SimModel], commands=DEFAULT_COMMANDS, 
             else:
                 list(pool.map(lambda c: B.step_envs(c, model_targets, bad),
                               _chunks(run, 2 * threads)))
-            v_base, w_base, gravity, quat = _kinematics(B.raw)
+            v_base, w_base, _, quat = _kinematics(B.raw)
             low = B.raw[:, _POS][:, 2] - floor_z < min_height
-            tilted = gravity[:, 2] > -cos_tilt
+            # tilt against the floor's normal, the world z axis (also on a slope model)
+            tilted = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2) < cos_tilt
             fall = alive & (bad | low | tilted)
             touch = np.zeros(N, bool)
             if watched.any():
@@ -1868,7 +1912,7 @@ def trace(policy, model: Sim2SimModel, commands=DEFAULT_COMMANDS, *, seconds: fl
     zero_noise = np.zeros((B.N, io.state_size), np.float32)
     everyone = np.arange(B.N)
     for t in range(T):
-        _, w_base, gravity, _ = _kinematics(B.raw)
+        _, w_base, gravity, _ = _kinematics(B.raw, B.down)
         obs, act = io.fn(policy, B.raw_obs(last_a), history, t == 0, phase, B.fixed,
                          zero_noise)
         a = io.applied(np.clip(np.asarray(act, np.float32), -io.clip_actions, io.clip_actions),

@@ -11,6 +11,9 @@
 * A user MJCF with other joint names, flipped knee axes and motor actuators runs through a
   joint map and reproduces the project's model.
 * Divergence (exploding PD gains, NaN actions) is a fall, not a crash.
+* Ground: ``rough_terrain``'s heights and start over the bumps; ``slope`` (gravity turned)
+  moves the robot as a real ramp does under upright gravity (MuJoCo C, to rounding), with the
+  IMU's gravity input and the floor's tilt test.
 * Deployment effects: with the env's action latency pinned at 0 or 10 ms, MuJoCo C with the
   same ``latency`` reproduces the MJX trajectory (the comparison above, run for both) and with
   another of 0 / 10 / 20 ms departs more than twice as far; the same for the env's
@@ -342,6 +345,67 @@ def test_rough_terrain_start_over_bumps_and_bad_input(policy):
     assert '<geom name="floor" type="box"' in boxed
     with pytest.raises(ValueError, match="no collidable level plane"):
         s2s.prepare_model("go1", mjcf=boxed, model_edit=s2s.rough_terrain(0.01))
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def test_slope_is_a_ramp_under_upright_gravity(policy):
+    """``slope(deg)`` (gravity turned, the floor kept) against a real ramp in MuJoCo C: the
+    floor plane rotated by -deg about y under upright gravity, the robot placed on it by the
+    same rotation. Holding its default pose the robot slides and settles the same way in both
+    (positions mapped by the rotation, joints equal) for 1 s, uphill and downhill. The policy's
+    gravity input is the IMU's (the turned gravity in the base frame), the tilt test is
+    against the floor (a standing robot on the ramp has not fallen), and bad input fails."""
+    for deg in (10.0, -20.0):
+        a = np.radians(deg)
+        turned = s2s.prepare_model("go1", model_edit=s2s.slope(deg))
+        np.testing.assert_allclose(turned.model.opt.gravity,
+                                   9.81 * np.array([-np.sin(a), 0.0, -np.cos(a)]), atol=1e-9)
+        spec = turned.spec.copy()  # the same model (PD actuators, options), gravity upright
+        spec.option.gravity = [0.0, 0.0, -9.81]
+        floor = [g for g in spec.worldbody.geoms if g.name == "floor"][0]
+        q_rot = np.array([np.cos(-a / 2), 0.0, np.sin(-a / 2), 0.0])  # -deg about y
+        floor.quat = q_rot
+        m_ramp = spec.compile()
+        R = np.array([[np.cos(a), 0.0, -np.sin(a)], [0.0, 1.0, 0.0], [np.sin(a), 0.0, np.cos(a)]])
+        np.testing.assert_allclose(R @ np.array([0, 0, 1.0]), [-np.sin(a), 0, np.cos(a)])
+        d_t, d_r = mujoco.MjData(turned.model), mujoco.MjData(m_ramp)
+        q0 = turned.standing_qpos.copy()
+        d_t.qpos[:] = q0
+        d_r.qpos[:] = q0
+        d_r.qpos[0:3] = R @ q0[0:3]
+        d_r.qpos[3:7] = _quat_mul(q_rot, q0[3:7])
+        # the PD actuators (prepare_model's) hold the default pose
+        ctrl = turned.joint_qpos(turned.q_default)
+        d_t.ctrl[turned.actuators] = ctrl
+        d_r.ctrl[turned.actuators] = ctrl
+        moved = 0.0
+        for _ in range(10):
+            mujoco.mj_step(turned.model, d_t, nstep=20)
+            mujoco.mj_step(m_ramp, d_r, nstep=20)
+            # the same physics in two frames: equal to rounding (measured 1e-15)
+            np.testing.assert_allclose(d_r.qpos[0:3], R @ d_t.qpos[0:3], atol=1e-9)
+            np.testing.assert_allclose(d_r.qpos[7:], d_t.qpos[7:], atol=1e-9)
+            moved = max(moved, float(np.abs(d_t.qpos[0] - q0[0])))
+        assert moved > 0.05  # it moves along the ramp (9 / 50 cm): not a trivial agreement
+        # the IMU reading at the start (base level on the floor): the turned gravity
+        obs = s2s.initial_obs(policy, turned)
+        np.testing.assert_allclose(obs["state"][3:6], [-np.sin(a), 0.0, -np.cos(a)], atol=1e-6)
+    res = s2s.evaluate(policy, [turned], COMMANDS, num_envs=1, seconds=0.5,
+                       settle_seconds=0.2)[0]
+    assert all(c.fall_rate == 0.0 for c in res.commands)  # 20 deg: not a 60 deg tilt
+    for bad in (45.0, -50.0, float("nan")):
+        with pytest.raises(ValueError, match="degrees"):
+            s2s.slope(bad)
+    spec = mujoco.MjSpec.from_string(systems.to_mjcf("go1"))
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="no gravity"):
+        s2s.prepare_model("go1", mjcf=spec, model_edit=s2s.slope(5.0))
 
 
 # ------------------------------------------------------------------------------ divergence
