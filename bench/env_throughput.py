@@ -25,7 +25,8 @@ generated Go1, feet-only collisions) and the same 4 substeps of 0.005 s per env 
 Actions are N(0, ``--action-std``) per step (PD target = default + action_scale a, x hip_scale
 on hips, for the bare loops, as the env does for Go1's true control vector), so the solver does comparable work
 in all loops (MJX's Newton solver stops early when the robot is at rest). Repeats are
-interleaved and the median is reported (the machine is shared). Overhead = env time / mjx
+interleaved, each starting at the next loop (no loop always runs right after another), and the
+median is reported (the machine is shared). Overhead = env time / mjx
 time - 1 (everything above physics, including the per-env Systems).
 
     python bench/env_throughput.py [--envs 64 256 1024] [--steps 20] [--repeats 5] [--vmap]
@@ -167,15 +168,19 @@ def main():
             jax.block_until_ready(f(x))
             compile_s[k] = time.time() - t
         c_roll()
-        times = {k: [] for k in list(fns) + ["C"]}
-        for _ in range(args.repeats):
-            for k, (f, x) in fns.items():
+        runs = {k: (lambda f=f, x=x: jax.block_until_ready(f(x))) for k, (f, x) in fns.items()}
+        runs["C"] = c_roll
+        names = list(runs)
+        times = {k: [] for k in names}
+        for r in range(args.repeats):
+            # each repeat starts the round at the next loop: with a fixed order the env on the
+            # flat floor (always timed first, after MuJoCo C's threads) came out 13-40 % slower
+            # than the same env on uneven ground, and the two measure equal timed alone,
+            # interleaved (1024 envs: 5,196 and 5,242 env steps/s)
+            for k in names[r % len(names):] + names[:r % len(names)]:
                 t = time.time()
-                jax.block_until_ready(f(x))
+                runs[k]()
                 times[k].append(time.time() - t)
-            t = time.time()
-            c_roll()
-            times["C"].append(time.time() - t)
         med = {k: float(np.median(v)) for k, v in times.items()}
         sps = {k: n * T / v for k, v in med.items()}
         rows.append((n, sps, compile_s))
