@@ -475,6 +475,8 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
             c.push.interval_s = 0.0  # no training shoves (a 10 s evaluation would meet one)
         if "terrain" in c:
             c.terrain.amplitude = 0.0  # the flat floor (bench/terrain.py: uneven ground)
+            if "slope" in c.terrain:
+                c.terrain.slope = 0.0  # and level (the grid's slope cells: ramps)
     if episode_seconds is not None:
         c.episode_length_s = float(max(c.episode_length_s, episode_seconds))
     ecfg.validate(c)

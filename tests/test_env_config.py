@@ -38,6 +38,8 @@ from mcarl.envs import factors
     (lambda c: setattr(c.terrain, "spacing", 0.0), "terrain.spacing"),
     (lambda c: setattr(c.terrain, "flat_half_width", float("nan")), "terrain.flat_half_width"),
     (lambda c: setattr(c.terrain, "flat_half_width", 0.1), "terrain.flat_half_width"),
+    (lambda c: setattr(c.terrain, "slope", -5.0), "terrain.slope"),
+    (lambda c: setattr(c.terrain, "slope", 40.0), "terrain.slope"),
     # the ji22-style product with the clip of the plain sum (default only_positive = True)
     (lambda c: setattr(c.rewards, "negative_sigma", 0.02), "rewards.only_positive = False"),
 ])
@@ -176,7 +178,9 @@ def test_evaluation_backend_per_scale_and_for_older_runs():
     assert api.env_config_for("go2", qs.env).push.interval_s == 0.0
     assert api.env_config_for("go2", qs.env, noisy=True).push.interval_s == qs.env.push.interval_s
     qs.env.terrain.amplitude = 0.04  # a run trained on uneven ground is evaluated on the floor
+    qs.env.terrain.slope = 10.0      # ... and one trained on ramps on the level floor
     assert api.env_config_for("go2", qs.env).terrain.amplitude == 0.0
+    assert api.env_config_for("go2", qs.env).terrain.slope == 0.0
 
 
 def test_damping_zero_prob_zeroes_whole_episodes_and_nothing_else():

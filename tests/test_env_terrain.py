@@ -6,6 +6,9 @@
   normal of a sphere resting on it).
 * JAX and NumPy give the same heights; the heights are uniform in +-amplitude, 0 on the start
   patch, another seed another ground.
+* The env on it (one jitted step shared): a Go1 dropped onto the bumps moves as in MuJoCo C on
+  the height field; on a ramp (``terrain.slope``: gravity turned) as in MuJoCo C under the
+  same gravity, with the IMU's gravity input and the floor's tilt test.
 """
 import jax.numpy as jnp
 import mujoco
@@ -84,41 +87,50 @@ START_XY = (2.3, 0.7)
 DROP_STEPS = 40  # 0.8 s of policy steps: landing on the bumps and settling
 
 
-def test_env_feet_on_uneven_ground_match_mujoco_c_on_the_height_field():
+@pytest.fixture(scope="module")
+def ground_env():
+    """(config, env, jitted reset state, jitted step, jitted mjx.forward) of Go1's evaluation
+    env with uneven ground and ramps on (each test sets the episode's ground in its info)."""
+    import jax
+    from mujoco import mjx
+
+    from mcarl import api
+    from mcarl.envs import JoystickEnv
+
+    cfg = api.env_config_for("go1")
+    cfg.terrain.amplitude = 0.05  # > 0: the foot floors (the episode's own draw replaced)
+    cfg.terrain.slope = 20.0      # > 0: the turned gravity (the episode's own draw replaced)
+    env = JoystickEnv(cfg)
+    # jitted: MJX run op by op compiles each primitive on its own (~40 s on 2 cores)
+    return (cfg, env, jax.jit(env.reset)(jax.random.PRNGKey(0)), jax.jit(env.step),
+            jax.jit(mjx.forward))
+
+
+def test_env_feet_on_uneven_ground_match_mujoco_c_on_the_height_field(ground_env):
     """A Go1 holding its default pose (zero action) dropped 4 cm onto the bumps away from the
     start patch: the MJX env with the foot planes and MuJoCo C with the real height field
     (sim2sim.rough_terrain of the same lattice) land and settle alike; on the flat floor
     (the same env, the episode's amplitude 0) it does not; on the mirrored lattice
     (``terrain_flip`` -1) the mirrored robot moves as the mirror image."""
-    import jax
-    from mujoco import mjx
-
-    from mcarl import api
     from mcarl import sim2sim as s2s
     from mcarl import systems
-    from mcarl.envs import JoystickEnv
 
     amp = 0.04
-    cfg = api.env_config_for("go1")
-    cfg.terrain.amplitude = 0.05  # > 0: the foot floors (the episode's own draw replaced below)
-    env = JoystickEnv(cfg)
-    state0 = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    cfg, env, state0, step, forward = ground_env
+    level = jnp.array([0.0, 0.0, -1.0])  # no ramp
     qpos = state0.pipeline_state.qpos.at[0:2].set(jnp.array(START_XY)).at[2].add(0.04)
-    # fresh geom positions, not the first step of an episode (whose feet are on the patch);
-    # jitted: MJX run op by op compiles each primitive on its own (~40 s on 2 cores)
-    forward = jax.jit(mjx.forward)
+    # fresh geom positions, not the first step of an episode (whose feet are on the patch)
     data0 = forward(env.system(state0), state0.pipeline_state.replace(qpos=qpos))
     # the mirrored episode (terrain_flip -1): the robot's mirror image at (x, -y)
     from mcarl.envs import symmetry
     q_m = qpos.at[1].multiply(-1.0).at[4].multiply(-1.0).at[6].multiply(-1.0)
     q_m = q_m.at[7:].set(symmetry.mirror_joints(qpos[7:]))
     data0_m = forward(env.system(state0), state0.pipeline_state.replace(qpos=q_m))
-    step = jax.jit(env.step)
     traj = {}
     for name, a, flip, d0 in (("rough", amp, 1.0, data0), ("flat", 0.0, 1.0, data0),
                               ("mirror", amp, -1.0, data0_m)):
         info = dict(state0.info, terrain_seed=jnp.uint32(SEED), terrain_amp=jnp.float32(a),
-                    terrain_flip=jnp.float32(flip), step=jnp.int32(1))
+                    terrain_flip=jnp.float32(flip), step=jnp.int32(1), gravity_dir=level)
         state = state0.replace(pipeline_state=d0, info=info)
         qs = []
         for _ in range(DROP_STEPS):
@@ -167,10 +179,66 @@ def test_env_feet_on_uneven_ground_match_mujoco_c_on_the_height_field():
     stale = state0.pipeline_state.replace(
         geom_xpos=state0.pipeline_state.geom_xpos.at[fg].set(jnp.nan))
     info = dict(state0.info, terrain_seed=jnp.uint32(SEED), terrain_amp=jnp.float32(amp),
-                terrain_flip=jnp.float32(1.0), step=jnp.int32(0))
+                terrain_flip=jnp.float32(1.0), step=jnp.int32(0), gravity_dir=level)
     nxt = step(state0.replace(pipeline_state=stale, info=info), jnp.zeros(12))
     assert np.all(np.isfinite(np.asarray(nxt.pipeline_state.qpos)))
     assert float(nxt.metrics["nan_resets"]) == 0.0
+
+
+def test_env_on_a_ramp_matches_mujoco_c_under_the_turned_gravity(ground_env):
+    """An episode on a 15 deg ramp rising towards azimuth 2 rad (terrain.slope: gravity
+    turned): the robot holding its default pose slides and settles as in MuJoCo C under the
+    same gravity (sim2sim.slope's construction, which tests/test_sim2sim.py checks against a
+    rotated floor), the state's gravity entries are the IMU's (R^T of the turned gravity), a
+    robot standing on the ramp has not fallen (the tilt test reads the floor), and the
+    episode's draws span the configured range."""
+    import jax
+
+    from mcarl import systems
+    from mcarl.envs.joystick import ramp_gravity_direction
+    from mcarl.envs.observations import STATE_LAYOUT
+
+    cfg, env, state0, step, forward = ground_env
+    angle, azimuth = np.radians(15.0), 2.0
+    down = ramp_gravity_direction(jnp.float32(angle), jnp.float32(azimuth))
+    np.testing.assert_allclose(np.asarray(down), [-np.sin(angle) * np.cos(azimuth),
+                                                  -np.sin(angle) * np.sin(azimuth),
+                                                  -np.cos(angle)], atol=1e-7)
+    info = dict(state0.info, terrain_amp=jnp.float32(0.0), step=jnp.int32(1), gravity_dir=down)
+    state = state0.replace(info=info)
+    qs, gs = [], []
+    for _ in range(DROP_STEPS):
+        state = step(state, jnp.zeros(12))
+        assert not bool(state.done)
+        qs.append(np.asarray(state.pipeline_state.qpos))
+        gs.append(np.asarray(state.obs["state"][STATE_LAYOUT["gravity"]]))
+    qs = np.array(qs)
+    m = systems.load_mj_model("go1")
+    m.opt.timestep = float(cfg.sim_dt)
+    m.opt.gravity[:] = np.linalg.norm(m.opt.gravity) * np.asarray(down, np.float64)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(state0.pipeline_state.qpos, np.float64)
+    d.ctrl[:] = np.asarray(env.q_default)
+    ref = []
+    for _ in range(DROP_STEPS):
+        mujoco.mj_step(m, d, nstep=int(cfg.decimation))
+        ref.append(d.qpos.copy())
+    ref = np.array(ref)
+    assert np.abs(ref[-1, :2] - ref[0, :2]).max() > 0.01  # it moves on the ramp
+    np.testing.assert_allclose(qs[:, :3], ref[:, :3], atol=4e-3)
+    assert np.abs(qs[:, 7:] - ref[:, 7:]).max() < 0.03  # joints (rad)
+    # the IMU's gravity: R^T down of the base's orientation after each step
+    from mcarl.envs.joystick import _quat_to_mat
+    for q, g in zip(qs[::8], gs[::8]):
+        R = np.asarray(_quat_to_mat(jnp.asarray(q[3:7])))
+        np.testing.assert_allclose(g, R.T @ np.asarray(down), atol=1e-5)
+    # the episodes' own draws: ramp angles within [0, slope], ascents all round
+    infos = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 256)).info
+    tilt = np.degrees(np.arccos(-np.asarray(infos["gravity_dir"], np.float64)[:, 2]))
+    assert tilt.min() >= 0.0 and tilt.max() <= 20.0 + 1e-4 and tilt.max() > 15.0
+    g = np.asarray(infos["gravity_dir"])
+    azi = np.arctan2(-g[:, 1], -g[:, 0])  # the direction of ascent
+    assert np.histogram(azi, bins=4, range=(-np.pi, np.pi))[0].min() > 30
 
 
 def test_foot_floors_at_rest_are_the_flat_floor():

@@ -183,6 +183,11 @@ def default_config() -> ml_collections.ConfigDict:
     c.terrain.spacing = 0.2          # m between lattice points
     c.terrain.flat_half_width = 0.5  # m: lattice points within it of the start are at 0
     #                                  (>= 0.3: the four robots' standing feet lie within it)
+    # Ramps (not in the paper, off by default): each episode a ramp angle uniform in
+    # [0, slope] deg rising towards a direction uniform over 360 deg, made by turning gravity
+    # (the floor stays level; envs/joystick.py). legged_gym's slope terrain reaches 0.4 rad
+    # (23 deg) at the top of its curriculum.
+    c.terrain.slope = 0.0            # deg; 0 = no ramp
     # Initial state.
     c.init = ml_collections.ConfigDict()
     c.init.joint_noise = 0.05        # rad, uniform +- around the default pose
@@ -324,6 +329,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
         # an episode's first step keeps the foot planes level (joystick._ground_under_feet):
         # the standing feet (at most ~0.2 m from the base in x, 0.15 in y) must be on the flat
         _number("terrain.flat_half_width", c.terrain.flat_half_width, low=0.3)
+        _number("terrain.slope", c.terrain.get("slope", 0.0), low=0, high=30)
     for f in ("low", "high", "bins"):
         if len(c.command[f]) != 3:
             raise ValueError(f"command.{f}: need 3 values (vx, vy, wz), got {c.command[f]!r}")

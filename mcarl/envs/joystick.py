@@ -31,6 +31,13 @@ walk on the height field's surface while MJX still solves one sphere-plane conta
 field). The foot heights of the gait reward are measured from the ground under each foot; the
 termination and collision tests and the base height read z = 0 (the ground's mean).
 
+Ramps (``terrain.slope`` > 0 deg): each episode draws a ramp angle in [0, terrain.slope] and a
+direction of ascent uniform over 360 deg, and gravity is turned by that angle (the level floor
+is then a ramp: the same motion as a rotated floor under upright gravity, sim2sim.slope's
+construction, tests/test_env_terrain.py against MuJoCo C). The gravity input is the IMU's (the
+turned gravity in the base frame), the tilt test reads the floor's normal; both compose with
+uneven ground. Nothing privileged: the teacher feels the ramp as the student does.
+
 Done and reset. ``done`` = terminated | time-out | physics blow-up:
 * terminated: trunk/hip (``termination.contact_bodies``) geom lowest point below the floor,
   tilt above ``termination.max_tilt`` or base height below ``termination.min_base_height``;
@@ -125,6 +132,19 @@ def _quat_z_to(n):
 def terrain_on(cfg) -> bool:
     """Does the env walk on uneven ground (config ``terrain.amplitude`` > 0)?"""
     return "terrain" in cfg and float(cfg.terrain.amplitude) > 0.0
+
+
+def slope_on(cfg) -> bool:
+    """Does the env walk on ramps (config ``terrain.slope`` > 0 deg)?"""
+    return "terrain" in cfg and float(cfg.terrain.get("slope", 0.0)) > 0.0
+
+
+def ramp_gravity_direction(angle, azimuth):
+    """The unit gravity direction (world frame) that makes the level floor a ramp of ``angle``
+    rad rising towards the world direction ``azimuth`` rad (0: +x): gravity turned by
+    ``angle`` towards -(cos azimuth, sin azimuth), as sim2sim.slope does (azimuth 0)."""
+    s = jnp.sin(angle)
+    return jnp.stack([-s * jnp.cos(azimuth), -s * jnp.sin(azimuth), -jnp.cos(angle)], axis=-1)
 
 
 def friction_as_damping(cfg) -> bool:
@@ -225,6 +245,8 @@ class JoystickEnv(Env):
         # uneven ground (config terrain): each foot touches only its own floor plane, moved
         # under it before every physics step (_ground_under_feet)
         self.terrain_on = terrain_on(cfg)
+        self.slope_on = slope_on(cfg)
+        self.gravity_norm = float(np.linalg.norm(np.asarray(mj.opt.gravity)))
         self.foot_floors = (tuple(gid(f"{leg}_floor") for leg in legs) if self.terrain_on
                             else ())
         self.contact_param_geoms = (self.floor_geom,) + self.foot_floors + self.foot_geoms
@@ -407,11 +429,13 @@ class JoystickEnv(Env):
         offsets (factors.pose_offset; zero unless that factor is randomised)."""
         return self.q_default + faclib.pose_offset(factors["default_pose"])
 
-    def _base_state(self, qpos, qvel):
+    def _base_state(self, qpos, qvel, down=None):
+        """(body-frame linear velocity, angular velocity, gravity): the gravity an IMU reads,
+        R^T down, ``down`` the episode's unit gravity direction (None: (0, 0, -1))."""
         R = _quat_to_mat(qpos[3:7])
         v_base = R.T @ qvel[0:3]
         w_base = qvel[3:6]
-        gravity = -R[2, :]  # R^T (0, 0, -1)
+        gravity = -R[2, :] if down is None else R.T @ down  # R^T (0, 0, -1) level
         return v_base, w_base, gravity
 
     def _obs(self, qpos, qvel, base_state, command, last_action, factors, key):
@@ -449,6 +473,13 @@ class JoystickEnv(Env):
         k_ep, k_cmd, k_obs, k_rng = jax.random.split(key, 4)
         if self.terrain_on:  # (the split only then: the flat floor keeps the key stream)
             k_ep, k_ter = jax.random.split(k_ep)
+        down = None
+        if self.slope_on:  # this episode's ramp (the split only then, as above)
+            k_ep, k_ang, k_azi = jax.random.split(k_ep, 3)
+            angle = jax.random.uniform(k_ang, (), jnp.float32, 0.0,
+                                       float(np.radians(self.cfg.terrain.slope)))
+            azimuth = jax.random.uniform(k_azi, (), jnp.float32, -np.pi, np.pi)
+            down = ramp_gravity_direction(angle, azimuth)
         morph, ctrl, fields, fac, qpos, qvel, height = self._episode_params(k_ep)
         if self.zero_prob > 0:  # (the split only then: zero_prob 0 keeps the key stream)
             k_cmd, k_stand = jax.random.split(k_cmd)
@@ -465,8 +496,8 @@ class JoystickEnv(Env):
                        qacc_warmstart=jnp.zeros(d0.qacc_warmstart.shape, d0.qacc_warmstart.dtype),
                        time=jnp.zeros(d0.time.shape, d0.time.dtype))
         zeros12 = jnp.zeros(12, jnp.float32)
-        s, priv = self._obs(qpos, qvel, self._base_state(qpos, qvel), command, zeros12, fac,
-                            k_obs)
+        s, priv = self._obs(qpos, qvel, self._base_state(qpos, qvel, down), command, zeros12,
+                            fac, k_obs)
         obs = {
             "state": s,
             "history": obslib.history_init(s, int(self.cfg.history_len)),
@@ -499,6 +530,8 @@ class JoystickEnv(Env):
                 k_amp, (), jnp.float32, 0.0, float(self.cfg.terrain.amplitude))
             info["terrain_flip"] = jnp.where(jax.random.bernoulli(k_flip), 1.0, -1.0).astype(
                 jnp.float32)
+        if self.slope_on:
+            info["gravity_dir"] = down
         return dfields, obs, info
 
     def _reset_parts(self, key, rng, prev_bin, timeout):
@@ -579,6 +612,9 @@ class JoystickEnv(Env):
         info = state.info
         rng, k_reset, k_obs, k_cmd = jax.random.split(info["rng"], 4)
         sys = self.sysb.build(info["sys"])
+        if self.slope_on:  # the episode's ramp: gravity turned (the floor stays level)
+            sys = sys.replace(opt=sys.opt.replace(
+                gravity=(self.gravity_norm * info["gravity_dir"]).astype(sys.opt.gravity.dtype)))
         data = state.pipeline_state
         if self.push_steps > 0:
             k_obs, dv = self._push(info["step"], k_obs)
@@ -617,7 +653,7 @@ class JoystickEnv(Env):
         tau = jnp.where(bad, 0.0, data.actuator_force)
         f_feet = jnp.where(bad, 0.0, contacts.foot_forces(data, self.foot_layout, self.pyramidal))
         f_feet = jnp.nan_to_num(f_feet)
-        v_base, w_base, gravity = self._base_state(qpos_s, qvel_s)
+        v_base, w_base, gravity = self._base_state(qpos_s, qvel_s, info.get("gravity_dir"))
         q, qd = qpos_s[7:19], qvel_s[6:18]
         height = qpos_s[2]
 
@@ -630,7 +666,10 @@ class JoystickEnv(Env):
         # termination
         geom_size = sys.geom_size
         body_touch = contacts.geoms_below_floor(data, geom_size, self.term_geoms, self.term_types)
-        tilt_bad = gravity[2] > -np.cos(cfg.termination.max_tilt)
+        # tilt against the floor's normal (world z; on a ramp not the gravity's direction)
+        quat = qpos_s[3:7]
+        up_z = 1.0 - 2.0 * (quat[1] ** 2 + quat[2] ** 2)  # R[2, 2] of the unit quaternion
+        tilt_bad = up_z < np.cos(cfg.termination.max_tilt)
         low = height < cfg.termination.min_base_height
         terminated = (jnp.any(body_touch) | tilt_bad | low) & ~bad
         step_i = info["step"] + 1
