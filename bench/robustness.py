@@ -61,7 +61,7 @@ slope_up/down_5/10deg  the nominal model on a ramp of 5 / 10 deg rising (up) or 
                        (down) along the start heading (``sim2sim.slope``: gravity turned
                        about the world y axis, the floor unchanged; the IMU's gravity input
                        turns with it). A 10 % grade is 5.7 deg; legged_gym's slope terrain
-                       reaches 23 deg. The policies never train on a slope
+                       reaches 23 deg. No policy trains on one unless env.terrain.slope
 =====================  ======================================================================
 
 The push, latency, noise and hardware_deploy cells are the deployment cells (``kind``

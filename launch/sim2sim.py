@@ -163,8 +163,9 @@ def main(argv):
             edits.append(s2s.slope(_SLOPE.value))
         except ValueError as err:
             raise app.UsageError(f"--slope: {err}") from None
-        grounds.append(f"a {abs(_SLOPE.value):g} deg ramp "
-                       f"({'up' if _SLOPE.value >= 0 else 'down'}hill)")
+        grounds.append("a level floor" if _SLOPE.value == 0 else
+                       f"a {abs(_SLOPE.value):g} deg ramp "
+                       f"({'up' if _SLOPE.value > 0 else 'down'}hill)")
 
     def edit(spec):
         for e in edits:

@@ -454,8 +454,8 @@ def env_config_for(robot: str, env_config=None, *, noisy: bool = False,
     ``env_config``: a base env config (e.g. a trained run's ``config.env``; default: the env's
     defaults). Sets ``morph_mode = "fixed"``, ``robot``, no mid-episode command resampling; with
     ``noisy=False`` also observation noise off, nominal env factors (no domain
-    randomisation), no pushes and the flat floor (``noisy=True`` keeps the training's uneven
-    ground, config terrain). ``episode_seconds`` raises the episode length to at least that
+    randomisation), no pushes and the flat, level floor (``noisy=True`` keeps the training's
+    uneven ground and ramps, config terrain). ``episode_seconds`` raises the episode length to at least that
     (so a rollout of that length has no time-outs).
     """
     from mcarl.envs import config as ecfg

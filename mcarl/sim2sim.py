@@ -106,7 +106,7 @@ they hold on ground whose mean height is the start's (as ``rough_terrain``'s).
 floor (so the start, the height and the tilt tests stay as they are; the policy's gravity
 input is the IMU's, the body-frame direction of the turned gravity); the two compose. The
 policies never see the ground (no height scan); they train on the flat floor or, with
-``env.terrain``, on uneven ground, never on a slope.
+``env.terrain``, on uneven ground and (``terrain.slope``) on ramps made the same way.
 
 Initial state
 -------------

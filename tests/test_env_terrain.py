@@ -90,7 +90,10 @@ DROP_STEPS = 40  # 0.8 s of policy steps: landing on the bumps and settling
 @pytest.fixture(scope="module")
 def ground_env():
     """(config, env, jitted reset state, jitted step, jitted mjx.forward) of Go1's evaluation
-    env with uneven ground and ramps on (each test sets the episode's ground in its info)."""
+    env with uneven ground and ramps on (each test sets the episode's ground in its info; a
+    level ``gravity_dir`` is the model's own gravity, exactly: the slope-off env's physics).
+    The tilt limit is 0.17 rad (9.7 deg; the drop onto the bumps tilts the base 3.6 deg at
+    most): on the 15 deg ramp only a tilt test against the floor's normal keeps it alive."""
     import jax
     from mujoco import mjx
 
@@ -100,6 +103,7 @@ def ground_env():
     cfg = api.env_config_for("go1")
     cfg.terrain.amplitude = 0.05  # > 0: the foot floors (the episode's own draw replaced)
     cfg.terrain.slope = 20.0      # > 0: the turned gravity (the episode's own draw replaced)
+    cfg.termination.max_tilt = 0.17
     env = JoystickEnv(cfg)
     # jitted: MJX run op by op compiles each primitive on its own (~40 s on 2 cores)
     return (cfg, env, jax.jit(env.reset)(jax.random.PRNGKey(0)), jax.jit(env.step),
@@ -198,7 +202,22 @@ def test_env_on_a_ramp_matches_mujoco_c_under_the_turned_gravity(ground_env):
     from mcarl.envs.joystick import ramp_gravity_direction
     from mcarl.envs.observations import STATE_LAYOUT
 
+    from mcarl import sim2sim as s2s
+    from mcarl.envs.joystick import _quat_to_mat
+
     cfg, env, state0, step, forward = ground_env
+    # ascent towards +x (azimuth 0) is sim2sim.slope's ramp, which tests/test_sim2sim.py
+    # checks against a rotated floor
+    ramp = s2s.prepare_model("go1", model_edit=s2s.slope(15.0)).model.opt.gravity
+    np.testing.assert_allclose(np.asarray(ramp_gravity_direction(jnp.float32(np.radians(15.0)),
+                                                                 jnp.float32(0.0))),
+                               ramp / np.linalg.norm(ramp), atol=1e-6)
+    # the reset's gravity input: R^T of the episode's own turned gravity
+    R0 = np.asarray(_quat_to_mat(state0.pipeline_state.qpos[3:7]))
+    down0 = np.asarray(state0.info["gravity_dir"])
+    assert down0[2] > -0.9999  # a ramp was drawn
+    np.testing.assert_allclose(np.asarray(state0.obs["state"][STATE_LAYOUT["gravity"]]),
+                               R0.T @ down0, atol=1e-6)
     angle, azimuth = np.radians(15.0), 2.0
     down = ramp_gravity_direction(jnp.float32(angle), jnp.float32(azimuth))
     np.testing.assert_allclose(np.asarray(down), [-np.sin(angle) * np.cos(azimuth),
@@ -209,7 +228,7 @@ def test_env_on_a_ramp_matches_mujoco_c_under_the_turned_gravity(ground_env):
     qs, gs = [], []
     for _ in range(DROP_STEPS):
         state = step(state, jnp.zeros(12))
-        assert not bool(state.done)
+        assert not bool(state.done)  # 15 deg from gravity, level on the floor: no tilt fall
         qs.append(np.asarray(state.pipeline_state.qpos))
         gs.append(np.asarray(state.obs["state"][STATE_LAYOUT["gravity"]]))
     qs = np.array(qs)
@@ -228,7 +247,6 @@ def test_env_on_a_ramp_matches_mujoco_c_under_the_turned_gravity(ground_env):
     np.testing.assert_allclose(qs[:, :3], ref[:, :3], atol=4e-3)
     assert np.abs(qs[:, 7:] - ref[:, 7:]).max() < 0.03  # joints (rad)
     # the IMU's gravity: R^T down of the base's orientation after each step
-    from mcarl.envs.joystick import _quat_to_mat
     for q, g in zip(qs[::8], gs[::8]):
         R = np.asarray(_quat_to_mat(jnp.asarray(q[3:7])))
         np.testing.assert_allclose(g, R.T @ np.asarray(down), atol=1e-5)

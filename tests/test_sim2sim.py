@@ -360,7 +360,8 @@ def test_slope_is_a_ramp_under_upright_gravity(policy):
     same rotation. Holding its default pose the robot slides and settles the same way in both
     (positions mapped by the rotation, joints equal) for 1 s, uphill and downhill. The policy's
     gravity input is the IMU's (the turned gravity in the base frame), the tilt test is
-    against the floor (a standing robot on the ramp has not fallen), and bad input fails."""
+    against the floor (a robot on a 20 deg ramp under a 15 deg limit has not fallen), and bad
+    input fails."""
     for deg in (10.0, -20.0):
         a = np.radians(deg)
         turned = s2s.prepare_model("go1", model_edit=s2s.slope(deg))
@@ -396,9 +397,11 @@ def test_slope_is_a_ramp_under_upright_gravity(policy):
         # the IMU reading at the start (base level on the floor): the turned gravity
         obs = s2s.initial_obs(policy, turned)
         np.testing.assert_allclose(obs["state"][3:6], [-np.sin(a), 0.0, -np.cos(a)], atol=1e-6)
+    # the tilt test reads the floor: 20 deg from gravity, level on the ramp, under a 15 deg
+    # limit the robot has not fallen
     res = s2s.evaluate(policy, [turned], COMMANDS, num_envs=1, seconds=0.5,
-                       settle_seconds=0.2)[0]
-    assert all(c.fall_rate == 0.0 for c in res.commands)  # 20 deg: not a 60 deg tilt
+                       settle_seconds=0.2, max_tilt_deg=15.0)[0]
+    assert all(c.fall_rate == 0.0 for c in res.commands)
     for bad in (45.0, -50.0, float("nan")):
         with pytest.raises(ValueError, match="degrees"):
             s2s.slope(bad)

@@ -36,7 +36,10 @@ direction of ascent uniform over 360 deg, and gravity is turned by that angle (t
 is then a ramp: the same motion as a rotated floor under upright gravity, sim2sim.slope's
 construction, tests/test_env_terrain.py against MuJoCo C). The gravity input is the IMU's (the
 turned gravity in the base frame), the tilt test reads the floor's normal; both compose with
-uneven ground. Nothing privileged: the teacher feels the ramp as the student does.
+uneven ground. Nothing privileged: the teacher feels the ramp as the student does. The
+orientation penalty reads that gravity input, so on a ramp it asks for a trunk level with
+gravity rather than with the floor (legged_gym's projected_gravity on its slope terrain, the
+same choice).
 
 Done and reset. ``done`` = terminated | time-out | physics blow-up:
 * terminated: trunk/hip (``termination.contact_bodies``) geom lowest point below the floor,
@@ -361,8 +364,16 @@ class JoystickEnv(Env):
 
     # ------------------------------------------------------------------ helpers
     def system(self, state: State):
-        """The full System of one env's state (its stored leaves on the shared base)."""
-        return self.sysb.build(state.info["sys"])
+        """The full System of one env's state: its stored leaves on the shared base, with the
+        episode's turned gravity on a ramp (config terrain.slope)."""
+        return self._system(state.info)
+
+    def _system(self, info):
+        sys = self.sysb.build(info["sys"])
+        if self.slope_on:  # the episode's ramp: gravity turned (the floor stays level)
+            sys = sys.replace(opt=sys.opt.replace(
+                gravity=(self.gravity_norm * info["gravity_dir"]).astype(sys.opt.gravity.dtype)))
+        return sys
 
     def _episode_params(self, key):
         """Vectors, per-env System leaves, factors, initial qpos/qvel of a new episode."""
@@ -440,7 +451,7 @@ class JoystickEnv(Env):
 
     def _obs(self, qpos, qvel, base_state, command, last_action, factors, key):
         """(``state``, ``privileged``) observations; ``base_state`` = ``_base_state(qpos,
-        qvel)``, computed once by the caller (the step's rewards read it too)."""
+        qvel, down)``, computed once by the caller (the step's rewards read it too)."""
         v_base, w_base, gravity = base_state
         state = obslib.state_obs(w_base, gravity, command, qpos[7:19] - self.default_pose(factors),
                                  qvel[6:18], last_action, self.cfg.obs, self.noise_amp, key)
@@ -611,10 +622,7 @@ class JoystickEnv(Env):
         cfg = self.cfg
         info = state.info
         rng, k_reset, k_obs, k_cmd = jax.random.split(info["rng"], 4)
-        sys = self.sysb.build(info["sys"])
-        if self.slope_on:  # the episode's ramp: gravity turned (the floor stays level)
-            sys = sys.replace(opt=sys.opt.replace(
-                gravity=(self.gravity_norm * info["gravity_dir"]).astype(sys.opt.gravity.dtype)))
+        sys = self._system(info)
         data = state.pipeline_state
         if self.push_steps > 0:
             k_obs, dv = self._push(info["step"], k_obs)
