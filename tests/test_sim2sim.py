@@ -347,13 +347,6 @@ def test_rough_terrain_start_over_bumps_and_bad_input(policy):
         s2s.prepare_model("go1", mjcf=boxed, model_edit=s2s.rough_terrain(0.01))
 
 
-def _quat_mul(a, b):
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-
-
 def test_slope_is_a_ramp_under_upright_gravity(policy):
     """``slope(deg)`` (gravity turned, the floor kept) against a real ramp in MuJoCo C: the
     floor plane rotated by -deg about y under upright gravity, the robot placed on it by the
@@ -380,7 +373,7 @@ def test_slope_is_a_ramp_under_upright_gravity(policy):
         d_t.qpos[:] = q0
         d_r.qpos[:] = q0
         d_r.qpos[0:3] = R @ q0[0:3]
-        d_r.qpos[3:7] = _quat_mul(q_rot, q0[3:7])
+        mujoco.mju_mulQuat(d_r.qpos[3:7], q_rot, q0[3:7].copy())
         # the PD actuators (prepare_model's) hold the default pose
         ctrl = turned.joint_qpos(turned.q_default)
         d_t.ctrl[turned.actuators] = ctrl
